@@ -1,0 +1,7 @@
+"""Benchmark harness for robot world models used as policy evaluators.
+
+Implements the protocols of *dWorldEval* (``../shared/paper/dworldeval.tex``): simulator ground truth
+(``harness.envs``, ``harness.policies``, ``harness.data``), and later the adapter interface, suites and reports.
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,131 @@
+"""The environment backend interface.
+
+Every simulator platform (Meta-World now; robosuite/LIBERO and ManiSkill later) implements ``EnvBackend``.
+Nothing outside a backend branches on the platform: data generation, suites and models only see this API.
+
+Conventions (DESIGN.md, "Episodes, chunks, imagined rollouts"):
+- frames are uint8 RGB ``(H, W, 3)``, upright, keyed by view name;
+- an action is a float vector ``(A,)`` inside ``action_bounds()``; a chunk is ``(Δ, A)``;
+- ``progress`` is one of ``MILESTONES``, computed exactly from simulator state; it is 1.0 exactly when the
+  simulator reports success.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+# App. C of the paper: 0 idle, .2 approach/contact, .4 lifted/grasped, .6 in transit, .8 aligned, 1 success.
+MILESTONES: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A task of a platform: its name, language instruction and horizon."""
+
+    name: str
+    instruction: str
+    max_steps: int
+    family: str  # which milestone scheme labels it (see the backend's progress module)
+    success_radius: float = 0.0  # goal distance at which the simulator reports success (for "aligned")
+
+
+@dataclass
+class StepResult:
+    """What one environment step returns.
+
+    ``state``: the proprioceptive/object state vector the scripted experts read, float64 ``(S,)``.
+    ``success``: the simulator's own success flag after the step.
+    ``progress``: the exact milestone label after the step (one of ``MILESTONES``).
+    """
+
+    state: np.ndarray
+    success: bool
+    progress: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SimState:
+    """An exact snapshot of a running episode; ``set_state`` restores it bit-exactly.
+
+    ``task``/``seed`` name the reset the snapshot belongs to (model parameters such as object placements are
+    set at reset, not stored in the physics state); ``physics`` is the platform's full integration state.
+    """
+
+    task: str
+    seed: int
+    physics: np.ndarray
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class EnvBackend(abc.ABC):
+    """A simulator platform with tasks, multi-view rendering, exact state and progress labels."""
+
+    #: registry key, e.g. ``"metaworld"``
+    name: str = ""
+
+    # ---- tasks and views -------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def task_names(self) -> list[str]:
+        """All task names this backend offers."""
+
+    @abc.abstractmethod
+    def task_spec(self, task: str) -> TaskSpec:
+        """The spec of ``task``; raises ``UnknownNameError`` with suggestions for an unknown name."""
+
+    @abc.abstractmethod
+    def view_names(self) -> list[str]:
+        """All camera views this backend can render."""
+
+    # ---- episode -----------------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def reset(self, task: str, seed: int) -> StepResult:
+        """Deterministic reset: the same ``(task, seed)`` gives the same initial state on any env object."""
+
+    @abc.abstractmethod
+    def step(self, action: np.ndarray) -> StepResult:
+        """Apply one action ``(A,)``."""
+
+    @abc.abstractmethod
+    def render(self, views: list[str] | tuple[str, ...]) -> dict[str, np.ndarray]:
+        """Render the current state: ``{view: uint8 (H, W, 3)}``, upright."""
+
+    @abc.abstractmethod
+    def get_state(self) -> SimState:
+        """Exact snapshot of the current episode."""
+
+    @abc.abstractmethod
+    def set_state(self, state: SimState) -> None:
+        """Restore a snapshot exactly (resetting to its ``(task, seed)`` first if needed)."""
+
+    # ---- actions -----------------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(low, high)`` of the action space, float32 ``(A,)`` each."""
+
+    @abc.abstractmethod
+    def inverse_action(self, action: np.ndarray) -> np.ndarray:
+        """The action that undoes ``action`` as far as the controller allows (translation negated...)."""
+
+    def inverse_chunk(self, chunk: np.ndarray) -> np.ndarray:
+        """Inverse of a chunk ``(Δ, A)`` (Sec. 4.2.2): reverse time order and invert each action.
+
+        Reversing the order mirrors the gripper command sequence in time, as the round-trip protocol asks.
+        """
+        chunk = np.asarray(chunk)
+        if chunk.ndim != 2:
+            raise ValueError(f"inverse_chunk expects a chunk of shape (steps, action_dim), got {chunk.shape}")
+        return np.stack([self.inverse_action(a) for a in chunk[::-1]])
+
+    def close(self) -> None:
+        """Release renderers and simulator resources."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

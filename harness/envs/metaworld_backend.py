@@ -1,0 +1,208 @@
+"""Meta-World v3 (MuJoCo) backend: the embedded default platform.
+
+Facts this file relies on (PLATFORMS.md, checked against metaworld 3.1.1):
+- ``reset(seed=...)`` ignores its seed; placements come from ``env.np_random`` when ``seeded_rand_vec`` is on
+  and ``_freeze_rand_vec`` off, so we reseed with ``env.seed(seed)`` before every reset.
+- the scripted experts need the goal in the observation: ``_partially_observable = False`` (and the cached
+  observation space, which clips the goal to zeros otherwise, dropped).
+- Meta-World's own state save/restore misses the mocap target; ``mj_getState/mj_setState`` with
+  ``mjSTATE_INTEGRATION`` is exact. Placements are model parameters set at reset, so a snapshot records the
+  ``(task, seed)`` it belongs to.
+"""
+
+from __future__ import annotations
+
+import functools
+import tomllib
+import warnings
+from importlib import resources
+
+import numpy as np
+
+from harness.envs import rendering  # sets MUJOCO_GL before mujoco is imported
+from harness.envs.base import EnvBackend, SimState, StepResult, TaskSpec
+from harness.envs.metaworld_progress import ProgressLabeller
+from harness.errors import ConfigError, did_you_mean
+
+import mujoco  # noqa: E402  (after harness.envs.rendering)
+
+_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+#: cameras that come out rolled by 180 degrees (their xyaxes point the image's up to world down)
+_UPRIGHT = {"corner": "rot180"}
+#: the views the issue asks for: third-person, wrist-like, optional top view
+DEFAULT_VIEWS = ("corner", "gripperPOV")
+
+
+@functools.cache
+def load_task_table() -> dict[str, TaskSpec]:
+    raw = tomllib.loads(resources.files("harness.envs").joinpath("metaworld_tasks.toml").read_text())
+    return {
+        name: TaskSpec(name=name, instruction=t["instruction"], max_steps=int(t["max_steps"]), family=t["family"],
+                       success_radius=float(t["success_radius"]))
+        for name, t in raw.items()
+    }
+
+
+def make_raw_env(task: str):
+    """A goal-observable Meta-World env for ``task``, seeded by ``reset``; no gymnasium render mode."""
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS, ML1_ARGS_KWARGS
+
+    env = ALL_V3_ENVIRONMENTS[task]()
+    kwargs = dict(ML1_ARGS_KWARGS[task]["kwargs"])
+    kwargs.pop("task_id", None)
+    env._set_task_inner(**kwargs)
+    env._partially_observable = False
+    env.__dict__.pop("sawyer_observation_space", None)  # cached with the goal clipped to 0
+    env._freeze_rand_vec = False
+    env.seeded_rand_vec = True
+    env._set_task_called = True
+    return env
+
+
+class MetaWorldBackend(EnvBackend):
+    """Meta-World tasks with multi-view rendering at ``resolution``² and exact progress labels.
+
+    One simulator (and renderer) per task, created on first use and reused across episodes: a reset fully
+    determines the episode, which the determinism tests check on fresh objects.
+    """
+
+    name = "metaworld"
+
+    def __init__(self, resolution: int = 64, views=DEFAULT_VIEWS, fast_render: bool = True) -> None:
+        if int(resolution) < 8:
+            raise ConfigError(f"metaworld: resolution must be >= 8 pixels, got {resolution}")
+        self.resolution = int(resolution)
+        self.fast_render = fast_render
+        self._tasks = load_task_table()
+        self._envs: dict[str, object] = {}
+        self._renderers: dict[str, rendering.MultiViewRenderer] = {}
+        self.views = self.check_views(views)
+        self._env = None
+        self._task: str | None = None
+        self._seed: int | None = None
+        self._labeller: ProgressLabeller | None = None
+
+    # ---- tasks and views -------------------------------------------------------------------------------
+    def task_names(self) -> list[str]:
+        return list(self._tasks)
+
+    def task_spec(self, task: str) -> TaskSpec:
+        if task not in self._tasks:
+            raise did_you_mean(task, self._tasks, "metaworld task")
+        return self._tasks[task]
+
+    def view_names(self) -> list[str]:
+        return ["topview", "corner", "corner2", "corner3", "corner4", "behindGripper", "gripperPOV"]
+
+    def check_views(self, views) -> tuple[str, ...]:
+        views = tuple(views)
+        if not views:
+            raise ConfigError("metaworld: at least one view is needed")
+        for v in views:
+            if v not in self.view_names():
+                raise did_you_mean(v, self.view_names(), "metaworld view")
+        return views
+
+    # ---- episode -----------------------------------------------------------------------------------------
+    def _raw(self, task: str):
+        self.task_spec(task)
+        if task not in self._envs:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                self._envs[task] = make_raw_env(task)
+        return self._envs[task]
+
+    @property
+    def raw_env(self):
+        """The current Meta-World env object (for scripted experts and benchmarks)."""
+        if self._env is None:
+            raise RuntimeError("metaworld: call reset(task, seed) first")
+        return self._env
+
+    @property
+    def max_steps(self) -> int:
+        return self.task_spec(self._task).max_steps
+
+    def reset(self, task: str, seed: int) -> StepResult:
+        env = self._raw(task)
+        env.seed(int(seed))
+        obs, _ = env.reset()
+        self._env, self._task, self._seed = env, task, int(seed)
+        # Evaluate the reset state with a no-op action: success flag and quantities the labeller references.
+        _, info = env.evaluate_state(obs, np.zeros(4, dtype=np.float32))
+        spec = self.task_spec(task)
+        self._labeller = ProgressLabeller(env, spec.family, spec.success_radius, obs, info)
+        return self._result(obs, info)
+
+    def step(self, action: np.ndarray) -> StepResult:
+        env = self.raw_env
+        action = np.asarray(action, dtype=np.float32)
+        if action.shape != (4,):
+            raise ValueError(f"metaworld: an action has shape (4,) [dx, dy, dz, gripper], got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"metaworld: action has non-finite values: {action}")
+        if env.curr_path_length >= env.max_path_length:
+            raise RuntimeError(f"metaworld: episode exceeded Meta-World's horizon of {env.max_path_length} steps")
+        obs, _, _, _, info = env.step(action)
+        return self._result(obs, info)
+
+    def _result(self, obs, info) -> StepResult:
+        success = bool(info["success"])
+        return StepResult(state=np.asarray(obs, dtype=np.float64), success=success,
+                          progress=self._labeller.label(obs, info), info=dict(info))
+
+    def render(self, views=None) -> dict[str, np.ndarray]:
+        env = self.raw_env
+        views = self.views if views is None else self.check_views(views)
+        if self._task not in self._renderers:
+            self._renderers[self._task] = rendering.MultiViewRenderer(
+                env.model, self.resolution, self.resolution, fast=self.fast_render, upright=_UPRIGHT)
+        return self._renderers[self._task].render(env.data, views)
+
+    def get_state(self) -> SimState:
+        env = self.raw_env
+        physics = np.empty(mujoco.mj_stateSize(env.model, _STATE_SPEC), dtype=np.float64)
+        mujoco.mj_getState(env.model, env.data, physics, _STATE_SPEC)
+        extra = {
+            "curr_path_length": int(env.curr_path_length),
+            "prev_obs": np.array(env._prev_obs, copy=True),
+            "last_stable_obs": None if env._last_stable_obs is None else np.array(env._last_stable_obs, copy=True),
+            "did_see_sim_exception": bool(env._did_see_sim_exception),
+        }
+        return SimState(task=self._task, seed=self._seed, physics=physics, extra=extra)
+
+    def set_state(self, state: SimState) -> None:
+        if (state.task, state.seed) != (self._task, self._seed):
+            self.reset(state.task, state.seed)
+        env = self.raw_env
+        expected = mujoco.mj_stateSize(env.model, _STATE_SPEC)
+        if state.physics.shape != (expected,):
+            raise ValueError(f"metaworld: state of {state.task} has {state.physics.shape} values, expected {expected}")
+        mujoco.mj_setState(env.model, env.data, state.physics, _STATE_SPEC)
+        # Derived quantities (body poses for rendering, contacts) need a forward pass; it must not leave
+        # anything behind in the integration state, so the state is set once more after it.
+        mujoco.mj_forward(env.model, env.data)
+        mujoco.mj_setState(env.model, env.data, state.physics, _STATE_SPEC)
+        env.curr_path_length = state.extra["curr_path_length"]
+        env._prev_obs = np.array(state.extra["prev_obs"], copy=True)
+        lso = state.extra["last_stable_obs"]
+        env._last_stable_obs = None if lso is None else np.array(lso, copy=True)
+        env._did_see_sim_exception = state.extra["did_see_sim_exception"]
+
+    # ---- actions -----------------------------------------------------------------------------------------
+    def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return -np.ones(4, dtype=np.float32), np.ones(4, dtype=np.float32)
+
+    def inverse_action(self, action: np.ndarray) -> np.ndarray:
+        """Translation deltas negated; the gripper command is kept (``inverse_chunk`` mirrors it in time)."""
+        action = np.asarray(action, dtype=np.float32)
+        return np.concatenate([-action[:3], action[3:]]).astype(np.float32)
+
+    def close(self) -> None:
+        for r in self._renderers.values():
+            r.close()
+        for env in self._envs.values():
+            env.close()
+        self._renderers.clear()
+        self._envs.clear()
+        self._env = None

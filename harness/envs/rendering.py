@@ -1,0 +1,61 @@
+"""Offscreen multi-view rendering with the project's own ``mujoco.Renderer``.
+
+On a CPU (Mesa's software rasteriser) shadows, offscreen multisampling and reflections cost ~15x in frame rate
+(PLATFORMS.md). ``fast=True`` turns all three off; the generation benchmark measures the speed-up.
+"""
+
+from __future__ import annotations
+
+import os
+
+# Headless rendering: EGL (Mesa surfaceless) unless the user chose a backend. Must precede `import mujoco`.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _rotate_180(img: np.ndarray) -> np.ndarray:
+    return img[::-1, ::-1]
+
+
+class MultiViewRenderer:
+    """Renders named cameras of one MuJoCo model at one resolution.
+
+    ``upright``: per-camera fix-ups applied to the rendered image. A camera image can only be wrong by a roll
+    (a rendered view is never mirrored), so the fix-ups are rotations, never flips.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        height: int,
+        width: int,
+        fast: bool = True,
+        upright: dict[str, str] | None = None,
+    ) -> None:
+        if fast:
+            # Must be set before the renderer allocates its offscreen buffer.
+            model.vis.quality.offsamples = 0
+        self._model = model
+        self.height, self.width, self.fast = int(height), int(width), fast
+        self._renderer = mujoco.Renderer(model, height=self.height, width=self.width)
+        self._upright = dict(upright or {})
+        self.cameras = [model.camera(i).name for i in range(model.ncam)]
+
+    def render(self, data: mujoco.MjData, views) -> dict[str, np.ndarray]:
+        frames = {}
+        for view in views:
+            self._renderer.update_scene(data, camera=view)
+            if self.fast:
+                flags = self._renderer.scene.flags
+                flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+                flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+            img = self._renderer.render()
+            if self._upright.get(view) == "rot180":
+                img = _rotate_180(img)
+            frames[view] = np.ascontiguousarray(img)
+        return frames
+
+    def close(self) -> None:
+        self._renderer.close()

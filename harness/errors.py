@@ -1,0 +1,30 @@
+"""Error types. Every message names the thing that is wrong and what was expected."""
+
+
+class HarnessError(Exception):
+    """Base class for errors the harness raises on bad input."""
+
+
+class ConfigError(HarnessError, ValueError):
+    """A configuration value (profile, CLI flag) is invalid."""
+
+
+class UnknownNameError(HarnessError, KeyError):
+    """A task, view, environment or policy name is not known."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+class DatasetError(HarnessError):
+    """A dataset file is missing, truncated, corrupt or does not match its manifest."""
+
+
+def did_you_mean(name: str, choices, kind: str) -> UnknownNameError:
+    """Build an ``UnknownNameError`` with close matches, e.g. ``Unknown task 'pick-plac'. Did you mean: pick-place-v3?``"""
+    import difflib
+
+    choices = sorted(choices)
+    close = difflib.get_close_matches(name, choices, n=3, cutoff=0.5)
+    hint = f" Did you mean: {', '.join(close)}?" if close else ""
+    return UnknownNameError(f"Unknown {kind} {name!r}.{hint} Known: {', '.join(choices)}")
