@@ -121,6 +121,10 @@ class EnvBackend(abc.ABC):
             raise ValueError(f"inverse_chunk expects a chunk of shape (steps, action_dim), got {chunk.shape}")
         return np.stack([self.inverse_action(a) for a in chunk[::-1]])
 
+    def expert_policy(self):
+        """A scripted expert (``harness.policies.Policy``) for this platform's tasks."""
+        raise NotImplementedError(f"{self.name}: this backend ships no scripted expert; implement expert_policy()")
+
     def close(self) -> None:
         """Release renderers and simulator resources."""
 

@@ -198,6 +198,11 @@ class MetaWorldBackend(EnvBackend):
         action = np.asarray(action, dtype=np.float32)
         return np.concatenate([-action[:3], action[3:]]).astype(np.float32)
 
+    def expert_policy(self):
+        from harness.policies.experts import MetaWorldExpert
+
+        return MetaWorldExpert()
+
     def close(self) -> None:
         for r in self._renderers.values():
             r.close()

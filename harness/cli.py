@@ -1,0 +1,154 @@
+"""The ``harness`` command line.
+
+Subcommands: ``data generate`` · ``data verify`` · ``data info`` · ``envs``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from harness.errors import HarnessError
+
+EPILOG = """examples:
+  harness data generate                                   # quick profile, default tasks, default cache dir
+  harness data generate --profile smoke --out /tmp/smoke
+  harness data generate --env metaworld --tasks pick-place-v3,push-v3 --episodes 20 --profile quick --out data/pp
+  harness data verify data/pp
+  harness envs metaworld
+"""
+
+
+def default_cache() -> Path:
+    return Path(os.environ.get("HARNESS_CACHE", Path.home() / ".cache" / "dworldeval-harness"))
+
+
+def default_dataset_dir(cfg) -> Path:
+    return default_cache() / "datasets" / f"{cfg.env}-{cfg.content_hash()}"
+
+
+def _csv(text: str | None):
+    return None if text is None else tuple(t.strip() for t in text.split(",") if t.strip())
+
+
+def cmd_data_generate(args) -> int:
+    from harness.config import load_profile, override
+    from harness.data.generate import generate_dataset
+
+    profile = load_profile(args.profile, args.profile_file)
+    cfg = override(profile.data, env=args.env, tasks=_csv(args.tasks), episodes_per_task=args.episodes,
+                   resolution=args.resolution, views=_csv(args.views), workers=args.workers, seed=args.seed,
+                   failure_share=args.failure_share)
+    out = Path(args.out) if args.out else default_dataset_dir(cfg)
+    print(f"dataset: {out}  (profile {profile.name}, {len(cfg.tasks)} tasks x {cfg.episodes_per_task} episodes, "
+          f"{cfg.resolution}² {','.join(cfg.views)}, {cfg.workers} workers)", file=sys.stderr)
+    m = generate_dataset(cfg, out, overwrite=args.overwrite, show_progress=not args.quiet)
+    _print_summary(m, out)
+    return 0
+
+
+def _print_summary(m: dict, out: Path) -> None:
+    print(f"{out}: {m['episodes']} episodes, {m['steps']} steps, {m['bytes'] / 1e6:.1f} MB, dataset hash "
+          f"{m['dataset_hash']}; this call {m['generation_seconds_this_call']:.1f} s "
+          f"({m['resumed_shards']} shards kept from an earlier run)")
+    print(f"splits: " + ", ".join(f"{k} {len(v)}" for k, v in m["splits"].items())
+          + f"; test: {len(m['test_success'])} successes (D_succ), {len(m['test_failure'])} failures (D_fail)")
+    for task, pols in m["success_rates"].items():
+        print(f"  {task:26s} " + "  ".join(f"{p} {d['success_rate']:.2f} (n={d['n']})" for p, d in pols.items()))
+
+
+def cmd_data_verify(args) -> int:
+    from harness.data.reader import DatasetReader
+
+    r = DatasetReader(args.dir, verify=True)
+    for ref in r.episodes():
+        r.load_episode(ref)
+    print(f"{args.dir}: OK — {len(r.episodes())} episodes, {len(r.manifest['shards'])} shards, checksums and "
+          f"fields verified (dataset hash {r.dataset_hash})")
+    return 0
+
+
+def cmd_data_info(args) -> int:
+    from harness.data.reader import DatasetReader
+
+    r = DatasetReader(args.dir, verify=False)
+    if args.json:
+        m = {k: v for k, v in r.manifest.items() if k not in ("shards", "splits")}
+        print(json.dumps(m, indent=1))
+    else:
+        _print_summary(r.manifest, Path(args.dir))
+    return 0
+
+
+def cmd_envs(args) -> int:
+    from harness.envs import ENV_BACKENDS, make_env
+
+    names = [args.env] if args.env else list(ENV_BACKENDS)
+    for name in names:
+        with make_env(name) as env:
+            print(f"{name}: views {', '.join(env.view_names())}")
+            for t in env.task_names():
+                spec = env.task_spec(t)
+                print(f"  {t:26s} {spec.max_steps:4d} steps  [{spec.family}] {spec.instruction}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="harness", description="Benchmark harness for robot world models as "
+                                "policy evaluators (dWorldEval protocols).", epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    data = sub.add_parser("data", help="simulator ground-truth datasets")
+    dsub = data.add_subparsers(dest="data_command", required=True)
+    g = dsub.add_parser("generate", help="generate (or resume generating) a dataset", epilog=EPILOG,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = g.add_argument_group("what to generate (defaults from the profile)")
+    src.add_argument("--profile", default="quick", metavar="NAME", help="smoke | quick | paper (default quick)")
+    src.add_argument("--profile-file", metavar="TOML", help="a profile file of your own with the same tables")
+    src.add_argument("--env", metavar="NAME", help="environment backend (default metaworld)")
+    src.add_argument("--tasks", metavar="A,B", help="comma-separated task names")
+    src.add_argument("--episodes", type=int, metavar="N", help="episodes per task")
+    src.add_argument("--resolution", type=int, metavar="PX", help="square frame size")
+    src.add_argument("--views", metavar="A,B", help="comma-separated camera views")
+    src.add_argument("--failure-share", type=float, metavar="F", help="share of suboptimal-policy episodes")
+    src.add_argument("--seed", type=int, metavar="S", help="base seed")
+    run = g.add_argument_group("how")
+    run.add_argument("--out", metavar="DIR", help="dataset directory (default: the cache, keyed by config)")
+    run.add_argument("--workers", type=int, metavar="N", help="worker processes")
+    run.add_argument("--overwrite", action="store_true", help="discard an existing dataset in --out")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=cmd_data_generate)
+
+    v = dsub.add_parser("verify", help="check checksums and every episode's fields")
+    v.add_argument("dir", metavar="DIR")
+    v.set_defaults(func=cmd_data_verify)
+    i = dsub.add_parser("info", help="summary of a dataset's manifest")
+    i.add_argument("dir", metavar="DIR")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=cmd_data_info)
+
+    e = sub.add_parser("envs", help="list environment backends, their tasks and views")
+    e.add_argument("env", nargs="?", metavar="ENV")
+    e.set_defaults(func=cmd_envs)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except HarnessError as e:
+        print(f"harness: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("harness: interrupted; finished shards are kept — run the same command again to resume",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""Profiles (``smoke`` | ``quick`` | ``paper``): configuration, not forks (DESIGN.md "Profiles").
+
+A profile is a TOML file in ``harness/profiles/``; each table maps onto a frozen dataclass whose fields are
+type-checked, so a wrong value fails with the file, the key and what was expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+import typing
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from harness.errors import ConfigError, did_you_mean
+
+PROFILE_NAMES = ("smoke", "quick", "paper")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How a dataset is generated. Field order is the manifest's order."""
+
+    env: str
+    tasks: tuple[str, ...]
+    episodes_per_task: int
+    resolution: int
+    views: tuple[str, ...]
+    failure_share: float  # share of episodes from suboptimal policies (the simulator decides failure)
+    failure_policies: tuple[str, ...]
+    max_steps: int  # cap on episode length; 0 = each task's own horizon
+    success_hold: int  # steps recorded after the success flag first rises
+    val_fraction: float
+    test_fraction: float
+    shard_size: int  # episodes per HDF5 file: the unit of parallel work and of resumption
+    seed: int
+    workers: int
+    compression_level: int  # gzip level of the lossless frames (0-9)
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.episodes_per_task >= 1, "episodes_per_task", ">= 1"),
+            (self.resolution >= 8, "resolution", ">= 8"),
+            (0.0 <= self.failure_share <= 1.0, "failure_share", "in [0, 1]"),
+            (self.failure_share == 0 or len(self.failure_policies) > 0, "failure_policies",
+             "at least one policy when failure_share > 0"),
+            (self.max_steps >= 0, "max_steps", ">= 0"),
+            (self.success_hold >= 0, "success_hold", ">= 0"),
+            (0.0 <= self.val_fraction < 1.0, "val_fraction", "in [0, 1)"),
+            (0.0 <= self.test_fraction < 1.0, "test_fraction", "in [0, 1)"),
+            (self.val_fraction + self.test_fraction < 1.0, "val_fraction + test_fraction", "< 1"),
+            (self.shard_size >= 1, "shard_size", ">= 1"),
+            (self.workers >= 1, "workers", ">= 1"),
+            (0 <= self.compression_level <= 9, "compression_level", "in 0..9"),
+            (len(self.tasks) >= 1, "tasks", "at least one task"),
+            (len(self.views) >= 1, "views", "at least one view"),
+        ]
+        for ok, key, expected in checks:
+            if not ok:
+                raise ConfigError(f"data config: {key} must be {expected}, got {getattr(self, key, None)!r}")
+        from harness.policies import parse_policy_spec
+
+        for spec in self.failure_policies:
+            parse_policy_spec(spec)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def content_hash(self, exclude=("workers",)) -> str:
+        """Hash of everything that changes the data (the worker count does not)."""
+        d = {k: v for k, v in self.to_json().items() if k not in exclude}
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    data: DataConfig
+
+
+def _coerce(cls, table: dict, where: str):
+    """Build dataclass ``cls`` from a TOML table, checking keys and types."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    hints = typing.get_type_hints(cls)
+    for key in table:
+        if key not in fields:
+            raise ConfigError(f"{where}: unknown key {key!r}. Known keys: {', '.join(fields)}")
+    values = {}
+    for name in fields:
+        if name not in table:
+            raise ConfigError(f"{where}: missing key {name!r} ({hints[name]})")
+        values[name] = _check_type(table[name], hints[name], f"{where}: {name}")
+    return cls(**values)
+
+
+def _check_type(value, hint, where: str):
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} must be a list, got {value!r}")
+        (item,) = {a for a in typing.get_args(hint) if a is not Ellipsis}
+        return tuple(_check_type(v, item, where) for v in value)
+    if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if hint is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if hint is str and isinstance(value, str):
+        return value
+    raise ConfigError(f"{where} must be {hint.__name__}, got {value!r}")
+
+
+def load_profile(name: str, path: Path | None = None) -> Profile:
+    """Load a built-in profile by name, or a user's TOML file with the same tables from ``path``."""
+    if path is None:
+        if name not in PROFILE_NAMES:
+            raise did_you_mean(name, PROFILE_NAMES, "profile")
+        text = resources.files("harness.profiles").joinpath(f"{name}.toml").read_text()
+        where = f"profile {name!r}"
+    else:
+        text, where = Path(path).read_text(), str(path)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{where}: not valid TOML ({e})") from None
+    if "data" not in raw:
+        raise ConfigError(f"{where}: missing table [data]")
+    return Profile(name=name, data=_coerce(DataConfig, raw["data"], f"{where} [data]"))
+
+
+def override(cfg, **changes):
+    """A copy of a config dataclass with the non-None ``changes`` applied (type-checked again)."""
+    hints = typing.get_type_hints(type(cfg))
+    clean = {k: _check_type(v, hints[k], f"--{k.replace('_', '-')}") for k, v in changes.items() if v is not None}
+    return dataclasses.replace(cfg, **clean)

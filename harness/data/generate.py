@@ -1,0 +1,172 @@
+"""``harness data generate``: episodes in parallel worker processes, written shard by shard, resumable.
+
+A shard is the unit of work: a worker rolls its episodes out and writes the HDF5 file atomically, then its
+JSON sidecar (sha256 + episode summaries). A killed generation keeps every finished shard; the next call
+verifies them by checksum against the plan and generates only the rest. The manifest is written last.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from importlib import metadata
+from multiprocessing import get_context
+from pathlib import Path
+
+from harness.config import DataConfig
+from harness.data import layout
+from harness.data.plan import EpisodePlan, group_by_shard, plan_episodes
+from harness.data.shards import finished_shard, write_shard, write_sidecar
+from harness.errors import ConfigError
+
+_WORKER_ENV = {}  # per process: (env, resolution, views) -> backend
+
+
+def _backend(cfg: DataConfig):
+    from harness.envs import make_env
+
+    key = (cfg.env, cfg.resolution, cfg.views)
+    if key not in _WORKER_ENV:
+        _WORKER_ENV.clear()
+        _WORKER_ENV[key] = make_env(cfg.env, resolution=cfg.resolution, views=cfg.views)
+    return _WORKER_ENV[key]
+
+
+def _generate_shard(cfg_json: dict, out: str, shard: str, plans_json: list[dict]) -> dict:
+    """Worker entry point (picklable arguments only)."""
+    from harness.data.episode import record_episode
+    from harness.policies import make_policy, parse_policy_spec
+
+    cfg = DataConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg_json.items()})
+    env = _backend(cfg)
+    episodes = []
+    for pj in plans_json:
+        plan = EpisodePlan(**pj)
+        spec = env.task_spec(plan.task)
+        max_steps = min(spec.max_steps, cfg.max_steps) if cfg.max_steps else spec.max_steps
+        rec = record_episode(env, make_policy(plan.policy, env), plan.task, plan.seed, cfg.views, max_steps,
+                             cfg.success_hold, noise=parse_policy_spec(plan.policy)[1])
+        episodes.append((plan, rec))
+    root = Path(out)
+    record = write_shard(root / shard, cfg.env, episodes, cfg.compression_level)
+    write_sidecar((root / shard).with_suffix(".json"), record)
+    return record
+
+
+def versions() -> dict:
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for pkg in ("dworldeval-harness", "metaworld", "mujoco", "numpy", "h5py", "torch"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    out["MUJOCO_GL"] = os.environ.get("MUJOCO_GL")
+    return out
+
+
+def validate_config(cfg: DataConfig) -> None:
+    """Fail before any work on an unknown environment, task or view (a backend makes no simulator until reset)."""
+    from harness.envs import make_env
+
+    with make_env(cfg.env, resolution=cfg.resolution, views=cfg.views) as env:
+        for task in cfg.tasks:
+            env.task_spec(task)
+
+
+def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, show_progress: bool = True) -> dict:
+    """Generate (or finish generating) the dataset ``cfg`` in ``out``; returns the manifest."""
+    from tqdm import tqdm
+
+    validate_config(cfg)
+    out = Path(out)
+    plans = plan_episodes(cfg)
+    plan_doc = {"format_version": layout.FORMAT_VERSION, "config": cfg.to_json(),
+                "config_hash": cfg.content_hash(), "episodes": [p.to_json() for p in plans]}
+    plan_path = out / layout.PLAN
+    if plan_path.exists() and not overwrite:
+        old = json.loads(plan_path.read_text())
+        if old.get("config_hash") != plan_doc["config_hash"]:
+            raise ConfigError(
+                f"{out} holds a dataset generated with a different config (config hash {old.get('config_hash')}, "
+                f"requested {plan_doc['config_hash']}); choose another --out or pass --overwrite")
+    if overwrite:
+        for name in (layout.SHARD_DIR, layout.MANIFEST, layout.PLAN):
+            p = out / name
+            shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
+    (out / layout.SHARD_DIR).mkdir(parents=True, exist_ok=True)
+    plan_path.write_text(json.dumps(plan_doc, indent=1))
+
+    shards = group_by_shard(plans)
+    records, pending = {}, []
+    for shard, members in shards.items():
+        rec = finished_shard(out, shard, members)
+        if rec is None:
+            pending.append(shard)
+        else:
+            records[shard] = rec
+    t0 = time.perf_counter()
+    n_pending = sum(len(shards[s]) for s in pending)
+    bar = tqdm(total=len(plans), initial=len(plans) - n_pending, unit="ep", desc=f"generate {out.name}",
+               disable=not show_progress, file=sys.stderr)
+    cfg_json = cfg.to_json()
+    jobs = [(cfg_json, str(out), s, [p.to_json() for p in shards[s]]) for s in pending]
+    if cfg.workers == 1 or len(jobs) <= 1:
+        for job in jobs:
+            records[job[2]] = _generate_shard(*job)
+            bar.update(len(job[3]))
+    elif jobs:
+        # spawn, not fork: every worker makes its own GL context and MuJoCo model.
+        with ProcessPoolExecutor(max_workers=min(cfg.workers, len(jobs)), mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(_generate_shard, *job): job for job in jobs}
+            try:
+                for fut in as_completed(futures):
+                    job = futures[fut]
+                    records[job[2]] = fut.result()
+                    bar.update(len(job[3]))
+            except BaseException:
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+    bar.close()
+    manifest = build_manifest(cfg, plan_doc["config_hash"], [records[s] for s in shards],
+                              generation_s=time.perf_counter() - t0, resumed_shards=len(shards) - len(pending))
+    tmp = out / (layout.MANIFEST + ".partial")
+    tmp.write_text(json.dumps(manifest, indent=1))
+    os.replace(tmp, out / layout.MANIFEST)
+    return manifest
+
+
+def build_manifest(cfg: DataConfig, config_hash: str, shard_records: list[dict], generation_s: float,
+                   resumed_shards: int) -> dict:
+    episodes = [e for r in shard_records for e in r["episodes"]]
+    splits = {s: [e["episode_id"] for e in episodes if e["split"] == s] for s in layout.SPLITS}
+    test = [e for e in episodes if e["split"] == "test"]
+    rates: dict[str, dict[str, list]] = {}
+    for e in episodes:
+        rates.setdefault(e["task"], {}).setdefault(e["policy"], []).append(e["success"])
+    digest = hashlib.sha256((config_hash + "".join(r["sha256"] for r in shard_records)).encode()).hexdigest()
+    return {
+        "format_version": layout.FORMAT_VERSION,
+        "dataset_hash": digest[:16],
+        "config": cfg.to_json(),
+        "config_hash": config_hash,
+        "versions": versions(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "generation_seconds_this_call": round(generation_s, 2),
+        "resumed_shards": resumed_shards,
+        "episodes": len(episodes),
+        "steps": int(sum(e["length"] for e in episodes)),
+        "bytes": int(sum(r["bytes"] for r in shard_records)),
+        "splits": splits,
+        # Table 1's evaluation sets, by the simulator's verdict (harness.data.episode.episode_success)
+        "test_success": [e["episode_id"] for e in test if e["success"]],
+        "test_failure": [e["episode_id"] for e in test if not e["success"]],
+        "success_rates": {t: {p: {"n": len(v), "success_rate": sum(v) / len(v)} for p, v in sorted(d.items())}
+                          for t, d in rates.items()},
+        "shards": shard_records,
+    }

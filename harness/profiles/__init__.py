@@ -1,0 +1,1 @@
+"""Built-in profiles (smoke, quick, paper) as TOML data files; loaded by ``harness.config``."""
