@@ -46,7 +46,9 @@ def make_policy(spec: str, env) -> Policy:
     if wrapper is None:
         return expert
     low, high = env.action_bounds()
-    return wrapper(expert, low, high, value) if takes_value else wrapper(expert, low, high)
+    policy = wrapper(expert, low, high, value) if takes_value else wrapper(expert, low, high)
+    policy.name = spec  # the id datasets record is the spec as written (and seeds the wrapper's noise)
+    return policy
 
 
 __all__ = ["Observation", "Policy", "POLICY_KINDS", "make_policy", "parse_policy_spec"]

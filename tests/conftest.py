@@ -1,0 +1,29 @@
+import dataclasses
+
+import pytest
+
+from harness.config import load_profile
+
+
+@pytest.fixture(scope="session")
+def smoke_cfg():
+    """The smoke profile, one task, fast episodes."""
+    return dataclasses.replace(load_profile("smoke").data, tasks=("reach-v3",))
+
+
+@pytest.fixture(scope="session")
+def smoke_dataset(tmp_path_factory, smoke_cfg):
+    from harness.data.generate import generate_dataset
+
+    out = tmp_path_factory.mktemp("smoke_ds")
+    manifest = generate_dataset(smoke_cfg, out, show_progress=False)
+    return out, manifest
+
+
+@pytest.fixture
+def env():
+    from harness.envs import make_env
+
+    e = make_env("metaworld", resolution=32, views=("corner", "gripperPOV"))
+    yield e
+    e.close()
