@@ -11,8 +11,21 @@ import os
 # Headless rendering: EGL (Mesa surfaceless) unless the user chose a backend. Must precede `import mujoco`.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import atexit  # noqa: E402
+import weakref  # noqa: E402
+
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+
+# Renderers still open at interpreter exit are closed while EGL is alive; left to __del__ during teardown
+# they raise EGLError noise.
+_LIVE: "weakref.WeakSet[MultiViewRenderer]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_all() -> None:
+    for r in list(_LIVE):
+        r.close()
 
 
 def _rotate_180(img: np.ndarray) -> np.ndarray:
@@ -42,6 +55,7 @@ class MultiViewRenderer:
         self._renderer = mujoco.Renderer(model, height=self.height, width=self.width)
         self._upright = dict(upright or {})
         self.cameras = [model.camera(i).name for i in range(model.ncam)]
+        _LIVE.add(self)
 
     def render(self, data: mujoco.MjData, views) -> dict[str, np.ndarray]:
         frames = {}
@@ -58,4 +72,7 @@ class MultiViewRenderer:
         return frames
 
     def close(self) -> None:
-        self._renderer.close()
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        _LIVE.discard(self)
