@@ -83,7 +83,8 @@ def main() -> None:
     for res in [int(r) for r in args.resolutions.split(",")]:
         env = make_env("metaworld", resolution=res, views=VIEWS)
         env.reset(TASK, SEED)
-        renderer = mujoco.Renderer(env.raw_env.model, res, res)  # offsamples already 0 (set by the backend)
+        env.raw_env.model.vis.quality.offsamples = 0  # same fast settings as the harness, set before creation
+        renderer = mujoco.Renderer(env.raw_env.model, res, res)
         for n_views in (1, 2, 3):
             views = VIEWS[:n_views]
             h, r = [], []
