@@ -18,14 +18,18 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 # Renderers still open at interpreter exit are closed while EGL is alive; left to __del__ during teardown
-# they raise EGLError noise.
+# they raise EGLError noise. mujoco.egl registers its own exit handler (eglTerminate) when the first context
+# is made; ours is registered after it, so it runs before it (atexit is last-in, first-out).
 _LIVE: "weakref.WeakSet[MultiViewRenderer]" = weakref.WeakSet()
+_EXIT_HOOK = []
 
 
-@atexit.register
 def _close_all() -> None:
     for r in list(_LIVE):
-        r.close()
+        try:
+            r.close()
+        except Exception:  # the display may already be gone; nothing left to free
+            pass
 
 
 def _rotate_180(img: np.ndarray) -> np.ndarray:
@@ -53,6 +57,9 @@ class MultiViewRenderer:
         self._model = model
         self.height, self.width, self.fast = int(height), int(width), fast
         self._renderer = mujoco.Renderer(model, height=self.height, width=self.width)
+        if not _EXIT_HOOK:
+            atexit.register(_close_all)
+            _EXIT_HOOK.append(True)
         self._upright = dict(upright or {})
         self.cameras = [model.camera(i).name for i in range(model.ncam)]
         _LIVE.add(self)
