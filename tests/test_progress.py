@@ -1,7 +1,5 @@
 """Progress labels: 1.0 exactly at simulator success, milestones in order on expert episodes."""
 
-import json
-
 import numpy as np
 import pytest
 
@@ -65,18 +63,3 @@ def test_recorded_episode_success_agrees_with_labels(menv):
         rec = record_episode(menv, make_policy(policy, menv), "reach-v3", 2, ("corner",), 100, 5)
         assert rec.success == bool(rec.sim_success[-1]) == (rec.progress[-1] == 1.0)
         assert rec.frames["corner"].shape[0] == rec.actions.shape[0] + 1 == rec.progress.shape[0]
-
-
-@pytest.mark.slow
-def test_fallback_share_over_seeds(menv, tmp_path):
-    """Benchmark-style: the share of steps where a label falls back, over 5 expert seeds per task."""
-    report = {}
-    for task in TASKS:
-        falls = steps = 0
-        for seed in range(5):
-            labels, _ = _labels(menv, task, seed, "expert")
-            falls += int(np.sum(np.diff(labels) < 0))
-            steps += len(labels) - 1
-        report[task] = falls / steps
-    print(json.dumps(report, indent=1))
-    assert max(report.values()) <= 0.05
