@@ -13,21 +13,14 @@ import time
 from pathlib import Path
 
 from harness.config import load_profile
+from harness.data.episode import record_episode
 from harness.envs import make_env
 from harness.policies import make_policy
-from harness.policies.base import Observation
 
 
 def run_episode(env, policy, task, seed, hold):
-    policy.reset(task, seed)
-    r = env.reset(task, seed)
-    first, t = None, 0
-    while t < env.task_spec(task).max_steps and not (first is not None and t >= first + hold):
-        r = env.step(policy.act(Observation(r.state, step=t), ""))
-        t += 1
-        if r.success and first is None:
-            first = t
-    return r.success, t
+    rec = record_episode(env, policy, task, seed, (), env.task_spec(task).max_steps, hold)
+    return rec.success, rec.length
 
 
 def main() -> None:

@@ -12,25 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.data.episode import record_episode
 from harness.envs import make_env
 from harness.policies import make_policy
-from harness.policies.base import Observation
 
 
 def labels_of(env, task, seed, hold=10):
-    pol = make_policy("expert", env)
-    pol.reset(task, seed)
-    r = env.reset(task, seed)
-    labels, flags, first = [r.progress], [r.success], None
-    for t in range(env.task_spec(task).max_steps):
-        r = env.step(pol.act(Observation(r.state, step=t), ""))
-        labels.append(r.progress)
-        flags.append(r.success)
-        if r.success and first is None:
-            first = t
-        if first is not None and t >= first + hold:
-            break
-    return np.array(labels), np.array(flags)
+    rec = record_episode(env, make_policy("expert", env), task, seed, (), env.task_spec(task).max_steps, hold)
+    return rec.progress, rec.sim_success
 
 
 def main() -> None:

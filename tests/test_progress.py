@@ -13,22 +13,9 @@ TASKS = ["reach-v3", "push-v3", "pick-place-v3", "drawer-open-v3", "drawer-close
 
 def _labels(env, task, seed, policy):
     """Progress labels and success flags of one episode, without rendering (fast)."""
-    pol = make_policy(policy, env)
-    pol.reset(task, seed)
-    r = env.reset(task, seed)
-    labels, flags = [r.progress], [r.success]
-    first = None
-    from harness.policies.base import Observation
-
-    for t in range(env.task_spec(task).max_steps):
-        r = env.step(pol.act(Observation(r.state, step=t), ""))
-        labels.append(r.progress)
-        flags.append(r.success)
-        if r.success and first is None:
-            first = t
-        if first is not None and t >= first + 10:
-            break
-    return np.array(labels), np.array(flags)
+    rec = record_episode(env, make_policy(policy, env), task, seed, (), env.task_spec(task).max_steps, 10)
+    # stored as float32; the milestones are tenths, so rounding recovers the exact Python values
+    return np.round(rec.progress.astype(np.float64), 1), rec.sim_success
 
 
 @pytest.fixture(scope="module")

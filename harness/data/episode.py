@@ -63,8 +63,9 @@ def record_episode(env: EnvBackend, policy: Policy, task: str, seed: int, views,
     actions, states, proprio, progress, flags = [], [], [], [], []
 
     def observe(r):
-        for v, img in env.render(views).items():
-            frames[v].append(img)
+        if views:  # views=() records labels and states only (fast: no rendering)
+            for v, img in env.render(views).items():
+                frames[v].append(img)
         states.append(env.get_state().physics)
         proprio.append(r.state)
         progress.append(r.progress)
@@ -87,7 +88,7 @@ def record_episode(env: EnvBackend, policy: Policy, task: str, seed: int, views,
                 first_success = t
     return EpisodeRecord(
         task=task, instruction=spec.instruction, policy=policy.name, noise=float(noise), seed=int(seed),
-        frames={v: np.stack(f) for v, f in frames.items()},
+        frames={v: np.stack(f) for v, f in frames.items() if f},
         actions=np.stack(actions).astype(np.float32) if actions else np.zeros((0, 4), np.float32),
         states=np.stack(states), proprio=np.stack(proprio),
         progress=np.asarray(progress, dtype=np.float32), sim_success=np.asarray(flags, dtype=bool),
