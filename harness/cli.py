@@ -1,6 +1,6 @@
 """The ``harness`` command line.
 
-Subcommands: ``data generate`` · ``data verify`` · ``data info`` · ``envs``.
+Subcommands: ``run`` · ``report`` · ``train`` · ``models`` · ``data generate|verify|info`` · ``envs``.
 """
 
 from __future__ import annotations
@@ -12,22 +12,21 @@ import sys
 from pathlib import Path
 
 from harness.errors import HarnessError
+from harness.paths import default_dataset_dir
 
 EPILOG = """examples:
+  harness run --suite controllability                     # Table 1 for every model, quick profile, Meta-World
+  harness run --suite consistency --models oracle,copy-last --profile smoke --out runs/rt
+  harness run --suite shuffle --require-pretrained-lpips  # fail instead of using a random AlexNet backbone
+  harness report runs/controllability-metaworld-quick
+  harness train --model dworldeval --profile quick
+  harness models
   harness data generate                                   # quick profile, default tasks, default cache dir
   harness data generate --profile smoke --out /tmp/smoke
   harness data generate --env metaworld --tasks pick-place-v3,push-v3 --episodes 20 --profile quick --out data/pp
   harness data verify data/pp
   harness envs metaworld
 """
-
-
-def default_cache() -> Path:
-    return Path(os.environ.get("HARNESS_CACHE", Path.home() / ".cache" / "dworldeval-harness"))
-
-
-def default_dataset_dir(cfg) -> Path:
-    return default_cache() / "datasets" / f"{cfg.env}-{cfg.content_hash()}"
 
 
 def _csv(text: str | None):
@@ -83,6 +82,65 @@ def cmd_data_info(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    from harness.runner import run_suite
+
+    run_suite(args.suite, models=list(_csv(args.models)) if args.models else None,
+              profile=_profile(args), env=args.env, out=args.out, dataset=args.dataset,
+              require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
+              show_progress=not args.quiet, report=not args.no_report, say=_say)
+    return 0
+
+
+def _profile(args):
+    from harness.config import load_profile
+
+    return load_profile(args.profile, args.profile_file)
+
+
+def _say(msg: str) -> None:
+    print(f"harness: {msg}", file=sys.stderr)
+
+
+def cmd_report(args) -> int:
+    from reports import build_report
+
+    print(build_report(Path(args.run_dir)))
+    return 0
+
+
+def cmd_train(args) -> int:
+    from harness.data.reader import DatasetReader
+    from harness.models import ADAPTERS
+    from harness.paths import checkpoint_dir
+    from harness.runner import ensure_dataset
+    from harness.training import train_model
+    from harness.world_model import LoadContext
+
+    cls = ADAPTERS.get(args.model)
+    if not cls.trainable:
+        raise HarnessError(f"world model {args.model!r} is not trainable (nothing to train)")
+    prof = _profile(args)
+    reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
+    ctx = LoadContext(profile=prof, dataset_dir=reader.root, dataset_hash=reader.dataset_hash,
+                      resolution=reader.resolution, views=reader.views,
+                      action_dim=int(reader.load_episode(reader.episodes()[0], views=()).actions.shape[1]),
+                      checkpoint_dir=checkpoint_dir(args.model, prof.name, reader.dataset_hash))
+    train_model(cls, ctx, resume=not args.restart, show_progress=not args.quiet, say=_say)
+    return 0
+
+
+def cmd_models(args) -> int:
+    from harness.models import ADAPTERS
+
+    for name in ADAPTERS.names():
+        cls = ADAPTERS.get(name)
+        doc = (cls.__doc__ or sys.modules[cls.__module__].__doc__ or "").strip().splitlines()
+        print(f"{name:16s} {'trainable' if cls.trainable else '         '}  [{ADAPTERS.origin(name)}] "
+              f"{doc[0] if doc else ''}")
+    return 0
+
+
 def cmd_envs(args) -> int:
     from harness.envs import ENV_BACKENDS, make_env
 
@@ -94,6 +152,14 @@ def cmd_envs(args) -> int:
                 spec = env.task_spec(t)
                 print(f"  {t:26s} {spec.max_steps:4d} steps  [{spec.family}] {spec.instruction}")
     return 0
+
+
+def _add_data_args(group) -> None:
+    group.add_argument("--profile", default="quick", metavar="NAME", help="smoke | quick | paper (default quick)")
+    group.add_argument("--profile-file", metavar="TOML", help="a profile file of your own with the same tables")
+    group.add_argument("--env", metavar="NAME", help="environment backend (default: the profile's, metaworld)")
+    group.add_argument("--dataset", metavar="DIR", help="use this dataset instead of the profile's (generated "
+                       "into the cache when missing)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -131,6 +197,38 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--json", action="store_true")
     i.set_defaults(func=cmd_data_info)
 
+    r = sub.add_parser("run", help="run a suite over world models and build its report", epilog=EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    what = r.add_argument_group("what to run")
+    what.add_argument("--suite", required=True, metavar="NAME",
+                      help="controllability | consistency | shuffle | fidelity")
+    what.add_argument("--models", metavar="A,B", help="comma-separated world models (default: every registered "
+                      "model that can run the suite; see `harness models`)")
+    _add_data_args(what)
+    how = r.add_argument_group("how")
+    how.add_argument("--out", metavar="DIR", help="run directory (default runs/<suite>-<env>-<profile>); an "
+                     "existing one is resumed")
+    how.add_argument("--require-pretrained-lpips", action="store_true",
+                     help="fail instead of falling back to a random AlexNet backbone (lpips[alex-random])")
+    how.add_argument("--overwrite", action="store_true", help="discard an existing run directory")
+    how.add_argument("--no-report", action="store_true", help="skip building the report at the end")
+    how.add_argument("--quiet", action="store_true", help="no progress bars")
+    r.set_defaults(func=cmd_run)
+
+    rep = sub.add_parser("report", help="tables (md, LaTeX, CSV), plots and report.html of a run directory")
+    rep.add_argument("run_dir", metavar="RUN_DIR")
+    rep.set_defaults(func=cmd_report)
+
+    t = sub.add_parser("train", help="train (or resume training) a trainable world model")
+    t.add_argument("--model", required=True, metavar="NAME")
+    _add_data_args(t)
+    t.add_argument("--restart", action="store_true", help="ignore an unfinished checkpoint")
+    t.add_argument("--quiet", action="store_true", help="no progress bars")
+    t.set_defaults(func=cmd_train)
+
+    m = sub.add_parser("models", help="list registered world models (built-ins and entry points)")
+    m.set_defaults(func=cmd_models)
+
     e = sub.add_parser("envs", help="list environment backends, their tasks and views")
     e.add_argument("env", nargs="?", metavar="ENV")
     e.set_defaults(func=cmd_envs)
@@ -145,8 +243,8 @@ def main(argv=None) -> int:
         print(f"harness: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("harness: interrupted; finished shards are kept — run the same command again to resume",
-              file=sys.stderr)
+        print("harness: interrupted; finished work (dataset shards, rollout records, checkpoints) is kept — run "
+              "the same command again to resume", file=sys.stderr)
         return 130
 
 

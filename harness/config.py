@@ -76,9 +76,47 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
+class EvalConfig:
+    """How the suites run (DESIGN.md "Episodes, chunks, imagined rollouts" and "Metric definitions")."""
+
+    chunk: int  # Δ: actions per world-model step (the paper's chunk length, 2..8)
+    batch_size: int  # sessions per adapter call
+    max_episodes: int  # cap per test subset (D_succ, D_fail), first by episode id; 0 = all
+    round_trip_horizons: tuple[int, ...]  # H of Sec. 4.2.2 (paper: 5, 10, 15, 20)
+    round_trip_episodes: int  # test episodes long enough for H·Δ forward steps, first by id; 0 = all
+    corruption_p: tuple[float, ...]  # App. B: swap probability of each chunk
+    bootstrap_resamples: int  # 95% intervals over episodes (over policies for r and MMRV)
+    rollout_strips: int  # rollouts per model saved for the report's strips
+    seed: int  # derangements, corruption draws and bootstrap resampling
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.chunk >= 1, "chunk", ">= 1"),
+            (self.batch_size >= 1, "batch_size", ">= 1"),
+            (self.max_episodes >= 0, "max_episodes", ">= 0"),
+            (len(self.round_trip_horizons) >= 1 and all(h >= 1 for h in self.round_trip_horizons),
+             "round_trip_horizons", "a non-empty list of integers >= 1"),
+            (self.round_trip_episodes >= 0, "round_trip_episodes", ">= 0"),
+            (len(self.corruption_p) >= 1 and all(0.0 <= p <= 1.0 for p in self.corruption_p),
+             "corruption_p", "a non-empty list of probabilities in [0, 1]"),
+            (self.bootstrap_resamples >= 1, "bootstrap_resamples", ">= 1"),
+            (self.rollout_strips >= 0, "rollout_strips", ">= 0"),
+        ]
+        for ok, key, expected in checks:
+            if not ok:
+                raise ConfigError(f"eval config: {key} must be {expected}, got {getattr(self, key, None)!r}")
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
 class Profile:
     name: str
     data: DataConfig
+    eval: EvalConfig
+    #: ``[models.<name>]`` tables, read by the trainable adapter of that name (its own config class)
+    models: dict = dataclasses.field(default_factory=dict)
 
 
 def _coerce(cls, table: dict, where: str):
@@ -125,9 +163,18 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{where}: not valid TOML ({e})") from None
-    if "data" not in raw:
-        raise ConfigError(f"{where}: missing table [data]")
-    return Profile(name=name, data=_coerce(DataConfig, raw["data"], f"{where} [data]"))
+    for table in ("data", "eval"):
+        if table not in raw:
+            raise ConfigError(f"{where}: missing table [{table}]")
+    unknown = set(raw) - {"data", "eval"} - set(_EXTRA_TABLES)
+    if unknown:
+        raise ConfigError(f"{where}: unknown table(s) {sorted(unknown)}; known: data, eval, {', '.join(_EXTRA_TABLES)}")
+    return Profile(name=name, data=_coerce(DataConfig, raw["data"], f"{where} [data]"),
+                   eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]"), models=dict(raw.get("models", {})))
+
+
+#: per-model tables (``[models.<name>]``) that trainable adapters read themselves
+_EXTRA_TABLES = ("models",)
 
 
 def override(cfg, **changes):

@@ -1,4 +1,72 @@
 """Metric modules (LPIPS, ΔLPIPS, round-trip, action shuffle, Pearson r, MMRV): pure functions + thin classes.
 
-Definitions are fixed by ``../shared/DESIGN.md``; they arrive with the suites (issue 3).
+Definitions are fixed by ``../shared/DESIGN.md`` ("Metric definitions"):
+
+- ``lpips_net`` / ``LpipsNet`` / ``backbone_name``: ``d(x, y)``, LPIPS AlexNet v0.1 (``lpips[alex]``), or the
+  seeded random trunk with a loud warning where the ImageNet weights cannot be had (``lpips[alex-random]``).
+- ``lpips_distance``, ``lpips_many``, ``delta_lpips``, ``delta_lpips_many`` (Sec. 4.2.1), ``round_trip``
+  (Sec. 4.2.2): perceptual distances on uint8 (N, H, W, 3) frames.
+- ``psnr``, ``ssim``: pixel metrics per image pair.
+- ``pearson_r``, ``mmrv``: ranking agreement ``f(real, imagined) -> float`` over policies.
+- ``Aggregate``, ``bootstrap_ci``, ``bootstrap_paired``: every reported number with ``n`` and a 95% interval.
+- ``derangement``, ``shuffle_chunks``, ``corrupt_chunks``: action corruption (App. B).
+- ``LPIPS``, ``DeltaLPIPS``, ``PSNR``, ``SSIM``: stateful accumulators (``update``/``compute``/``reset``).
 """
+
+from metrics.aggregate import Aggregate, bootstrap_ci, bootstrap_paired
+from metrics.classes import LPIPS, PSNR, SSIM, DeltaLPIPS
+from metrics.lpips_model import (
+    RANDOM_BACKBONE_SEED,
+    LpipsNet,
+    LpipsRandomBackboneWarning,
+    LpipsUnavailableError,
+    backbone_name,
+    clear_cache,
+    lpips_net,
+)
+from metrics.perceptual import (
+    MOTION_RMS_THRESHOLD,
+    DeltaLpipsResult,
+    delta_lpips,
+    delta_lpips_many,
+    lpips_distance,
+    lpips_many,
+    motion_rms,
+    round_trip,
+)
+from metrics.pixel import PSNR_CAP_DB, psnr, ssim
+from metrics.ranking import mmrv, pearson_r
+from metrics.shuffle import corrupt_chunks, derangement, shuffle_chunks
+
+__all__ = [
+    "Aggregate",
+    "DeltaLPIPS",
+    "DeltaLpipsResult",
+    "LPIPS",
+    "LpipsNet",
+    "LpipsRandomBackboneWarning",
+    "LpipsUnavailableError",
+    "MOTION_RMS_THRESHOLD",
+    "PSNR",
+    "PSNR_CAP_DB",
+    "RANDOM_BACKBONE_SEED",
+    "SSIM",
+    "backbone_name",
+    "bootstrap_ci",
+    "bootstrap_paired",
+    "clear_cache",
+    "corrupt_chunks",
+    "delta_lpips",
+    "delta_lpips_many",
+    "derangement",
+    "lpips_distance",
+    "lpips_many",
+    "lpips_net",
+    "mmrv",
+    "motion_rms",
+    "pearson_r",
+    "psnr",
+    "round_trip",
+    "shuffle_chunks",
+    "ssim",
+]

@@ -27,3 +27,18 @@ def env():
     e = make_env("metaworld", resolution=32, views=("corner", "gripperPOV"))
     yield e
     e.close()
+
+
+@pytest.fixture(scope="session")
+def suite_dataset(tmp_path_factory):
+    """The full smoke dataset (two tasks, D_succ and D_fail in the test split) for the suite tests."""
+    from harness.data.generate import generate_dataset
+
+    out = tmp_path_factory.mktemp("suite_ds")
+    generate_dataset(load_profile("smoke").data, out, show_progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def smoke_profile():
+    return load_profile("smoke")

@@ -6,22 +6,19 @@ modules are imported only when their backend is first made.
 
 from __future__ import annotations
 
-import importlib
-
 from harness.envs.base import MILESTONES, EnvBackend, SimState, StepResult, TaskSpec
-from harness.errors import did_you_mean
+from harness.registry import Registry
 
-#: registry key -> "module:attr" (lazy: importing harness.envs does not import MuJoCo)
-ENV_BACKENDS: dict[str, str] = {
-    "metaworld": "harness.envs.metaworld_backend:MetaWorldBackend",
-}
+#: registry key -> "module:attr" (lazy: importing harness.envs does not import MuJoCo); the same Registry class
+#: as the world models', with its own entry-point group for third-party platforms
+ENV_BACKENDS: Registry[EnvBackend] = Registry(
+    "environment", base_cls=EnvBackend, entry_point_group="harness.envs",
+    builtins={"metaworld": "harness.envs.metaworld_backend:MetaWorldBackend"},
+)
 
 
 def env_backend_class(name: str) -> type[EnvBackend]:
-    if name not in ENV_BACKENDS:
-        raise did_you_mean(name, ENV_BACKENDS, "environment")
-    module, attr = ENV_BACKENDS[name].split(":")
-    return getattr(importlib.import_module(module), attr)
+    return ENV_BACKENDS.get(name)
 
 
 def make_env(name: str, **kwargs) -> EnvBackend:

@@ -67,6 +67,8 @@ class EnvBackend(abc.ABC):
 
     #: registry key, e.g. ``"metaworld"``
     name: str = ""
+    #: the shared global view that Table 1 scores and that history keyframes use (Sec. 3.2.2)
+    third_person_view: str = ""
 
     # ---- tasks and views -------------------------------------------------------------------------------
     @abc.abstractmethod

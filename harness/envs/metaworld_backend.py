@@ -67,6 +67,7 @@ class MetaWorldBackend(EnvBackend):
     """
 
     name = "metaworld"
+    third_person_view = "corner"
 
     def __init__(self, resolution: int = 64, views=DEFAULT_VIEWS, fast_render: bool = True) -> None:
         if int(resolution) < 8:

@@ -17,6 +17,19 @@ import weakref  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+
+def _load_triton_before_mesa() -> None:
+    """Import triton (if installed) before the first GL context exists.
+
+    Mesa's software rasteriser (llvmpipe) and triton both load their own LLVM; when triton comes second — as
+    it does when torch/torchvision are first imported after a dataset was rendered in the same process, e.g.
+    ``harness run`` generating its data and then loading LPIPS — the process segfaults. In this order both work.
+    """
+    try:
+        import triton  # noqa: F401
+    except Exception:  # not installed (CPU-only torch builds) or unusable: nothing to protect
+        pass
+
 # Renderers still open at interpreter exit are closed while EGL is alive; left to __del__ during teardown
 # they raise EGLError noise. mujoco.egl registers its own exit handler (eglTerminate) when the first context
 # is made; ours is registered after it, so it runs before it (atexit is last-in, first-out).
@@ -51,6 +64,8 @@ class MultiViewRenderer:
         fast: bool = True,
         upright: dict[str, str] | None = None,
     ) -> None:
+        if not _EXIT_HOOK:
+            _load_triton_before_mesa()
         if fast:
             # Must be set before the renderer allocates its offscreen buffer.
             model.vis.quality.offsamples = 0

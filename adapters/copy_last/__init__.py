@@ -1,0 +1,5 @@
+"""``copy-last``: repeats its input frame and ignores actions (DESIGN.md, reference rows)."""
+
+from adapters.copy_last.adapter import CopyLastAdapter
+
+__all__ = ["CopyLastAdapter"]

@@ -1,0 +1,1 @@
+"""An example third-party adapter package (README, "Add your own world model")."""

@@ -1,0 +1,25 @@
+"""The one registry of world models (adapters).
+
+Built-ins are lazy ``"module:attr"`` targets (registry key = folder = ``Adapter.name``); third-party adapters
+register through the entry-point group ``harness.adapters`` (README, "Add your own world model").
+"""
+
+from __future__ import annotations
+
+from harness.registry import Registry
+from harness.world_model import WorldModel
+
+ENTRY_POINT_GROUP = "harness.adapters"
+
+ADAPTERS: Registry[WorldModel] = Registry(
+    "world model", base_cls=WorldModel, entry_point_group=ENTRY_POINT_GROUP,
+    builtins={
+        # DESIGN.md: every table carries both reference rows, the floor and the no-dynamics baseline.
+        "oracle": "adapters.oracle:OracleAdapter",
+        "copy-last": "adapters.copy_last:CopyLastAdapter",
+    },
+)
+
+
+def get_adapter(name: str) -> type[WorldModel]:
+    return ADAPTERS.get(name)

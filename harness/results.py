@@ -1,0 +1,182 @@
+"""The typed schema of a run directory's ``results.json`` (one suite, several models).
+
+Layout (``schema_version`` 1)::
+
+    {
+      "schema_version": 1,
+      "suite": "controllability",                 # controllability | consistency | shuffle | fidelity
+      "created": "2026-12-13T22:00:00+00:00",
+      "harness_version": "0.1.0", "git_hash": "ae45f6b..." | null,
+      "platform": {"env": "metaworld", "machine": "x86_64", "cpus": 2, "device": "cpu",
+                   "python": "3.11.2", "torch": "2.14.1", "lpips": "0.1.4"},
+      "profile": "quick",
+      "config": {...},                             # the suite's EvalConfig as a dict
+      "seed": 0,
+      "metric_backbone": "lpips[alex]",           # or "lpips[alex-random]" (never mixed in one file)
+      "dataset": {"path": "...", "dataset_hash": "...", "env": "metaworld", "resolution": 64,
+                  "views": ["corner", "gripperPOV"], "third_person_view": "corner"},
+      "models": {
+        "<key>": {                                 # registry name, or "<name>[no-memory]" for an ablation
+          "display_name": "oracle",
+          "adapter": "oracle",                     # registry name of the adapter class
+          "variant": null,                         # e.g. "no-memory"
+          "capabilities": {...},
+          "progress_judge": "model progress token" | null,
+          "metrics": {
+            "<metric key>": {"metric": "delta_lpips", "labels": {"subset": "expert"},
+                             "value": 0.31, "ci_low": 0.29, "ci_high": 0.33, "n": 63,
+                             "higher_is_better": false, "excluded": 4}
+          }
+        }
+      },
+      "skipped_models": {"<name>": "why it cannot run this suite"},
+      "rollouts": [{"model": "<key>", "episode_id": "...", "view": "corner", "file": "rollouts/<key>/<id>.npz"}]
+    }
+
+A metric key is ``metric`` plus its labels (``delta_lpips_expert``, ``round_trip_h10``, ``lpips_p0.25``), but
+no reader needs to parse it: every entry carries ``metric`` and ``labels`` (subset, view, H, p, condition).
+``value`` is NaN (written as ``null``) with ``n = 0`` for an empty aggregate, never 0. ``excluded`` counts the
+steps left out (ΔLPIPS drops ground-truth steps without motion, DESIGN.md) and is 0 otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from harness.errors import HarnessError
+
+SCHEMA_VERSION = 1
+SUITES = ("controllability", "consistency", "shuffle", "fidelity")
+
+
+class ResultsError(HarnessError):
+    """A results.json that does not follow the schema."""
+
+
+def _num(x: float | None) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _json_num(x: float) -> float | None:
+    return None if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
+
+
+@dataclass
+class MetricValue:
+    """One aggregate: its value, bootstrap 95% interval and the number of items it averages."""
+
+    metric: str
+    value: float
+    ci_low: float
+    ci_high: float
+    n: int
+    higher_is_better: bool
+    labels: dict[str, Any] = field(default_factory=dict)
+    excluded: int = 0
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        for k in ("value", "ci_low", "ci_high"):
+            d[k] = _json_num(d[k])
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict, where: str) -> "MetricValue":
+        for k in ("metric", "value", "ci_low", "ci_high", "n", "higher_is_better"):
+            if k not in d:
+                raise ResultsError(f"{where}: missing field {k!r}")
+        return cls(metric=str(d["metric"]), value=_num(d["value"]), ci_low=_num(d["ci_low"]),
+                   ci_high=_num(d["ci_high"]), n=int(d["n"]), higher_is_better=bool(d["higher_is_better"]),
+                   labels=dict(d.get("labels", {})), excluded=int(d.get("excluded", 0)))
+
+
+@dataclass
+class ModelResult:
+    display_name: str
+    adapter: str
+    variant: str | None = None
+    capabilities: dict[str, Any] = field(default_factory=dict)
+    progress_judge: str | None = None
+    metrics: dict[str, MetricValue] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {"display_name": self.display_name, "adapter": self.adapter, "variant": self.variant,
+                "capabilities": self.capabilities, "progress_judge": self.progress_judge,
+                "metrics": {k: m.to_json() for k, m in self.metrics.items()}}
+
+    @classmethod
+    def from_json(cls, d: dict, where: str) -> "ModelResult":
+        for k in ("display_name", "adapter", "metrics"):
+            if k not in d:
+                raise ResultsError(f"{where}: missing field {k!r}")
+        return cls(display_name=d["display_name"], adapter=d["adapter"], variant=d.get("variant"),
+                   capabilities=dict(d.get("capabilities", {})), progress_judge=d.get("progress_judge"),
+                   metrics={k: MetricValue.from_json(m, f"{where}.metrics.{k}") for k, m in d["metrics"].items()})
+
+
+@dataclass
+class RunResult:
+    suite: str
+    created: str
+    harness_version: str
+    git_hash: str | None
+    platform: dict[str, Any]
+    profile: str
+    config: dict[str, Any]
+    seed: int
+    metric_backbone: str
+    dataset: dict[str, Any]
+    models: dict[str, ModelResult] = field(default_factory=dict)
+    skipped_models: dict[str, str] = field(default_factory=dict)
+    rollouts: list[dict[str, Any]] = field(default_factory=list)
+    schema_version: int = SCHEMA_VERSION
+
+    def to_json(self) -> dict:
+        return {"schema_version": self.schema_version, "suite": self.suite, "created": self.created,
+                "harness_version": self.harness_version, "git_hash": self.git_hash, "platform": self.platform,
+                "profile": self.profile, "config": self.config, "seed": self.seed,
+                "metric_backbone": self.metric_backbone, "dataset": self.dataset,
+                "models": {k: m.to_json() for k, m in self.models.items()},
+                "skipped_models": self.skipped_models, "rollouts": self.rollouts}
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.to_json(), indent=1, allow_nan=False) + "\n")
+        tmp.replace(path)
+
+    @classmethod
+    def from_json(cls, d: dict, where: str = "results.json") -> "RunResult":
+        if not isinstance(d, dict):
+            raise ResultsError(f"{where}: expected a JSON object")
+        if d.get("schema_version") != SCHEMA_VERSION:
+            raise ResultsError(f"{where}: schema_version {d.get('schema_version')!r}, expected {SCHEMA_VERSION}")
+        for k in ("suite", "created", "harness_version", "platform", "profile", "config", "seed",
+                  "metric_backbone", "dataset", "models"):
+            if k not in d:
+                raise ResultsError(f"{where}: missing field {k!r}")
+        if d["suite"] not in SUITES:
+            raise ResultsError(f"{where}: unknown suite {d['suite']!r}; expected one of {', '.join(SUITES)}")
+        return cls(suite=d["suite"], created=d["created"], harness_version=d["harness_version"],
+                   git_hash=d.get("git_hash"), platform=dict(d["platform"]), profile=d["profile"],
+                   config=dict(d["config"]), seed=int(d["seed"]), metric_backbone=d["metric_backbone"],
+                   dataset=dict(d["dataset"]),
+                   models={k: ModelResult.from_json(m, f"{where}: models.{k}") for k, m in d["models"].items()},
+                   skipped_models=dict(d.get("skipped_models", {})), rollouts=list(d.get("rollouts", [])))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "RunResult":
+        path = Path(path)
+        if path.is_dir():
+            path = path / "results.json"
+        if not path.exists():
+            raise ResultsError(f"{path}: no results.json (run `harness run --suite NAME --out DIR` first)")
+        try:
+            d = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ResultsError(f"{path}: not valid JSON ({e})") from None
+        return cls.from_json(d, str(path))

@@ -1,0 +1,70 @@
+"""Imagined rollouts: drive a world model over rollout requests in batches, validating every output.
+
+DESIGN.md: a rollout starts from the real o_0 of every view and the instruction; each next step conditions
+on the model's own earlier predictions (the adapter's session state), never on later ground truth.
+"""
+
+from __future__ import annotations
+
+from typing import Iterator
+
+import numpy as np
+
+from harness.data.reader import DatasetReader, Episode
+from harness.suites.base import RolloutOutput, RolloutRequest
+from harness.world_model import EpisodeContext, RolloutStart, WorldModel, validate_prediction
+
+
+def batches_by_length(requests: list[RolloutRequest], batch_size: int) -> list[list[RolloutRequest]]:
+    """Batches of requests of similar length (sorted by chunk count, stable), so padding wastes little."""
+    order = sorted(requests, key=lambda r: r.n_chunks)
+    return [order[i:i + batch_size] for i in range(0, len(order), batch_size)]
+
+
+def imagine(model: WorldModel, requests: list[RolloutRequest], reader: DatasetReader, views: tuple[str, ...],
+            chunk: int, batch_size: int, env: str) -> Iterator[tuple[list[RolloutRequest], list[RolloutOutput],
+                                                                     dict[str, Episode]]]:
+    """Yield ``(batch, outputs, episodes)`` for each batch of requests.
+
+    Sessions of one batch may have different lengths: a finished session is stepped with zero actions until the
+    longest one ends, and its extra outputs are dropped. ``episodes`` are the loaded episodes of the batch (the
+    suites score against them without reading the files again).
+    """
+    caps = model.capabilities()
+    name = model.result_key
+    resolution = reader.resolution
+    for batch in batches_by_length(requests, batch_size):
+        episodes = {r.ref.episode_id: reader.load_episode(r.ref, views=views) for r in batch}
+        ids = [r.key for r in batch]
+        eps = [episodes[r.ref.episode_id] for r in batch]
+        start = RolloutStart(
+            session_ids=ids,
+            frames={v: np.stack([ep.frames[v][0] for ep in eps]) for v in views},
+            instructions=[ep.instruction for ep in eps],
+            chunk=chunk,
+            # privileged facts only for the reference adapters that declare they read the simulator
+            context=[EpisodeContext(r.ref.episode_id, env, r.ref.task, r.ref.seed) for r in batch]
+            if caps.privileged else [],
+        )
+        model.start(start)
+        K = max(r.n_chunks for r in batch)
+        A = batch[0].chunks.shape[-1]
+        frames = {v: [start.frames[v]] for v in views}
+        progress = []
+        for k in range(K):
+            actions = np.zeros((len(batch), chunk, A), dtype=np.float32)
+            for i, r in enumerate(batch):
+                if k < r.n_chunks:
+                    actions[i] = r.chunks[k]
+            pred = validate_prediction(name, model.step(actions), ids, views, resolution, caps.progress)
+            for v in views:
+                frames[v].append(pred.frames[v])
+            if caps.progress:
+                progress.append(pred.progress)
+        model.end()
+        stacked = {v: np.stack(f, axis=1) for v, f in frames.items()}  # (B, K+1, H, W, 3)
+        prog = np.stack(progress, axis=1) if caps.progress and progress else None
+        outputs = [RolloutOutput(frames={v: stacked[v][i, :r.n_chunks + 1] for v in views},
+                                 progress=None if prog is None else prog[i, :r.n_chunks])
+                   for i, r in enumerate(batch)]
+        yield batch, outputs, episodes

@@ -1,0 +1,295 @@
+"""``harness run``: one suite over several world models, resumable, into a run directory.
+
+Run directory (names are constants below)::
+
+    run.json          what the run is (suite, profile, eval config, dataset hash, metric backbone): a resumed run
+                      must match it, so results from different settings are never mixed
+    episodes.jsonl    one record per (model, rollout), appended and fsynced batch by batch: a killed run loses at
+                      most the batch in flight and recomputes nothing finished
+    rollouts/<model>/<rollout>.npz    ground truth and imagined frames of a few rollouts (report strips)
+    ground_truth/     what a suite computed from the simulator (e.g. physical round trips), cached
+    results.json      the aggregates (``harness.results``), rewritten after every model
+    report/           tables, plots and report.html (``reports.build_report``)
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import platform
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harness.config import Profile, load_profile, override
+from harness.data.reader import DatasetReader
+from harness.errors import ConfigError
+from harness.models import ADAPTERS
+from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
+from harness.results import ModelResult, RunResult
+from harness.rollout import imagine
+from harness.suites import SUITES, Suite, SuiteContext
+from harness.suites.base import ground_truth_frames
+from harness.training import ensure_trained
+from harness.world_model import CapabilityError, LoadContext, WorldModel
+
+RUN_CONFIG = "run.json"
+EPISODES = "episodes.jsonl"
+RESULTS = "results.json"
+ROLLOUTS = "rollouts"
+
+
+# ---- episodes.jsonl ------------------------------------------------------------------------------------------
+class EpisodeLog:
+    """Append-only per-rollout records; a torn last line (a run killed mid-write) is dropped on open."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.records: list[dict] = []
+        if path.exists():
+            lines = path.read_text().splitlines()
+            good = []
+            for i, line in enumerate(lines):
+                try:
+                    self.records.append(json.loads(line))
+                    good.append(line)
+                except json.JSONDecodeError:
+                    if i != len(lines) - 1:
+                        raise ConfigError(f"{path}: line {i + 1} is not valid JSON (only a torn last line is "
+                                          "repaired); fix or delete the file") from None
+            if len(good) != len(lines):
+                path.write_text("".join(g + "\n" for g in good))
+        self.done = {(r["model"], r["key"]) for r in self.records}
+
+    def append(self, records: list[dict]) -> None:
+        with open(self.path, "a") as f:
+            for r in records:
+                f.write(json.dumps(r, allow_nan=False) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        self.records.extend(records)
+        self.done.update((r["model"], r["key"]) for r in records)
+
+    def of(self, model_key: str) -> list[dict]:
+        return [r for r in self.records if r["model"] == model_key]
+
+
+# ---- provenance ---------------------------------------------------------------------------------------------
+def git_hash() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=10)
+        return (out.stdout.strip() or None) if out.returncode == 0 else None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def platform_info(env: str) -> dict:
+    import torch
+    from importlib import metadata
+
+    return {"env": env, "machine": platform.machine(), "system": platform.system(), "cpus": os.cpu_count(),
+            "device": "cuda" if torch.cuda.is_available() else "cpu", "python": platform.python_version(),
+            "torch": torch.__version__, "lpips": metadata.version("lpips")}
+
+
+# ---- the run ------------------------------------------------------------------------------------------------
+@dataclass
+class PlannedModel:
+    model: WorldModel
+    key: str
+
+
+def ensure_dataset(profile: Profile, env: str | None, dataset: str | Path | None, show_progress: bool,
+                   say=print) -> Path:
+    """The dataset directory for the run: ``dataset`` if given, else the profile's, generated when missing."""
+    if dataset is not None:
+        return Path(dataset)
+    from harness.data import layout
+    from harness.data.generate import generate_dataset
+
+    cfg = override(profile.data, env=env)
+    out = default_dataset_dir(cfg)
+    if not (out / layout.MANIFEST).exists():
+        say(f"no {cfg.env} dataset for profile {profile.name} at {out}; generating it first "
+            f"({len(cfg.tasks)} tasks x {cfg.episodes_per_task} episodes, {cfg.workers} workers)")
+        generate_dataset(cfg, out, show_progress=show_progress)
+    return out
+
+
+def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader: DatasetReader, views, env: str,
+                 show_progress: bool, say) -> tuple[list[PlannedModel], dict[str, str]]:
+    explicit = names is not None
+    names = list(ADAPTERS.names()) if names is None else names
+    ev, planned, skipped, problems = profile.eval, [], {}, []
+    base = LoadContext(profile=profile, dataset_dir=reader.root, dataset_hash=reader.dataset_hash,
+                       resolution=reader.resolution, views=reader.views,
+                       action_dim=int(reader.load_episode(reader.episodes()[0], views=()).actions.shape[1]))
+    for name in names:
+        cls = ADAPTERS.get(name)
+        if cls.trainable:
+            ctx = LoadContext(**{**base.__dict__, "checkpoint_dir": checkpoint_dir(name, profile.name,
+                                                                                  reader.dataset_hash)})
+            ctx = ensure_trained(cls, ctx, show_progress=show_progress, say=say)
+        else:
+            ctx = base
+        model = cls.load(ctx)
+        caps = model.capabilities()
+        why = caps.problems(views, ev.chunk, reader.resolution, need_progress=suite.need_progress)
+        if why and explicit:
+            problems.append(f"{name}: " + "; ".join(why))  # refused before anything runs
+            continue
+        if why:
+            skipped[name] = "; ".join(why)
+            continue
+        planned.append(PlannedModel(model, model.result_key))
+        if suite.runs_no_memory_variant and caps.no_memory_variant:
+            ablation = model.without_memory()
+            planned.append(PlannedModel(ablation, ablation.result_key))
+    if problems:
+        raise CapabilityError(f"suite {suite.name!r} cannot run: " + " | ".join(problems))
+    return planned, skipped
+
+
+def _check_run_dir(run_dir: Path, fingerprint: dict, overwrite: bool) -> None:
+    path = run_dir / RUN_CONFIG
+    if overwrite and run_dir.exists():
+        import shutil
+
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        old = json.loads(path.read_text())
+        diff = sorted(k for k in set(old) | set(fingerprint) if old.get(k) != fingerprint.get(k))
+        if diff:
+            raise ConfigError(f"{run_dir} holds a run with different {', '.join(diff)} "
+                              f"(was {[old.get(k) for k in diff]}, now {[fingerprint.get(k) for k in diff]}); "
+                              "use another --out, or --overwrite to discard it")
+    else:
+        path.write_text(json.dumps(fingerprint, indent=1) + "\n")
+
+
+def _save_strip(run_dir: Path, key: str, req, output, episode, view: str, chunk: int) -> dict:
+    model_dir = run_dir / ROLLOUTS / key
+    model_dir.mkdir(parents=True, exist_ok=True)
+    pred = output.frames[view]
+    K = min(req.n_chunks, episode.ref.length // chunk)
+    gt = ground_truth_frames(episode, view, K, chunk)
+    n = min(len(gt), len(pred))
+    name = req.key.replace("/", "__") + ".npz"
+    tmp = model_dir / (name + ".tmp.npz")
+    np.savez_compressed(tmp, gt=gt[:n], pred=pred[:n], chunk=np.array(chunk))
+    tmp.replace(model_dir / name)
+    return {"model": key, "episode_id": req.ref.episode_id, "rollout": req.key, "view": view,
+            "file": f"{ROLLOUTS}/{key}/{name}"}
+
+
+def run_suite(suite: str, models: list[str] | None = None, profile: str | Profile = "quick", env: str | None = None,
+              out: str | Path | None = None, dataset: str | Path | None = None, require_pretrained: bool = False,
+              overwrite: bool = False, show_progress: bool = True, report: bool = True, say=print) -> Path:
+    """Run ``suite`` for ``models`` (default: every registered adapter that can run it); return the run dir."""
+    import metrics
+
+    suite_obj: Suite = SUITES.get(suite)()
+    prof = profile if isinstance(profile, Profile) else load_profile(profile)
+    data_dir = ensure_dataset(prof, env, dataset, show_progress, say)
+    reader = DatasetReader(data_dir, verify=True)
+    env_name = reader.config["env"]
+    if env is not None and env != env_name:
+        raise ConfigError(f"--env {env!r} but the dataset {data_dir} is from {env_name!r}")
+    from harness.envs import env_backend_class
+
+    third = env_backend_class(env_name).third_person_view or reader.views[0]
+    if third not in reader.views:
+        raise ConfigError(f"dataset {data_dir} has no {third!r} view (the {env_name} third-person view); it has "
+                          f"{', '.join(reader.views)}")
+    views = suite_obj.views(reader.views, third)
+    net = metrics.lpips_net(require_pretrained=require_pretrained)
+    planned, skipped = _load_models(models, suite_obj, prof, reader, views, env_name, show_progress, say)
+
+    run_dir = Path(out) if out is not None else default_run_dir(suite, env_name, prof.name)
+    # what changes the numbers (not the batch size or how many strips are saved), JSON-normalised
+    scoring = {k: v for k, v in prof.eval.to_json().items() if k not in ("batch_size", "rollout_strips")}
+    fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "eval": scoring,
+                                         "dataset_hash": reader.dataset_hash, "metric_backbone": net.name}))
+    _check_run_dir(run_dir, fingerprint, overwrite)
+    log = EpisodeLog(run_dir / EPISODES)
+    ctx = SuiteContext(reader=reader, eval=prof.eval, env=env_name, third_person_view=third, views=views,
+                       lpips=net, run_dir=run_dir, show_progress=show_progress)
+    requests = suite_obj.requests(ctx)
+    say(f"suite {suite}: {len(requests)} rollouts x {len(planned)} models ({', '.join(p.key for p in planned)})"
+        f"; dataset {data_dir}; metric {net.name}; run dir {run_dir}")
+    for name, why in skipped.items():
+        say(f"  skipped {name}: {why}")
+    suite_obj.prepare(ctx, requests)
+    strip_keys = set(suite_obj.strip_requests(requests, prof.eval.rollout_strips))
+
+    result = RunResult(suite=suite, created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                       harness_version=_version(), git_hash=git_hash(), platform=platform_info(env_name),
+                       profile=prof.name, config=prof.eval.to_json(), seed=prof.eval.seed,
+                       metric_backbone=net.name,
+                       dataset={"path": str(data_dir), "dataset_hash": reader.dataset_hash, "env": env_name,
+                                "resolution": reader.resolution, "views": list(reader.views),
+                                "third_person_view": third},
+                       skipped_models=skipped)
+    from tqdm import tqdm
+
+    for pm in planned:
+        todo = [r for r in requests if (pm.key, r.key) not in log.done]
+        if todo:
+            bar = tqdm(total=len(todo), desc=f"{suite} · {pm.key}", unit="rollout", disable=not show_progress,
+                       file=sys.stderr)
+            for batch, outputs, episodes in imagine(pm.model, todo, reader, views, prof.eval.chunk,
+                                                    prof.eval.batch_size, env_name):
+                records = suite_obj.score(ctx, batch, outputs, episodes)
+                for req, o, rec in zip(batch, outputs, records):
+                    rec["model"] = pm.key
+                    if req.key in strip_keys:
+                        _save_strip(run_dir, pm.key, req, o, episodes[req.ref.episode_id], third, prof.eval.chunk)
+                log.append(records)  # after the strips: a record implies its files exist
+                bar.update(len(batch))
+            bar.close()
+        caps = pm.model.capabilities()
+        result.models[pm.key] = ModelResult(
+            display_name=pm.model.display_name, adapter=pm.model.name, variant=pm.model.variant,
+            capabilities=caps.to_json(), progress_judge="model progress output" if caps.progress else None,
+            metrics=suite_obj.aggregate(ctx, log.of(pm.key), caps.progress))
+        result.rollouts = _strip_entries(run_dir, result.models, third)
+        result.save(run_dir / RESULTS)
+    for pm in planned:
+        close = getattr(pm.model, "close", None)
+        if callable(close):
+            close()
+    result.save(run_dir / RESULTS)
+    say(f"results: {run_dir / RESULTS}")
+    if report:
+        from reports import build_report
+
+        html = build_report(run_dir)
+        say(f"report: {html}")
+    return run_dir
+
+
+def _strip_entries(run_dir: Path, models, view: str) -> list[dict]:
+    out = []
+    for key in models:
+        d = run_dir / ROLLOUTS / key
+        for f in sorted(d.glob("*.npz")) if d.exists() else []:
+            if f.name.endswith(".tmp.npz"):
+                continue
+            out.append({"model": key, "rollout": f.stem.replace("__", "/"),
+                        "episode_id": f.stem.split("__")[-1], "view": view, "file": f"{ROLLOUTS}/{key}/{f.name}"})
+    return out
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("dworldeval-harness")
+    except metadata.PackageNotFoundError:
+        return "unknown"

@@ -1,0 +1,26 @@
+"""The suites (``harness run --suite NAME``), one module each, behind the same ``Registry`` as the models.
+
+| suite | paper | what |
+|---|---|---|
+| ``controllability`` | Table 1 | LPIPS, ΔLPIPS on D_succ / D_fail, third-person view, open loop |
+| ``consistency`` | Tables 2, 5 | round-trip LPIPS for H ∈ {5, 10, 15, 20}, views averaged; no-memory ablation |
+| ``shuffle`` | Table 6, App. B figure | aligned vs shuffled actions; ΔLPIPS (and r, MMRV) against p |
+| ``fidelity`` | Table 4 | LPIPS, ΔLPIPS per view |
+"""
+
+from __future__ import annotations
+
+from harness.registry import Registry
+from harness.suites.base import RolloutOutput, RolloutRequest, Suite, SuiteContext
+
+SUITES: Registry[Suite] = Registry(
+    "suite", base_cls=Suite, entry_point_group="harness.suites",
+    builtins={
+        "controllability": "harness.suites.controllability:ControllabilitySuite",
+        "consistency": "harness.suites.consistency:ConsistencySuite",
+        "shuffle": "harness.suites.shuffle:ShuffleSuite",
+        "fidelity": "harness.suites.fidelity:FidelitySuite",
+    },
+)
+
+__all__ = ["SUITES", "RolloutOutput", "RolloutRequest", "Suite", "SuiteContext"]

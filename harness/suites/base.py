@@ -1,0 +1,120 @@
+"""What a suite is: which imagined rollouts to run, how to score each one, how to aggregate the scores.
+
+The runner (``harness.runner``) owns everything else — batching, adapters, validation, resumption, files — so
+a suite is three pure-ish methods over plain records:
+
+    requests(ctx)                  -> [RolloutRequest]   which rollouts (episode, action chunks, condition)
+    score(ctx, requests, outputs)  -> [record dict]      per-rollout metric values (one JSON line each)
+    aggregate(ctx, records)        -> {key: MetricValue} the results.json entries, bootstrap CI and n on each
+
+Every rollout starts from the real o_0 of its episode (all views) and is open-loop on the request's chunks;
+``RolloutOutput.frames[v][k]`` is ô_{kΔ} with ``frames[v][0] = o_0`` (DESIGN.md).
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from harness.config import EvalConfig
+from harness.data.reader import DatasetReader, Episode, EpisodeRef
+from harness.results import MetricValue
+
+
+@dataclass
+class RolloutRequest:
+    """One imagined rollout. ``chunks``: float32 ``(K, Δ, A)``; ``labels`` go into its record verbatim."""
+
+    key: str  # unique within the suite, e.g. "aligned/reach-v3-0003"
+    ref: EpisodeRef
+    chunks: np.ndarray
+    labels: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_chunks(self) -> int:
+        return int(self.chunks.shape[0])
+
+
+@dataclass
+class RolloutOutput:
+    """What a model imagined for one request: ``frames[v]`` uint8 ``(K+1, H, W, 3)`` (index 0 is the real o_0),
+    ``progress`` float ``(K,)`` after each chunk, or None for a model without a progress output."""
+
+    frames: dict[str, np.ndarray]
+    progress: np.ndarray | None
+
+
+@dataclass
+class SuiteContext:
+    """Everything a suite may read."""
+
+    reader: DatasetReader
+    eval: EvalConfig
+    env: str
+    third_person_view: str
+    views: tuple[str, ...]  # the views this suite scores (a subset of the dataset's)
+    lpips: Any  # metrics.LpipsNet
+    run_dir: Path
+    show_progress: bool = True
+
+
+def ground_truth_chunks(ep: Episode, chunk: int) -> np.ndarray:
+    """The episode's actions as ``K = T // Δ`` full chunks, float32 ``(K, Δ, A)`` (a trailing partial chunk is
+    dropped: a world model always receives whole chunks)."""
+    K = ep.ref.length // chunk
+    return ep.actions[:K * chunk].reshape(K, chunk, -1).astype(np.float32)
+
+
+def ground_truth_frames(ep: Episode, view: str, n_chunks: int, chunk: int) -> np.ndarray:
+    """Real frames at the chunk boundaries ``o_0, o_Δ, …, o_KΔ``: uint8 ``(K+1, H, W, 3)``."""
+    return ep.frames[view][: n_chunks * chunk + 1: chunk]
+
+
+def n_chunks_of(ref: EpisodeRef, chunk: int) -> int:
+    return ref.length // chunk
+
+
+def capped(refs: list[EpisodeRef], cap: int) -> list[EpisodeRef]:
+    """The first ``cap`` episodes by id (all when ``cap`` is 0): a fixed, reproducible subset."""
+    refs = sorted(refs, key=lambda r: r.episode_id)
+    return refs if cap == 0 else refs[:cap]
+
+
+class Suite(abc.ABC):
+    """One protocol of the paper. ``name`` is the registry key and the ``--suite`` value."""
+
+    name: ClassVar[str] = ""
+    #: the paper tables this suite regenerates
+    tables: ClassVar[tuple[str, ...]] = ()
+    #: the adapter must predict progress (only for metrics that need it; see ``optional_progress``)
+    need_progress: ClassVar[bool] = False
+    #: whether models with a no-memory variant also run it (Table 2's ablation rows)
+    runs_no_memory_variant: ClassVar[bool] = False
+
+    def views(self, dataset_views: tuple[str, ...], third_person: str) -> tuple[str, ...]:
+        """The views the suite scores; the default is the shared third-person view only (Table 1)."""
+        return (third_person,)
+
+    def prepare(self, ctx: SuiteContext, requests: list[RolloutRequest]) -> None:
+        """Compute and cache any ground truth the dataset does not hold (e.g. physical round trips)."""
+
+    @abc.abstractmethod
+    def requests(self, ctx: SuiteContext) -> list[RolloutRequest]:
+        """The rollouts to imagine, in a fixed order."""
+
+    @abc.abstractmethod
+    def score(self, ctx: SuiteContext, requests: list[RolloutRequest], outputs: list[RolloutOutput],
+              episodes: dict[str, Episode]) -> list[dict]:
+        """One JSON-serialisable record of per-rollout values per request (same order)."""
+
+    @abc.abstractmethod
+    def aggregate(self, ctx: SuiteContext, records: list[dict], has_progress: bool) -> dict[str, MetricValue]:
+        """results.json entries from the records of one model."""
+
+    def strip_requests(self, requests: list[RolloutRequest], count: int) -> list[str]:
+        """Keys of the rollouts saved for the report's strips."""
+        return [r.key for r in requests[:count]]

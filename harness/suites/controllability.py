@@ -1,0 +1,64 @@
+"""``controllability`` — Table 1: LPIPS and ΔLPIPS on D_succ (Expert) and D_fail (Failure).
+
+Sec. 4.2.1: open-loop imagined rollouts from the real o_0 on the ground-truth action chunks of every test
+episode, scored on the shared third-person view. ΔLPIPS compares normalised frame differences, so a model
+that ignores actions (``copy-last``) cannot score well by copying a static scene, and the Failure column tests
+whether a model follows actions it rarely saw succeed.
+"""
+
+from __future__ import annotations
+
+from harness.suites.base import RolloutRequest, Suite, SuiteContext, capped, ground_truth_chunks, ground_truth_frames
+from harness.suites.scoring import base_record, mean_metric, score_videos, values_of
+
+SUBSETS = {"expert": "test_success", "failure": "test_failure"}  # D_succ, D_fail by the simulator's verdict
+
+
+def open_loop_requests(ctx: SuiteContext, subsets=SUBSETS) -> list[RolloutRequest]:
+    """Ground-truth chunks of every (capped) test episode of each subset."""
+    out = []
+    for subset, method in subsets.items():
+        for ref in capped(getattr(ctx.reader, method)(), ctx.eval.max_episodes):
+            ep = ctx.reader.load_episode(ref, views=())
+            chunks = ground_truth_chunks(ep, ctx.eval.chunk)
+            if len(chunks):
+                out.append(RolloutRequest(key=f"{subset}/{ref.episode_id}", ref=ref, chunks=chunks,
+                                          labels={"subset": subset}))
+    return out
+
+
+def score_open_loop(ctx, requests, outputs, episodes, views) -> list[dict]:
+    """Records with per-view video metrics against the episode's own ground truth."""
+    records = [base_record(r, o) for r, o in zip(requests, outputs)]
+    for rec in records:
+        rec["values"] = {}
+    for v in views:
+        gts = [ground_truth_frames(episodes[r.ref.episode_id], v, r.n_chunks, ctx.eval.chunk) for r in requests]
+        scored = score_videos(ctx.lpips, [o.frames[v] for o in outputs], gts)
+        for rec, s in zip(records, scored):
+            rec["values"][v] = s
+    return records
+
+
+class ControllabilitySuite(Suite):
+    name = "controllability"
+    tables = ("Table 1",)
+
+    def requests(self, ctx):
+        return open_loop_requests(ctx)
+
+    def score(self, ctx, requests, outputs, episodes):
+        return score_open_loop(ctx, requests, outputs, episodes, (ctx.third_person_view,))
+
+    def aggregate(self, ctx, records, has_progress):
+        v, ev = ctx.third_person_view, ctx.eval
+        out = {}
+        for subset in SUBSETS:
+            recs = [r for r in records if r["subset"] == subset]
+            labels = {"subset": subset, "view": v}
+            for metric in ("lpips", "delta_lpips", "psnr", "ssim"):
+                excluded = int(values_of(recs, ("values", v, "delta_excluded")).sum()) \
+                    if metric == "delta_lpips" and recs else 0
+                out[f"{metric}_{subset}"] = mean_metric(metric, values_of(recs, ("values", v, metric)), labels,
+                                                        ev.bootstrap_resamples, ev.seed, excluded)
+        return out

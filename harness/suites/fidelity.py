@@ -1,0 +1,37 @@
+"""``fidelity`` — Table 4: LPIPS and ΔLPIPS per view.
+
+The paper's Table 4 reports every synchronised view of each platform (third-person and wrist on LIBERO).
+Here: open-loop rollouts on the ground-truth chunks of all (capped) test episodes, D_succ and D_fail together,
+scored on every view the dataset has (a model must predict them all).
+"""
+
+from __future__ import annotations
+
+from harness.suites.base import Suite
+from harness.suites.controllability import open_loop_requests, score_open_loop
+from harness.suites.scoring import mean_metric, values_of
+
+
+class FidelitySuite(Suite):
+    name = "fidelity"
+    tables = ("Table 4",)
+
+    def views(self, dataset_views, third_person):
+        return tuple(dataset_views)
+
+    def requests(self, ctx):
+        return open_loop_requests(ctx)
+
+    def score(self, ctx, requests, outputs, episodes):
+        return score_open_loop(ctx, requests, outputs, episodes, ctx.views)
+
+    def aggregate(self, ctx, records, has_progress):
+        ev = ctx.eval
+        out = {}
+        for v in ctx.views:
+            for metric in ("lpips", "delta_lpips", "psnr", "ssim"):
+                excluded = int(values_of(records, ("values", v, "delta_excluded")).sum()) \
+                    if metric == "delta_lpips" and records else 0
+                out[f"{metric}_{v}"] = mean_metric(metric, values_of(records, ("values", v, metric)),
+                                                   {"view": v}, ev.bootstrap_resamples, ev.seed, excluded)
+        return out

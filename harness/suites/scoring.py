@@ -1,0 +1,104 @@
+"""Scoring shared by the suites: per-rollout video metrics (batched through LPIPS) and their aggregates."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import metrics
+from harness.results import MetricValue
+
+#: the per-view values a scored rollout carries (DESIGN.md "Metric definitions")
+VIDEO_VALUES = ("lpips", "delta_lpips", "psnr", "ssim")
+HIGHER_IS_BETTER = {"lpips": False, "delta_lpips": False, "psnr": True, "ssim": True, "round_trip": False,
+                    "round_trip_gap": False, "pearson_r": True, "mmrv": False}
+
+
+def score_videos(net, preds: list[np.ndarray], gts: list[np.ndarray]) -> list[dict]:
+    """Per-rollout LPIPS, ΔLPIPS, PSNR and SSIM of one view.
+
+    ``preds[i]``, ``gts[i]``: uint8 ``(K_i + 1, H, W, 3)`` — index 0 is o_0 in both (ô_0 = o_0), the rest are
+    the frames at t = Δ, 2Δ, …. LPIPS/PSNR/SSIM average over the K_i predicted frames; ΔLPIPS (Sec. 4.2.1)
+    over the steps whose ground truth moves, with the excluded steps counted.
+    """
+    pred_steps = [p[1:] for p in preds]
+    gt_steps = [g[1:] for g in gts]
+    lp = metrics.lpips_many(pred_steps, gt_steps, net=net)
+    dl = metrics.delta_lpips_many(pred_steps, gts, net=net)
+    out = []
+    for i, (p, g) in enumerate(zip(pred_steps, gt_steps)):
+        if len(p) == 0:
+            out.append({"lpips": None, "delta_lpips": None, "delta_used": 0, "delta_excluded": 0,
+                        "psnr": None, "ssim": None, "steps": 0})
+            continue
+        out.append({
+            "lpips": _finite(np.mean(lp[i])),
+            "delta_lpips": _finite(dl[i].value),
+            "delta_used": int(dl[i].n_used),
+            "delta_excluded": int(dl[i].n_excluded),
+            "psnr": _finite(np.mean(metrics.psnr(p, g))),
+            "ssim": _finite(np.mean(metrics.ssim(p, g))),
+            "steps": int(len(p)),
+        })
+    return out
+
+
+def _finite(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def values_of(records: list[dict], path: tuple[str, ...]) -> np.ndarray:
+    """``record[path[0]][path[1]]...`` for every record, None → NaN (dropped by the aggregates, not counted)."""
+    out = []
+    for r in records:
+        x = r
+        for k in path:
+            x = x.get(k) if isinstance(x, dict) else None
+        out.append(np.nan if x is None else float(x))
+    return np.asarray(out, dtype=np.float64)
+
+
+def mean_metric(metric: str, values: np.ndarray, labels: dict, resamples: int, seed: int,
+                excluded: int = 0) -> MetricValue:
+    """Mean over items with a bootstrap 95% interval and n; NaN with n = 0 when empty (never 0)."""
+    agg = metrics.bootstrap_ci(values, n_resamples=resamples, seed=seed)
+    return MetricValue(metric=metric, value=agg.value, ci_low=agg.ci_low, ci_high=agg.ci_high, n=agg.n,
+                       higher_is_better=HIGHER_IS_BETTER[metric], labels=labels, excluded=int(excluded))
+
+
+def view_mean(records: list[dict], views, key: str) -> np.ndarray:
+    """Per-record mean over views of ``record["values"][view][key]`` (NaN if any view lacks it)."""
+    per_view = np.stack([values_of(records, ("values", v, key)) for v in views]) if records else np.zeros((1, 0))
+    return per_view.mean(axis=0)
+
+
+def ranking_metrics(records: list[dict], label: dict, resamples: int, seed: int) -> dict[str, MetricValue]:
+    """Pearson r and MMRV between real and imagined success rates over policies (Sec. 4.2.3, DESIGN.md).
+
+    Real rate of a policy: the share of its episodes the simulator judged successful; imagined: the share whose
+    predicted progress at the final step is 1.0. Intervals resample policies.
+    """
+    policies = sorted({r["policy"] for r in records})
+    real = np.array([np.mean([r["success"] for r in records if r["policy"] == p]) for p in policies])
+    imagined = np.array([np.mean([bool(r["imagined_success"]) for r in records if r["policy"] == p])
+                         for p in policies])
+    out = {}
+    for name, fn in (("pearson_r", metrics.pearson_r), ("mmrv", metrics.mmrv)):
+        value = fn(real, imagined) if len(policies) else float("nan")
+        agg = metrics.bootstrap_paired(fn, real, imagined, n_resamples=resamples, seed=seed)
+        out[name] = MetricValue(metric=name, value=float(value), ci_low=agg.ci_low, ci_high=agg.ci_high,
+                                n=len(policies), higher_is_better=HIGHER_IS_BETTER[name], labels=dict(label))
+    return out
+
+
+def base_record(req, output) -> dict:
+    """The fields every rollout record has (episodes.jsonl)."""
+    ref = req.ref
+    progress = output.progress
+    rec = {"key": req.key, "episode_id": ref.episode_id, "task": ref.task, "policy": ref.policy,
+           "seed": ref.seed, "success": bool(ref.success), "n_chunks": req.n_chunks, **req.labels}
+    if progress is not None and len(progress):
+        rec["final_progress"] = float(progress[-1])
+        # Sec. 4.2.3: an imagined rollout succeeds when the predicted progress at the final step is 1.0
+        rec["imagined_success"] = bool(np.isclose(progress[-1], 1.0))
+    return rec

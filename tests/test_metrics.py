@@ -1,0 +1,285 @@
+"""Pixel, ranking, aggregate and action-corruption metrics against references (skimage, scipy, hand values).
+
+The LPIPS-based metrics are in test_metrics_lpips.py.
+"""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from scipy import ndimage, stats
+
+from metrics import (
+    PSNR,
+    PSNR_CAP_DB,
+    SSIM,
+    Aggregate,
+    bootstrap_ci,
+    bootstrap_paired,
+    corrupt_chunks,
+    derangement,
+    mmrv,
+    pearson_r,
+    psnr,
+    shuffle_chunks,
+    ssim,
+)
+
+skm = pytest.importorskip("skimage.metrics")
+
+
+def _frames(n, h=32, w=32, seed=0):
+    return np.random.default_rng(seed).integers(0, 256, (n, h, w, 3), dtype=np.uint8)
+
+
+def _smooth(n, h=48, w=40, seed=0):
+    """Smooth, correlated-looking images (blurred noise plus a gradient)."""
+    rng = np.random.default_rng(seed)
+    noise = ndimage.gaussian_filter(rng.normal(size=(n, h, w, 3)), sigma=(0, 4, 4, 0))
+    ramp = np.linspace(0, 1, w)[None, None, :, None]
+    img = 128 + 600 * noise + 80 * ramp
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+# ---------------------------------------------------------------- PSNR / SSIM
+
+
+def test_psnr_matches_formula_and_skimage():
+    x, y = _frames(4, seed=1), _frames(4, seed=2)
+    got = psnr(x, y)
+    assert got.shape == (4,) and got.dtype == np.float64
+    for i in range(4):
+        mse = np.mean((x[i].astype(np.float64) - y[i]) ** 2)
+        assert got[i] == pytest.approx(10 * math.log10(255.0**2 / mse), abs=1e-10)
+        assert got[i] == pytest.approx(skm.peak_signal_noise_ratio(y[i], x[i], data_range=255), abs=1e-10)
+
+
+def test_psnr_identical_is_capped_and_cap_is_upper_bound():
+    x = _frames(3)
+    assert np.all(psnr(x, x) == PSNR_CAP_DB)
+    y = x.copy()
+    y[0, 0, 0, 0] ^= 1  # one grey level off in one channel of one pixel: large but finite
+    p = psnr(x, y)
+    assert p[0] < PSNR_CAP_DB and p[1] == PSNR_CAP_DB
+    big = np.zeros((1, 400, 400, 3), np.uint8)
+    big2 = big.copy()
+    big2[0, 0, 0, 0] = 1  # would be 106 dB: clipped to the cap, never above it
+    assert psnr(big, big2)[0] == PSNR_CAP_DB
+
+
+@pytest.mark.parametrize("kind", ["random", "smooth"])
+def test_ssim_matches_skimage(kind):
+    if kind == "random":
+        x, y = _frames(3, 32, 36, seed=3), _frames(3, 32, 36, seed=4)
+    else:
+        x = _smooth(3, seed=5)
+        y = np.clip(x.astype(int) + np.random.default_rng(6).integers(-20, 21, x.shape), 0, 255).astype(np.uint8)
+    got = ssim(x, y)
+    assert got.shape == (3,) and got.dtype == np.float64
+    for i in range(3):
+        ref = skm.structural_similarity(
+            x[i], y[i], gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=255, channel_axis=-1
+        )
+        assert got[i] == pytest.approx(ref, abs=1e-4)
+
+
+def test_ssim_identical_is_one_and_small_frames_rejected():
+    x = _smooth(2)
+    np.testing.assert_allclose(ssim(x, x), 1.0, atol=1e-12)
+    with pytest.raises(ValueError, match="11x11"):
+        ssim(x[:, :10], x[:, :10])
+
+
+@pytest.mark.parametrize("fn", [psnr, ssim])
+def test_pixel_metrics_validate_input(fn):
+    x = _frames(2)
+    with pytest.raises(ValueError, match=r"x: .*uint8.*float32"):
+        fn(x.astype(np.float32), x)
+    with pytest.raises(ValueError, match=r"y: .*\(N, H, W, 3\).*\(2, 32, 32\)"):
+        fn(x, x[..., 0])
+    with pytest.raises(ValueError, match=r"x and y: .*same shape"):
+        fn(x, x[:1])
+    with pytest.raises(ValueError, match="x: .*list"):
+        fn(list(x), x)
+
+
+@pytest.mark.parametrize("cls", [PSNR, SSIM])
+def test_pixel_classes_accumulate_like_all_at_once(cls):
+    x, y = _smooth(7, seed=7), _smooth(7, seed=8)
+    once, parts = cls(), cls()
+    once.update(x, y)
+    for s in (slice(0, 2), slice(2, 5), slice(5, 7)):
+        parts.update(x[s], y[s])
+    a, b = once.compute(), parts.compute()
+    assert a == b and a.n == 7 and cls.higher_is_better
+    ref = psnr(x, y) if cls is PSNR else ssim(x, y)
+    assert a.value == pytest.approx(ref.mean())
+    parts.reset()
+    assert parts.compute().n == 0 and math.isnan(parts.compute().value)
+
+
+# ---------------------------------------------------------------- Pearson r / MMRV
+
+
+def test_pearson_matches_scipy():
+    rng = np.random.default_rng(0)
+    r, s = rng.random(8), rng.random(8)
+    assert pearson_r(r, s) == pytest.approx(stats.pearsonr(r, s)[0], abs=1e-12)
+    assert pearson_r([0.1, 0.5], [0.3, 0.2]) == pytest.approx(-1.0)
+    assert isinstance(pearson_r(list(r), list(s)), float)
+
+
+def test_pearson_undefined_is_nan_without_warnings():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert math.isnan(pearson_r([0.5, 0.5, 0.5], [0.1, 0.2, 0.3]))
+        assert math.isnan(pearson_r([0.1, 0.2, 0.3], [0.0, 0.0, 0.0]))
+        assert math.isnan(pearson_r([0.3], [0.2]))
+        assert math.isnan(pearson_r([], []))
+    with pytest.raises(ValueError, match="real and imagined"):
+        pearson_r([0.1, 0.2], [0.1, 0.2, 0.3])
+
+
+def test_mmrv_hand_cases():
+    R = [0.1, 0.5, 0.9]
+    assert mmrv(R, [0.2, 0.6, 0.7]) == 0.0  # same order
+    # Fully reversed: i=0 worst violation vs j=2 (0.8), i=1 vs either (0.4), i=2 vs j=0 (0.8).
+    assert mmrv(R, [0.9, 0.5, 0.1]) == pytest.approx((0.8 + 0.4 + 0.8) / 3)
+    # One swapped pair (policies 1 and 2): 0.4 for each of them, 0 for policy 0.
+    assert mmrv(R, [0.1, 0.9, 0.5]) == pytest.approx(0.8 / 3)
+
+
+def test_mmrv_ties_and_edges():
+    # Imagined tie where real differs (strict comparisons): pair (0, 1): S_0 > S_1 and R_0 > R_1 are both False,
+    # no violation; pair (1, 0): S_1 > S_0 is False but R_1 > R_0 is True, a violation of |0.4| for i = 1.
+    assert mmrv([0.1, 0.5], [0.3, 0.3]) == pytest.approx(0.4 / 2)
+    # Real tie: magnitude |R_i - R_j| = 0, so any ordering of S costs nothing.
+    assert mmrv([0.5, 0.5], [0.1, 0.9]) == 0.0
+    assert mmrv([0.7], [0.1]) == 0.0
+    assert math.isnan(mmrv([], []))
+    with pytest.raises(ValueError, match="equal lengths"):
+        mmrv([0.1, 0.2, 0.3], [0.1, 0.2])
+    with pytest.raises(ValueError, match="real: .*1-D"):
+        mmrv([[0.1, 0.2]], [0.1, 0.2])
+
+
+# ---------------------------------------------------------------- bootstrap
+
+
+def test_bootstrap_empty_single_and_nan_dropping():
+    for e in (bootstrap_ci([]), bootstrap_ci([math.nan, math.nan])):
+        assert isinstance(e, Aggregate) and e.n == 0
+        assert all(math.isnan(v) for v in (e.value, e.ci_low, e.ci_high))
+    assert bootstrap_ci([0.3]) == Aggregate(0.3, 0.3, 0.3, 1)
+    a = bootstrap_ci([1.0, math.nan, 3.0, 2.0])
+    assert a.n == 3 and a.value == pytest.approx(2.0)
+    assert a == bootstrap_ci([1.0, 3.0, 2.0])
+
+
+def test_bootstrap_deterministic_and_contains_mean():
+    v = np.random.default_rng(1).exponential(size=50)
+    a, b = bootstrap_ci(v, seed=3), bootstrap_ci(v, seed=3)
+    assert a == b
+    assert bootstrap_ci(v, seed=4) != a
+    assert a.ci_low < a.value < a.ci_high and a.value == pytest.approx(v.mean())
+    wide = bootstrap_ci(v, confidence=0.99)
+    narrow = bootstrap_ci(v, confidence=0.5)
+    assert wide.ci_low <= narrow.ci_low and narrow.ci_high <= wide.ci_high
+    c = bootstrap_ci([0.25] * 9)
+    assert c.ci_low == c.value == c.ci_high == 0.25
+    with pytest.raises(ValueError, match="confidence"):
+        bootstrap_ci(v, confidence=95)
+
+
+def test_bootstrap_paired():
+    rng = np.random.default_rng(2)
+    R = rng.random(10)
+    S = R + 0.1 * rng.normal(size=10)
+    for fn in (pearson_r, mmrv):
+        a = bootstrap_paired(fn, R, S, seed=5)
+        assert a == bootstrap_paired(fn, R, S, seed=5)
+        assert a.n == 10 and a.value == pytest.approx(fn(R, S))
+        assert a.ci_low <= a.value <= a.ci_high
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # constant resamples of r are NaN: ignored, and silent
+        small = bootstrap_paired(pearson_r, [0.1, 0.9, 0.5], [0.2, 0.8, 0.4], n_resamples=200)
+    assert small.n == 3 and math.isfinite(small.ci_low)
+    assert bootstrap_paired(mmrv, [], []).n == 0
+    assert math.isnan(bootstrap_paired(pearson_r, [0.5, 0.5], [0.1, 0.2]).ci_low)
+    with pytest.raises(ValueError):
+        bootstrap_paired(mmrv, [0.1], [0.1, 0.2])
+
+
+# ---------------------------------------------------------------- action corruption (App. B)
+
+
+def _episode_chunks(lengths, delta=3, dim=4):
+    """Episode i's chunks all hold the value 10 i + k / 100 (episode and chunk index readable back)."""
+    return [
+        (10.0 * i + np.arange(k)[:, None, None] / 100.0) * np.ones((k, delta, dim), np.float32)
+        for i, k in enumerate(lengths)
+    ]
+
+
+def test_derangement_is_a_fixed_point_free_permutation():
+    for seed in range(200):
+        n = 2 + seed % 9
+        p = derangement(n, np.random.default_rng(seed))
+        assert sorted(p.tolist()) == list(range(n))
+        assert np.all(p != np.arange(n))
+    # Uniform over the 2 derangements of 3 elements (there are exactly 2).
+    rng = np.random.default_rng(0)
+    counts = {}
+    for _ in range(400):
+        k = tuple(derangement(3, rng))
+        counts[k] = counts.get(k, 0) + 1
+    assert set(counts) == {(1, 2, 0), (2, 0, 1)} and min(counts.values()) > 150
+    for bad in (0, 1):
+        with pytest.raises(ValueError, match="n: "):
+            derangement(bad, rng)
+
+
+def test_shuffle_chunks_takes_the_permuted_episode_and_keeps_lengths():
+    lengths = [4, 2, 5]
+    chunks = _episode_chunks(lengths)
+    perm = np.array([1, 2, 0])
+    out = shuffle_chunks(chunks, perm)
+    assert [o.shape for o in out] == [c.shape for c in chunks]
+    for i, o in enumerate(out):
+        j = perm[i]
+        for k in range(lengths[i]):
+            np.testing.assert_array_equal(o[k], chunks[j][k % lengths[j]])
+    with pytest.raises(ValueError, match="perm"):
+        shuffle_chunks(chunks, [0, 0, 1])
+    with pytest.raises(ValueError, match=r"chunks\[1\]"):
+        shuffle_chunks([chunks[0], chunks[1][:, :, :2]], [1, 0])
+
+
+def test_corrupt_chunks_p0_p1_and_counts():
+    lengths = [3, 6, 2, 4]
+    chunks = _episode_chunks(lengths)
+    same, n0 = corrupt_chunks(chunks, 0.0, np.random.default_rng(0))
+    assert n0 == 0
+    for a, b in zip(same, chunks):
+        np.testing.assert_array_equal(a, b)
+        assert a is not b
+    out, n1 = corrupt_chunks(chunks, 1.0, np.random.default_rng(1))
+    assert n1 == sum(lengths)
+    donors_seen = set()
+    for i, o in enumerate(out):
+        assert o.shape == chunks[i].shape
+        for k in range(lengths[i]):
+            j = int(round(o[k, 0, 0] // 10))
+            assert j != i  # every chunk from another episode...
+            np.testing.assert_array_equal(o[k], chunks[j][k % lengths[j]])  # ...at position k mod K_j
+            donors_seen.add(j)
+    assert donors_seen == {0, 1, 2, 3}
+    half, nh = corrupt_chunks(chunks, 0.5, np.random.default_rng(2))
+    changed = sum(int(np.sum(np.any(a != b, axis=(1, 2)))) for a, b in zip(half, chunks))
+    assert changed == nh and 0 < nh < sum(lengths)
+    again, _ = corrupt_chunks(chunks, 0.5, np.random.default_rng(2))
+    assert all(np.array_equal(a, b) for a, b in zip(half, again))
+    for bad in (-0.1, 1.5, math.nan):
+        with pytest.raises(ValueError, match="p: "):
+            corrupt_chunks(chunks, bad, np.random.default_rng(0))

@@ -1,0 +1,198 @@
+"""The suites end to end on the smoke data: the reference adapters' known answers, refusal, resumption."""
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from harness.errors import HarnessError
+from harness.models import ADAPTERS
+from harness.results import RunResult
+from harness.runner import EPISODES, EpisodeLog, run_suite
+from harness.world_model import AdapterOutputError, Capabilities, CapabilityError, Prediction, WorldModel
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, suite_dataset, smoke_profile):
+    """Every suite once, oracle and copy-last, on the smoke dataset."""
+    out = {}
+    for suite in ("controllability", "consistency", "shuffle", "fidelity"):
+        d = tmp_path_factory.mktemp(suite)
+        run_suite(suite, models=["oracle", "copy-last"], profile=smoke_profile, dataset=suite_dataset, out=d,
+                  show_progress=False, report=False, say=lambda m: None)
+        out[suite] = RunResult.load(d)
+    return out
+
+
+def _values(result, model, metric=None):
+    return {k: m for k, m in result.models[model].metrics.items() if metric is None or m.metric == metric}
+
+
+def test_oracle_scores_zero_on_every_error_metric(runs):
+    for suite, res in runs.items():
+        for key, m in _values(res, "oracle").items():
+            if m.metric in ("lpips", "delta_lpips", "round_trip_gap") and m.labels.get("condition") != "shuffled" \
+                    and m.labels.get("p", 0.0) == 0.0:
+                assert m.n > 0, (suite, key)
+                assert m.value == pytest.approx(0.0, abs=1e-6), (suite, key, m.value)
+            if m.metric == "psnr" and m.labels.get("p", 0.0) == 0.0 and m.labels.get("condition") != "shuffled":
+                assert m.value == pytest.approx(100.0), (suite, key)
+
+
+def test_copy_last_worse_than_oracle_on_delta_lpips(runs):
+    res = runs["controllability"]
+    for subset in ("expert", "failure"):
+        o, c = res.models["oracle"].metrics[f"delta_lpips_{subset}"], res.models["copy-last"].metrics[f"delta_lpips_{subset}"]
+        assert c.n == o.n > 0
+        assert c.value > o.value + 0.05
+        assert c.ci_low <= c.value <= c.ci_high
+
+
+def test_round_trip_oracle_is_the_physical_floor(runs, tmp_path):
+    res = runs["consistency"]
+    for H in (2, 4):
+        rt = res.models["oracle"].metrics[f"round_trip_h{H}"]
+        assert rt.n > 0 and rt.value >= 0.0
+        assert res.models["oracle"].metrics[f"round_trip_gap_h{H}"].value == pytest.approx(0.0, abs=1e-6)
+        # copy-last returns o_0 itself: a perfect round trip by standing still, but not what the physics does
+        assert res.models["copy-last"].metrics[f"round_trip_h{H}"].value == pytest.approx(0.0, abs=1e-6)
+        assert res.models["copy-last"].metrics[f"round_trip_gap_h{H}"].value == pytest.approx(rt.value, abs=1e-6)
+
+
+def test_shuffle_degrades_oracle_not_copy_last(runs):
+    res = runs["shuffle"]
+    o, c = res.models["oracle"].metrics, res.models["copy-last"].metrics
+    assert o["lpips_shuffled"].value > o["lpips_aligned"].value + 1e-3
+    assert o["delta_lpips_shuffled"].value > o["delta_lpips_aligned"].value + 1e-3
+    assert c["lpips_shuffled"].value == pytest.approx(c["lpips_aligned"].value, abs=1e-9)
+    assert c["delta_lpips_shuffled"].value == pytest.approx(c["delta_lpips_aligned"].value, abs=1e-9)
+    assert o["delta_lpips_p1.00"].value > o["delta_lpips_p0.00"].value
+    # the oracle's progress is the simulator's: at p = 0 imagined success equals real success per policy
+    assert o["mmrv_p0.00"].value == pytest.approx(0.0)
+    assert "pearson_r_p0.00" not in c  # copy-last has no progress output
+
+
+def test_fidelity_reports_every_view(runs):
+    m = runs["fidelity"].models["copy-last"].metrics
+    assert {"lpips_corner", "lpips_gripperPOV", "delta_lpips_corner", "delta_lpips_gripperPOV"} <= set(m)
+
+
+def test_results_file_schema(runs, tmp_path):
+    res = runs["controllability"]
+    d = res.to_json()
+    assert d["suite"] == "controllability" and d["metric_backbone"].startswith("lpips[alex")
+    assert d["dataset"]["third_person_view"] == "corner" and len(d["dataset"]["dataset_hash"]) > 0
+    entry = d["models"]["oracle"]["metrics"]["delta_lpips_expert"]
+    assert set(entry) >= {"value", "ci_low", "ci_high", "n", "higher_is_better", "metric", "labels", "excluded"}
+    assert entry["higher_is_better"] is False and entry["labels"] == {"subset": "expert", "view": "corner"}
+    json.dumps(d, allow_nan=False)
+
+
+class _Malformed(WorldModel):
+    name = "malformed-test"
+
+    def capabilities(self):
+        return Capabilities()
+
+    def start(self, batch):
+        self.b = batch
+
+    def step(self, actions):  # float frames in [0, 1]: a common mistake
+        return Prediction(self.b.session_ids, {v: x / 255.0 for v, x in self.b.frames.items()})
+
+
+class _TopViewOnly(_Malformed):
+    name = "topview-only-test"
+
+    def capabilities(self):
+        return Capabilities(views=("topview",))
+
+
+@pytest.fixture
+def registered():
+    names = []
+
+    def reg(cls):
+        ADAPTERS.register(cls.name, cls)
+        names.append(cls.name)
+
+    yield reg
+    for n in names:
+        ADAPTERS.unregister(n)
+
+
+def test_malformed_adapter_is_rejected_clearly(registered, suite_dataset, smoke_profile, tmp_path):
+    registered(_Malformed)
+    with pytest.raises(AdapterOutputError, match=r"adapter 'malformed-test'.*frames\['corner'\] has dtype float64"):
+        run_suite("controllability", models=["malformed-test"], profile=smoke_profile, dataset=suite_dataset,
+                  out=tmp_path, show_progress=False, report=False, say=lambda m: None)
+
+
+def test_incapable_model_refused_before_anything_runs(registered, suite_dataset, smoke_profile, tmp_path):
+    registered(_TopViewOnly)
+    with pytest.raises(CapabilityError, match="topview-only-test: predicts views \\['topview'\\]"):
+        run_suite("controllability", models=["copy-last", "topview-only-test"], profile=smoke_profile,
+                  dataset=suite_dataset, out=tmp_path / "r", show_progress=False, report=False, say=lambda m: None)
+    assert not (tmp_path / "r" / EPISODES).exists()
+    # by default it is skipped with the reason, and the others run
+    run_suite("controllability", profile=smoke_profile, dataset=suite_dataset, out=tmp_path / "d",
+              show_progress=False, report=False, say=lambda m: None)
+    res = RunResult.load(tmp_path / "d")
+    assert "topview-only-test" in res.skipped_models and "copy-last" in res.models
+
+
+class _Interrupting(WorldModel):
+    """copy-last that is "killed" at its n-th batch (KeyboardInterrupt, as Ctrl-C or a kill would)."""
+
+    name = "interrupting-test"
+    fail_at = None
+    calls = 0
+
+    def capabilities(self):
+        return Capabilities()
+
+    def start(self, batch):
+        type(self).calls += 1
+        if type(self).calls == type(self).fail_at:
+            raise KeyboardInterrupt
+        self.b = batch
+
+    def step(self, actions):
+        return Prediction(self.b.session_ids, dict(self.b.frames))
+
+
+def test_killed_run_resumes_to_the_same_result(registered, suite_dataset, smoke_profile, tmp_path):
+    registered(_Interrupting)
+    prof = dataclasses.replace(smoke_profile, eval=dataclasses.replace(smoke_profile.eval, batch_size=1))
+    kw = dict(models=["oracle", "interrupting-test"], profile=prof, dataset=suite_dataset, show_progress=False,
+              report=False, say=lambda m: None)
+    _Interrupting.fail_at, _Interrupting.calls = None, 0
+    run_suite("shuffle", out=tmp_path / "full", **kw)
+    _Interrupting.fail_at, _Interrupting.calls = 3, 0
+    with pytest.raises(KeyboardInterrupt):
+        run_suite("shuffle", out=tmp_path / "killed", **kw)
+    done = EpisodeLog(tmp_path / "killed" / EPISODES).records
+    assert len(done) > 0
+    with open(tmp_path / "killed" / EPISODES, "a") as f:
+        f.write('{"model": "torn')  # a write cut short by the kill
+    _Interrupting.fail_at, _Interrupting.calls = None, 0
+    run_suite("shuffle", out=tmp_path / "killed", **kw)
+    assert _Interrupting.calls == len(EpisodeLog(tmp_path / "full" / EPISODES).of("interrupting-test")) - 2
+    a, b = RunResult.load(tmp_path / "full"), RunResult.load(tmp_path / "killed")
+    for model in a.models:
+        for key, m in a.models[model].metrics.items():
+            n = b.models[model].metrics[key]
+            assert (m.value == n.value or (math.isnan(m.value) and math.isnan(n.value))) and m.n == n.n, key
+
+
+def test_resumed_run_with_other_settings_is_refused(suite_dataset, smoke_profile, tmp_path):
+    kw = dict(models=["copy-last"], dataset=suite_dataset, out=tmp_path, show_progress=False, report=False,
+              say=lambda m: None)
+    run_suite("controllability", profile=smoke_profile, **kw)
+    other = dataclasses.replace(smoke_profile, eval=dataclasses.replace(smoke_profile.eval, chunk=2))
+    with pytest.raises(HarnessError, match="different eval"):
+        run_suite("controllability", profile=other, **kw)
