@@ -281,8 +281,9 @@ def _strip_entries(run_dir: Path, models, view: str) -> list[dict]:
         for f in sorted(d.glob("*.npz")) if d.exists() else []:
             if f.name.endswith(".tmp.npz"):
                 continue
-            out.append({"model": key, "rollout": f.stem.replace("__", "/"),
-                        "episode_id": f.stem.split("__")[-1], "view": view, "file": f"{ROLLOUTS}/{key}/{f.name}"})
+            rollout = f.stem.replace("__", "/")  # suite keys are "<condition>/<episode_id>"
+            out.append({"model": key, "rollout": rollout, "episode_id": rollout.split("/", 1)[-1], "view": view,
+                        "file": f"{ROLLOUTS}/{key}/{f.name}"})
     return out
 
 

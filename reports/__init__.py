@@ -1,1 +1,13 @@
-"""Report generator: the paper's tables (Markdown, LaTeX, CSV), plots and report.html (issue 3)."""
+"""Report generator: the paper's tables (Markdown, LaTeX, CSV), plots and report.html (issue 3).
+
+``build_report(run_dir)`` writes ``<run_dir>/report/``; ``tables_for(result)`` gives the ``Table`` objects a
+suite's results make (reports/tables.py), which ``to_markdown`` / ``to_latex`` / ``to_csv`` render.
+"""
+
+from reports.build import build_report
+from reports.errors import ReportError
+from reports.render import to_csv, to_html, to_latex, to_markdown
+from reports.table import Table
+from reports.tables import tables_for
+
+__all__ = ["build_report", "tables_for", "Table", "ReportError", "to_markdown", "to_latex", "to_csv", "to_html"]

@@ -1,0 +1,366 @@
+"""The report tables of each suite, built from a ``RunResult`` as ``Table`` objects (reports/table.py).
+
+``tables_for(result)`` returns the suite's main table (the paper's layout) and its supplementary tables:
+
+    controllability  controllability_main (Table 1), controllability_all_metrics
+    consistency      consistency_round_trip (Tables 2 and 4), consistency_round_trip_gap
+    shuffle          shuffle_aligned_vs_shuffled (Table 6), shuffle_all_metrics, shuffle_corruption_sweep
+    fidelity         fidelity_per_view (Table 4), fidelity_psnr_ssim
+
+Paper tables are numbered as paper/dworldeval.tex numbers its table floats (DESIGN.md counts them
+differently; the \\label in paper_reference.toml is the unambiguous name). Entries are selected by their
+``metric`` and ``labels``, never by parsing a metric key. The paper's numbers come from paper_reference.toml.
+"""
+
+from __future__ import annotations
+
+import functools
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any, Callable, Iterable
+
+from harness.results import MetricValue, ModelResult, RunResult
+from reports.errors import ReportError
+from reports.render import to_csv, to_html, to_latex, to_markdown  # noqa: F401  (re-exported API)
+from reports.table import Cell, LabelColumn, ReferenceBlock, Row, RowGroup, Table, ValueColumn
+
+# The two reference rows every table carries (DESIGN.md "Episodes, chunks, imagined rollouts").
+BASELINE_ROLES = {"oracle": "floor: replays the simulator", "copy-last": "no-dynamics baseline"}
+METHOD = LabelColumn("method", "Method")
+
+
+# ---------------------------------------------------------------- looking up entries
+
+def find_metric(model: ModelResult, metric: str, labels: dict[str, Any]) -> MetricValue | None:
+    """The model's entry with this ``metric`` whose labels include ``labels`` (None if it has none)."""
+    hits = [m for m in model.metrics.values()
+            if m.metric == metric and all(m.labels.get(k) == v for k, v in labels.items())]
+    if len(hits) > 1:
+        raise ReportError(f"model {model.display_name!r}: {len(hits)} {metric!r} entries match labels {labels}; "
+                          "expected one (results.json has entries the report cannot tell apart)")
+    return hits[0] if hits else None
+
+
+def label_values(result: RunResult, metric: str, label: str, where: dict[str, Any] | None = None) -> list:
+    """Sorted distinct values of ``labels[label]`` over every model's ``metric`` entries (the H set, the p set)."""
+    where = where or {}
+    found = {m.labels[label] for mr in result.models.values() for m in mr.metrics.values()
+             if m.metric == metric and label in m.labels and all(m.labels.get(k) == v for k, v in where.items())}
+    return sorted(found)
+
+
+def arrow(result: RunResult, metric: str) -> str:
+    for mr in result.models.values():
+        for m in mr.metrics.values():
+            if m.metric == metric:
+                return "↑" if m.higher_is_better else "↓"
+    return "?"
+
+
+@dataclass(frozen=True)
+class Filler:
+    """A value column and the entry (metric + labels) that fills it in each model's row."""
+
+    column: ValueColumn
+    metric: str
+    labels: dict[str, Any]
+
+
+def measured_row(result: RunResult, key: str, labels: tuple[str, ...], fillers: list[Filler]) -> Row | None:
+    model = result.models[key]
+    cells = [find_metric(model, f.metric, f.labels) for f in fillers]
+    if all(c is None for c in cells):
+        return None  # the model has none of these entries (e.g. no progress output: no Pearson r)
+    return Row(labels, tuple(None if c is None else Cell.measured(c) for c in cells),
+               contends=model.adapter not in BASELINE_ROLES, key=key)
+
+
+def ordered_keys(result: RunResult) -> list[str]:
+    """Model keys, baselines first (oracle, copy-last), then the world models in results.json order."""
+    keys = list(result.models)
+    baseline = [k for k in keys if result.models[k].adapter in BASELINE_ROLES]
+    return baseline + [k for k in keys if k not in baseline]
+
+
+def ordered_models(result: RunResult) -> list[ModelResult]:
+    return [result.models[k] for k in ordered_keys(result)]
+
+
+def method_label(model: ModelResult) -> str:
+    role = BASELINE_ROLES.get(model.adapter)
+    return f"{model.display_name} ({role})" if role else model.display_name
+
+
+def method_groups(result: RunResult, fillers: list[Filler], prefix: tuple[str, ...] = ()) -> list[RowGroup]:
+    """One row per model: the baselines' group, then the models' group (a \\midrule between, as Table 1)."""
+    rows = [r for k in ordered_keys(result)
+            if (r := measured_row(result, k, (*prefix, method_label(result.models[k])), fillers))]
+    baselines, models = [r for r in rows if not r.contends], [r for r in rows if r.contends]
+    return [RowGroup.of(rs) for rs in (baselines, models) if rs]
+
+
+# ---------------------------------------------------------------- paper reference (paper_reference.toml)
+
+@functools.cache
+def paper_reference() -> dict[str, list[dict]]:
+    return tomllib.loads(resources.files("reports").joinpath("paper_reference.toml").read_text(encoding="utf-8"))
+
+
+def reference_blocks(name: str, label_columns: list[LabelColumn], value_columns: list[ValueColumn]
+                     ) -> list[ReferenceBlock]:
+    index = {c.key: i for i, c in enumerate(value_columns)}
+    blocks = []
+    for ref in paper_reference().get(name, []):
+        unknown = [k for k in ref["columns"] if k not in index]
+        if unknown:
+            raise ReportError(f"paper_reference.toml [{name}] ({ref['paper_table']}): columns {unknown} are not "
+                              f"columns of the report table (have: {', '.join(index)})")
+        groups: list[list[Row]] = []
+        previous = object()
+        for r in ref["rows"]:
+            labels = tuple(f"{r.get(c.key, '')} (paper)" if c.key == "method" else str(r.get(c.key, ""))
+                           for c in label_columns)
+            cells: list[Cell | None] = [None] * len(value_columns)
+            for key, value in zip(ref["columns"], r["values"], strict=True):
+                cells[index[key]] = Cell.paper(value)
+            group_key = r.get(ref["group_by"]) if "group_by" in ref else None
+            if not groups or group_key != previous:
+                groups.append([])
+            previous = group_key
+            groups[-1].append(Row(labels, tuple(cells), contends=False))
+        blocks.append(ReferenceBlock(
+            title=f"Paper reference: {ref['paper_table']} ({ref['platform']}; not measured by this harness)",
+            source=ref["source"], groups=[RowGroup.of(g) for g in groups]))
+    return blocks
+
+
+def paper_values(name: str, key: str) -> set:
+    return {v for ref in paper_reference().get(name, []) for v in ref.get(key, [])}
+
+
+# ---------------------------------------------------------------- provenance and notes
+
+def provenance(result: RunResult) -> list[str]:
+    p, d = result.platform, result.dataset
+    versions = ", ".join(f"{k} {p[k]}" for k in ("python", "torch", "lpips") if p.get(k))
+    res = d.get("resolution")
+    return [
+        f"Measured by dworldeval-harness {result.harness_version} (git {result.git_hash or 'unknown'}): "
+        f"suite {result.suite}, profile {result.profile}, seed {result.seed}, created {result.created}.",
+        f"Platform: env {p.get('env', '?')}, machine {p.get('machine', '?')}, device {p.get('device', '?')}"
+        + (f" ({versions})." if versions else "."),
+        f"Dataset: {d.get('env', '?')}" + (f", {res}² frames" if res else "")
+        + f", views {', '.join(d.get('views', [])) or '?'}; dataset hash {d.get('dataset_hash', '?')}.",
+        f"Metric backbone: {result.metric_backbone}"
+        + (" (randomly initialised AlexNet)." if is_random_backbone(result) else " (pretrained AlexNet, LPIPS v0.1)."),
+    ]
+
+
+def is_random_backbone(result: RunResult) -> bool:
+    return "random" in result.metric_backbone
+
+
+def warnings_for(result: RunResult) -> list[str]:
+    if not is_random_backbone(result):
+        return []
+    return [f"metric backbone {result.metric_backbone}: the LPIPS network is a randomly initialised AlexNet "
+            "(pretrained weights were unavailable), so LPIPS, ΔLPIPS and round-trip numbers here are NOT "
+            "comparable with the paper's or with lpips[alex] runs (PSNR and SSIM are unaffected)."]
+
+
+def standard_notes(result: RunResult, groups: Iterable[RowGroup], bold_scope: str) -> list[str]:
+    rows = [r for g in groups for r in g.rows]
+    adapters = {m.adapter for m in result.models.values()}
+    scope = f" {bold_scope}" if bold_scope else ""
+    notes = [f"Bold: best per column{scope} among the world models under test; baseline and paper rows are never "
+             "bolded."]
+    for adapter, text in (("oracle", "answers from the simulator itself, replaying the same actions (the floor)"),
+                          ("copy-last", "repeats its input frame and ignores actions (the no-dynamics baseline)")):
+        notes.append(f"{adapter}: {text}." if adapter in adapters else
+                     f"No {adapter} row: this run did not include the {adapter} adapter, which {text}.")
+    if any(c is not None and c.excluded for r in rows for c in r.cells):
+        notes.append("ΔLPIPS leaves out ground-truth steps without motion; the excluded counts are in the CSV "
+                     "(column excluded).")
+    notes += [f"Not run in this suite: {name} ({why})." for name, why in sorted(result.skipped_models.items())]
+    return notes
+
+
+def make_table(result: RunResult, name: str, title: str, label_columns: list[LabelColumn],
+               value_columns: list[ValueColumn], groups: list[RowGroup], bold_scope: str,
+               notes: list[str] = ()) -> Table:
+    references = reference_blocks(name, label_columns, value_columns)
+    blanks = any(c is None for g in groups for r in g.rows for c in r.cells) or \
+        any(c is None for ref in references for g in ref.groups for r in g.rows for c in r.cells)
+    footnotes = list(notes) + standard_notes(result, groups, bold_scope)
+    if blanks:
+        footnotes.append("Blank cell: not part of that row's source (not measured in this run, or not reported "
+                         "by the paper).")
+    return Table(name=name, title=title, provenance=provenance(result), label_columns=label_columns,
+                 value_columns=value_columns, groups=groups, references=references,
+                 warnings=warnings_for(result), footnotes=footnotes)
+
+
+# ---------------------------------------------------------------- controllability (Table 1)
+
+def controllability_tables(result: RunResult) -> list[Table]:
+    view = result.dataset.get("third_person_view", "?")
+    lp, dl = arrow(result, "lpips"), arrow(result, "delta_lpips")
+    main = [Filler(ValueColumn("lpips", f"LPIPS ({lp})"), "lpips", {"subset": "expert"}),
+            *[Filler(ValueColumn(f"delta_lpips_{s}", s.capitalize(), f"ΔLPIPS ({dl})"), "delta_lpips", {"subset": s})
+              for s in ("expert", "failure")]]
+    groups = method_groups(result, main)
+    tables = [make_table(
+        result, "controllability_main", "Action controllability (paper Table 1 layout)", [METHOD],
+        [f.column for f in main], groups, "",
+        [f"LPIPS column: LPIPS on the Expert subset (D_succ; entry lpips_expert), as the paper's single LPIPS "
+         "column; the Failure subset's LPIPS is in controllability_all_metrics.",
+         f"Open-loop imagined rollouts on the ground-truth action chunks, scored on the shared third-person "
+         f"view ({view}). Expert = D_succ, Failure = D_fail, by the simulator's verdict."])]
+    subsets = {"expert": "Expert (D_succ)", "failure": "Failure (D_fail)"}
+    every = [Filler(ValueColumn(f"{metric}_{s}", f"{header} ({arrow(result, metric)})", subsets[s]), metric,
+                    {"subset": s})
+             for s in subsets for metric, header in (("lpips", "LPIPS"), ("delta_lpips", "ΔLPIPS"),
+                                                     ("psnr", "PSNR"), ("ssim", "SSIM"))]
+    groups = method_groups(result, every)
+    tables.append(make_table(result, "controllability_all_metrics",
+                             "Action controllability: every metric per subset (supplementary)", [METHOD],
+                             [f.column for f in every], groups, "",
+                             [f"Third-person view {view}. PSNR in dB."]))
+    return tables
+
+
+# ---------------------------------------------------------------- consistency (Tables 2 and 4)
+
+def consistency_tables(result: RunResult) -> list[Table]:
+    a = arrow(result, "round_trip")
+    measured = label_values(result, "round_trip", "H")
+    horizons = sorted(set(measured) | paper_values("consistency_round_trip", "horizons"))
+    fillers = [Filler(ValueColumn(f"h{h}", f"H = {h}", f"Round-trip LPIPS ({a})"), "round_trip",
+                      {"H": h}) for h in horizons]
+    note = ("Round trip (Sec. 4.2.2): H forward chunks then the H inverse chunks; LPIPS between o_0 and the "
+            "model's frame after the 2H chunks, averaged over views. The oracle row is the simulator executing "
+            "the same 2H chunks (objects do not always return); copy-last never moves, so it scores 0 trivially "
+            "(which is why baselines are not bolded). Rows marked (w/o memory) are the no-memory ablation.")
+    tables = [make_table(result, "consistency_round_trip", "Long-horizon consistency (paper Tables 2 and 4 layout)",
+                         [METHOD], [f.column for f in fillers], method_groups(result, fillers), "", [note])]
+    gap_h = label_values(result, "round_trip_gap", "H")
+    g = arrow(result, "round_trip_gap")
+    gap = [Filler(ValueColumn(f"h{h}", f"H = {h}", f"Round-trip gap ({g})"), "round_trip_gap",
+                  {"H": h}) for h in gap_h]
+    if gap:
+        tables.append(make_table(
+            result, "consistency_round_trip_gap", "Round-trip gap to the simulator (supplementary)", [METHOD],
+            [f.column for f in gap], method_groups(result, gap), "",
+            ["Gap: LPIPS between the model's final frame and the simulator's final frame after the same 2H chunks "
+             "(the part of the round-trip error the physics does not explain)."]))
+    return tables
+
+
+# ---------------------------------------------------------------- shuffle (Table 6, Fig. ablate_action_corruption)
+
+def conditions(result: RunResult) -> list[str]:
+    found = label_values(result, "lpips", "condition")
+    return sorted(found, key=lambda c: ({"aligned": 0, "shuffled": 1}.get(c, 2), c))
+
+
+def condition_tables(result: RunResult, name: str, title: str, metrics: list[tuple[str, str]]) -> Table:
+    """Rows per model x conditioning, one group per model: bold marks the better conditioning (Table 6)."""
+    columns = [ValueColumn(metric, f"{header} ({arrow(result, metric)})") for metric, header in metrics]
+    groups = []
+    for key in ordered_keys(result):
+        rows = [measured_row(result, key, (method_label(result.models[key]), f"{cond.capitalize()} actions"),
+                             [Filler(c, c.key, {"condition": cond}) for c in columns]) for cond in conditions(result)]
+        if rows := [r for r in rows if r]:
+            groups.append(RowGroup.of(rows))
+    note = ("Shuffled: each test episode gets the action chunks of another (a derangement, App. B), scored "
+            "against its own real future; a model that follows actions degrades, copy-last does not.")
+    return make_table(result, name, title, [METHOD, LabelColumn("conditioning", "Conditioning")], columns, groups,
+                      "within each model (aligned vs shuffled)", [note])
+
+
+SWEEP_METRICS = (("delta_lpips", "ΔLPIPS"), ("lpips", "LPIPS"), ("pearson_r", "Pearson r"), ("mmrv", "MMRV"))
+
+
+def corruption_sweep_table(result: RunResult) -> Table | None:
+    ps = sorted({p for metric, _ in SWEEP_METRICS for p in label_values(result, metric, "p")})
+    if not ps:
+        return None
+    columns = [ValueColumn(f"p{p:.2f}", f"p = {p:.2f}", "Swap probability") for p in ps]
+    groups = []
+    for metric, header in SWEEP_METRICS:
+        fillers = [Filler(c, metric, {"p": p}) for c, p in zip(columns, ps)]
+        shown = f"{header} ({arrow(result, metric)})"
+        rows = [r for k in ordered_keys(result)
+                if (r := measured_row(result, k, (shown, method_label(result.models[k])), fillers))]
+        if rows:
+            groups.append(RowGroup.of(rows))
+    judges = [f"{m.display_name}: {m.progress_judge}" for m in ordered_models(result) if m.progress_judge]
+    notes = ["Each action chunk is swapped with probability p for a chunk of another episode (App. B); p = 0 is "
+             "the aligned condition. Pearson r and MMRV compare real and imagined per-policy success rates "
+             "(n = policies); models without a progress output have no rows there. The paper shows this sweep "
+             "only as a plot (Fig. ablate_action_corruption), so there are no paper numbers to compare with."]
+    if judges:
+        notes.append("Imagined success judged by: " + "; ".join(judges) + ".")
+    return make_table(result, "shuffle_corruption_sweep", "Action corruption sweep (supplementary; the figure's data)",
+                      [LabelColumn("metric", "Metric"), METHOD], columns, groups, "within each metric", notes)
+
+
+def shuffle_tables(result: RunResult) -> list[Table]:
+    tables = [condition_tables(result, "shuffle_aligned_vs_shuffled",
+                               "Action-shuffle sanity check (paper Table 6 layout)",
+                               [("lpips", "LPIPS"), ("delta_lpips", "ΔLPIPS")])]
+    if label_values(result, "psnr", "condition"):
+        tables.append(condition_tables(result, "shuffle_all_metrics", "Action shuffle: every metric (supplementary)",
+                                       [("lpips", "LPIPS"), ("delta_lpips", "ΔLPIPS"), ("psnr", "PSNR"),
+                                        ("ssim", "SSIM")]))
+    sweep = corruption_sweep_table(result)
+    return tables + ([sweep] if sweep else [])
+
+
+# ---------------------------------------------------------------- fidelity (Table 4)
+
+def views_of(result: RunResult) -> list[str]:
+    found = set(label_values(result, "lpips", "view")) | set(label_values(result, "psnr", "view"))
+    order = [v for v in result.dataset.get("views", []) if v in found]
+    return order + sorted(found - set(order))
+
+
+def per_view_table(result: RunResult, name: str, title: str, metrics: list[tuple[str, str]], notes: list[str]) -> Table:
+    """Rows grouped by platform, then view (a \\cmidrule between views, bold within a view), one row per model."""
+    env = result.dataset.get("env", "?")
+    third = result.dataset.get("third_person_view")
+    columns = [ValueColumn(metric, f"{header} ({arrow(result, metric)})") for metric, header in metrics]
+    blocks = []
+    for view in views_of(result):
+        shown = f"{view} (third-person)" if view == third else view
+        fillers = [Filler(c, c.key, {"view": view}) for c in columns]
+        rows = [r for k in ordered_keys(result)
+                if (r := measured_row(result, k, (env, shown, method_label(result.models[k])), fillers))]
+        if rows:
+            blocks.append(rows)
+    groups = [RowGroup(blocks=blocks)] if blocks else []
+    return make_table(result, name, title, [LabelColumn("dataset", "Dataset"), LabelColumn("viewpoint", "Viewpoint"),
+                                            METHOD], columns, groups, "within each viewpoint", notes)
+
+
+def fidelity_tables(result: RunResult) -> list[Table]:
+    note = ("Open-loop rollouts on the ground-truth chunks of all test episodes (D_succ and D_fail), every view "
+            "scored. One block of model rows per viewpoint, so models compare within a view.")
+    return [per_view_table(result, "fidelity_per_view", "Multi-view fidelity (paper Table 4 layout)",
+                           [("lpips", "LPIPS"), ("delta_lpips", "ΔLPIPS")], [note]),
+            per_view_table(result, "fidelity_psnr_ssim", "Multi-view fidelity: PSNR and SSIM (supplementary)",
+                           [("psnr", "PSNR"), ("ssim", "SSIM")], ["PSNR in dB."])]
+
+
+SUITE_TABLES: dict[str, Callable[[RunResult], list[Table]]] = {
+    "controllability": controllability_tables, "consistency": consistency_tables,
+    "shuffle": shuffle_tables, "fidelity": fidelity_tables,
+}
+
+
+def tables_for(result: RunResult) -> list[Table]:
+    """Every report table of the run's suite: the main (paper-layout) table first, then the supplementary ones."""
+    if result.suite not in SUITE_TABLES:
+        raise ReportError(f"suite {result.suite!r} has no report tables; known: {', '.join(SUITE_TABLES)}")
+    return SUITE_TABLES[result.suite](result)

@@ -1,0 +1,115 @@
+"""Extending the harness without touching it: a third-party adapter package, and a trainable adapter."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from safetensors.numpy import load_file, save_file
+
+from harness.data.reader import DatasetReader
+from harness.models import ADAPTERS
+from harness.results import RunResult
+from harness.runner import run_suite
+from harness.training import COMPLETE
+from harness.world_model import Capabilities, LoadContext, Prediction, WorldModel
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
+
+
+def test_third_party_adapter_found_through_entry_point(tmp_path, suite_dataset):
+    """pip-install the README's example package into a temporary target; `harness` finds it and runs it."""
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), str(ROOT / "examples" / "my_world_model")], check=True,
+                   capture_output=True)
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    harness = [sys.executable, "-m", "harness.cli"]
+    listed = subprocess.run(harness + ["models"], env=env, capture_output=True, text=True, check=True).stdout
+    assert "my-world-model" in listed and "entry point of my-world-model" in listed
+    out = tmp_path / "run"
+    proc = subprocess.run(harness + ["run", "--suite", "controllability", "--models", "my-world-model,copy-last",
+                                     "--profile", "smoke", "--dataset", str(suite_dataset), "--out", str(out),
+                                     "--no-report", "--quiet"], env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    res = RunResult.load(out)
+    assert res.models["my-world-model"].metrics["delta_lpips_expert"].n > 0
+    # without the package on the path the name is unknown, with a clear message
+    proc = subprocess.run(harness + ["run", "--suite", "controllability", "--models", "my-world-model",
+                                     "--profile", "smoke", "--dataset", str(suite_dataset), "--out",
+                                     str(tmp_path / "r2"), "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "Unknown world model 'my-world-model'" in proc.stderr
+
+
+class MeanMotionAdapter(WorldModel):
+    """A trainable toy: learns the mean per-pixel change over one chunk on the training split and adds it."""
+
+    name = "mean-motion-test"
+    trainable = True
+    trained = 0
+
+    def __init__(self, deltas: dict[str, np.ndarray]):
+        self.deltas = deltas
+
+    def capabilities(self):
+        return Capabilities(views=tuple(self.deltas))
+
+    @classmethod
+    def train(cls, ctx: LoadContext, resume=True, show_progress=True):
+        cls.trained += 1
+        reader = DatasetReader(ctx.dataset_dir)
+        chunk = ctx.profile.eval.chunk
+        sums = {v: np.zeros((ctx.resolution, ctx.resolution, 3)) for v in ctx.views}
+        n = 0
+        for ref in reader.episodes(split="train"):
+            for t in reader.window_starts(ref, chunk)[::chunk]:
+                w = reader.window(ref, t, chunk)
+                for v in ctx.views:
+                    sums[v] += w.target[v].astype(np.float64) - w.current[v]
+                n += 1
+        save_file({v: (s / max(n, 1)).astype(np.float32) for v, s in sums.items()},
+                  str(ctx.checkpoint_dir / "model.safetensors"))
+        (ctx.checkpoint_dir / "config.json").write_text(json.dumps({"chunk": chunk, "windows": n}))
+        return {"windows": n}
+
+    @classmethod
+    def load(cls, ctx: LoadContext):
+        return cls(load_file(str(ctx.checkpoint_dir / "model.safetensors")))
+
+    def start(self, batch):
+        self.ids, self.last = batch.session_ids, {v: x.astype(np.float32) for v, x in batch.frames.items()}
+
+    def step(self, actions):
+        self.last = {v: np.clip(x + self.deltas[v], 0, 255) for v, x in self.last.items()}
+        return Prediction(self.ids, {v: np.round(x).astype(np.uint8) for v, x in self.last.items()})
+
+
+def test_run_trains_a_trainable_model_first_then_reuses_it(tmp_path, monkeypatch, suite_dataset, smoke_profile):
+    monkeypatch.setenv("HARNESS_CACHE", str(tmp_path / "cache"))
+    ADAPTERS.register(MeanMotionAdapter.name, MeanMotionAdapter)
+    try:
+        said = []
+        kw = dict(models=[MeanMotionAdapter.name], profile=smoke_profile, dataset=suite_dataset,
+                  show_progress=False, report=False, say=said.append)
+        run_suite("controllability", out=tmp_path / "a", **kw)
+        assert MeanMotionAdapter.trained == 1
+        assert any("no finished checkpoint" in s and "training one first" in s for s in said)
+        ckpts = list((tmp_path / "cache" / "checkpoints" / MeanMotionAdapter.name).iterdir())
+        assert len(ckpts) == 1 and (ckpts[0] / COMPLETE).exists() and (ckpts[0] / "model.safetensors").exists()
+        said.clear()
+        run_suite("controllability", out=tmp_path / "b", **kw)
+        assert MeanMotionAdapter.trained == 1 and not any("training" in s for s in said)
+        assert RunResult.load(tmp_path / "b").models[MeanMotionAdapter.name].metrics["lpips_expert"].n > 0
+        # `harness train` alone retrains into the same place
+        from harness.cli import main
+
+        assert main(["train", "--model", MeanMotionAdapter.name, "--profile", "smoke", "--dataset",
+                     str(suite_dataset), "--quiet"]) == 0
+        assert MeanMotionAdapter.trained == 2
+        assert main(["train", "--model", "copy-last", "--profile", "smoke", "--dataset", str(suite_dataset)]) == 2
+    finally:
+        ADAPTERS.unregister(MeanMotionAdapter.name)
