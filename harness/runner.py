@@ -33,7 +33,6 @@ from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
 from harness.results import ModelResult, RunResult
 from harness.rollout import imagine
 from harness.suites import SUITES, Suite, SuiteContext
-from harness.suites.base import ground_truth_frames
 from harness.training import ensure_trained
 from harness.world_model import CapabilityError, LoadContext, WorldModel
 
@@ -173,19 +172,15 @@ def _check_run_dir(run_dir: Path, fingerprint: dict, overwrite: bool) -> None:
         path.write_text(json.dumps(fingerprint, indent=1) + "\n")
 
 
-def _save_strip(run_dir: Path, key: str, req, output, episode, view: str, chunk: int) -> dict:
+def _save_strip(run_dir: Path, key: str, req, output, gt: np.ndarray, view: str, chunk: int) -> None:
     model_dir = run_dir / ROLLOUTS / key
     model_dir.mkdir(parents=True, exist_ok=True)
     pred = output.frames[view]
-    K = min(req.n_chunks, episode.ref.length // chunk)
-    gt = ground_truth_frames(episode, view, K, chunk)
     n = min(len(gt), len(pred))
     name = req.key.replace("/", "__") + ".npz"
     tmp = model_dir / (name + ".tmp.npz")
     np.savez_compressed(tmp, gt=gt[:n], pred=pred[:n], chunk=np.array(chunk))
     tmp.replace(model_dir / name)
-    return {"model": key, "episode_id": req.ref.episode_id, "rollout": req.key, "view": view,
-            "file": f"{ROLLOUTS}/{key}/{name}"}
 
 
 def run_suite(suite: str, models: list[str] | None = None, profile: str | Profile = "quick", env: str | None = None,
@@ -249,7 +244,8 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                 for req, o, rec in zip(batch, outputs, records):
                     rec["model"] = pm.key
                     if req.key in strip_keys:
-                        _save_strip(run_dir, pm.key, req, o, episodes[req.ref.episode_id], third, prof.eval.chunk)
+                        gt = suite_obj.strip_ground_truth(ctx, req, episodes[req.ref.episode_id])
+                        _save_strip(run_dir, pm.key, req, o, gt, third, prof.eval.chunk)
                 log.append(records)  # after the strips: a record implies its files exist
                 bar.update(len(batch))
             bar.close()

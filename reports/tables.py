@@ -3,7 +3,7 @@
 ``tables_for(result)`` returns the suite's main table (the paper's layout) and its supplementary tables:
 
     controllability  controllability_main (Table 1), controllability_all_metrics
-    consistency      consistency_round_trip (Tables 2 and 4), consistency_round_trip_gap
+    consistency      consistency_round_trip (Tables 2 and 5), consistency_round_trip_gap
     shuffle          shuffle_aligned_vs_shuffled (Table 6), shuffle_all_metrics, shuffle_corruption_sweep
     fidelity         fidelity_per_view (Table 4), fidelity_psnr_ssim
 
@@ -230,7 +230,7 @@ def controllability_tables(result: RunResult) -> list[Table]:
     return tables
 
 
-# ---------------------------------------------------------------- consistency (Tables 2 and 4)
+# ---------------------------------------------------------------- consistency (Tables 2 and 5)
 
 def consistency_tables(result: RunResult) -> list[Table]:
     a = arrow(result, "round_trip")
@@ -242,7 +242,7 @@ def consistency_tables(result: RunResult) -> list[Table]:
             "model's frame after the 2H chunks, averaged over views. The oracle row is the simulator executing "
             "the same 2H chunks (objects do not always return); copy-last never moves, so it scores 0 trivially "
             "(which is why baselines are not bolded). Rows marked (w/o memory) are the no-memory ablation.")
-    tables = [make_table(result, "consistency_round_trip", "Long-horizon consistency (paper Tables 2 and 4 layout)",
+    tables = [make_table(result, "consistency_round_trip", "Long-horizon consistency (paper Tables 2 and 5 layout)",
                          [METHOD], [f.column for f in fillers], method_groups(result, fillers), "", [note])]
     gap_h = label_values(result, "round_trip_gap", "H")
     g = arrow(result, "round_trip_gap")

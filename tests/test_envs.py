@@ -122,3 +122,17 @@ def test_reset_progress_is_a_milestone_and_not_success(env):
     for task in env.task_names():
         r = env.reset(task, 0)
         assert r.progress in MILESTONES and not r.success and r.progress < 1.0, task
+
+
+def test_torch_imports_after_rendering_do_not_crash():
+    """Mesa's llvmpipe and triton both carry LLVM: rendering first and importing torchvision after (what
+    `harness run` does when it generates its dataset) must not segfault."""
+    import subprocess
+    import sys
+
+    code = ("from harness.envs import make_env\n"
+            "e = make_env('metaworld', resolution=32, views=('corner',))\n"
+            "e.reset('reach-v3', 0); e.render(('corner',)); e.close()\n"
+            "import torchvision, lpips\nprint('ok')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", (proc.returncode, proc.stderr[-1500:])

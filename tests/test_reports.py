@@ -235,7 +235,7 @@ def test_consistency_columns_union_of_run_and_paper_horizons():
     toy = next(r for g in table.groups for r in g.rows if r.labels == ("toy",))
     assert toy.cells[2] is None and toy.cells[3] is None and toy.cells[0].value == pytest.approx(0.21)
     assert [r.labels[0] for r in table.groups[1].rows] == ["toy", "toy (w/o memory)"]
-    assert len(table.references) == 2, "Tables 2 and 4 each keep their own block"
+    assert len(table.references) == 2, "Tables 2 and 5 each keep their own block"
 
 
 def test_entries_selected_by_metric_and_labels_not_key():

@@ -118,3 +118,9 @@ class Suite(abc.ABC):
     def strip_requests(self, requests: list[RolloutRequest], count: int) -> list[str]:
         """Keys of the rollouts saved for the report's strips."""
         return [r.key for r in requests[:count]]
+
+    def strip_ground_truth(self, ctx: SuiteContext, request: RolloutRequest, episode: Episode) -> np.ndarray:
+        """The real frames a strip shows above the prediction: uint8 ``(K+1, H, W, 3)`` of the third-person view
+        (default: the episode's own frames at the chunk boundaries, as far as the episode goes)."""
+        K = min(request.n_chunks, episode.ref.length // ctx.eval.chunk)
+        return ground_truth_frames(episode, ctx.third_person_view, K, ctx.eval.chunk)

@@ -58,7 +58,9 @@ class ConsistencySuite(Suite):
         """The physical floor: the simulator's frame after each request's 2H chunks (cached, resumable)."""
         from adapters.oracle import OracleAdapter
 
-        todo = [r for r in requests if not self._gt_path(ctx, r.key).exists()]
+        strips = set(self.strip_requests(requests, ctx.eval.rollout_strips))
+        todo = [r for r in requests if not self._gt_path(ctx, r.key).exists()
+                or (r.key in strips and not self._has_strip(ctx, r.key))]
         if not todo:
             return
         (ctx.run_dir / GROUND_TRUTH_DIR).mkdir(parents=True, exist_ok=True)
@@ -69,10 +71,27 @@ class ConsistencySuite(Suite):
                 for r, o in zip(batch, outputs):
                     path = self._gt_path(ctx, r.key)
                     tmp = path.with_suffix(".tmp.npz")
-                    np.savez(tmp, **{v: o.frames[v][-1] for v in ctx.views})
+                    frames = {v: o.frames[v][-1] for v in ctx.views}
+                    if r.key in strips:  # the whole physical round trip, for the report's strip
+                        frames["strip"] = o.frames[ctx.third_person_view]
+                    np.savez(tmp, **frames)
                     tmp.replace(path)
         finally:
             sim.close()
+
+    def _has_strip(self, ctx, key: str) -> bool:
+        with np.load(self._gt_path(ctx, key), allow_pickle=False) as z:
+            return "strip" in z.files
+
+    def strip_requests(self, requests, count):
+        """The longest round trips (largest H) make the most telling strips."""
+        longest = max((r.labels["H"] for r in requests), default=0)
+        return [r.key for r in requests if r.labels["H"] == longest][:count]
+
+    def strip_ground_truth(self, ctx, request, episode):
+        """The simulator's own round trip (what the physics does with the same 2H chunks)."""
+        with np.load(self._gt_path(ctx, request.key), allow_pickle=False) as z:
+            return z["strip"]
 
     def score(self, ctx, requests, outputs, episodes):
         records = []

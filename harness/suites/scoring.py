@@ -7,8 +7,6 @@ import numpy as np
 import metrics
 from harness.results import MetricValue
 
-#: the per-view values a scored rollout carries (DESIGN.md "Metric definitions")
-VIDEO_VALUES = ("lpips", "delta_lpips", "psnr", "ssim")
 HIGHER_IS_BETTER = {"lpips": False, "delta_lpips": False, "psnr": True, "ssim": True, "round_trip": False,
                     "round_trip_gap": False, "pearson_r": True, "mmrv": False}
 
@@ -64,12 +62,6 @@ def mean_metric(metric: str, values: np.ndarray, labels: dict, resamples: int, s
     agg = metrics.bootstrap_ci(values, n_resamples=resamples, seed=seed)
     return MetricValue(metric=metric, value=agg.value, ci_low=agg.ci_low, ci_high=agg.ci_high, n=agg.n,
                        higher_is_better=HIGHER_IS_BETTER[metric], labels=labels, excluded=int(excluded))
-
-
-def view_mean(records: list[dict], views, key: str) -> np.ndarray:
-    """Per-record mean over views of ``record["values"][view][key]`` (NaN if any view lacks it)."""
-    per_view = np.stack([values_of(records, ("values", v, key)) for v in views]) if records else np.zeros((1, 0))
-    return per_view.mean(axis=0)
 
 
 def ranking_metrics(records: list[dict], label: dict, resamples: int, seed: int) -> dict[str, MetricValue]:
