@@ -33,7 +33,7 @@ from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
 from harness.results import ModelResult, RunResult
 from harness.rollout import imagine
 from harness.suites import SUITES, Suite, SuiteContext
-from harness.training import ensure_trained
+from harness.training import ensure_trained, is_trained
 from harness.world_model import CapabilityError, LoadContext, WorldModel
 
 RUN_CONFIG = "run.json"
@@ -133,6 +133,11 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
         if cls.trainable:
             ctx = LoadContext(**{**base.__dict__, "checkpoint_dir": checkpoint_dir(name, profile.name,
                                                                                   reader.dataset_hash)})
+            if not explicit and not is_trained(ctx.checkpoint_dir):
+                # the default model set includes trained models only; naming one in --models trains it
+                skipped[name] = (f"no checkpoint for profile {profile.name} and dataset {reader.dataset_hash}: "
+                                 f"name it in --models (or run `harness train --model {name}`) to train it")
+                continue
             ctx = ensure_trained(cls, ctx, show_progress=show_progress, say=say)
         else:
             ctx = base

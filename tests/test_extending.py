@@ -93,6 +93,11 @@ def test_run_trains_a_trainable_model_first_then_reuses_it(tmp_path, monkeypatch
     ADAPTERS.register(MeanMotionAdapter.name, MeanMotionAdapter)
     try:
         said = []
+        # not named and not trained: the default model set skips it, saying how to include it
+        run_suite("controllability", profile=smoke_profile, dataset=suite_dataset, out=tmp_path / "default",
+                  show_progress=False, report=False, say=said.append)
+        assert MeanMotionAdapter.trained == 0
+        assert "harness train --model" in RunResult.load(tmp_path / "default").skipped_models[MeanMotionAdapter.name]
         kw = dict(models=[MeanMotionAdapter.name], profile=smoke_profile, dataset=suite_dataset,
                   show_progress=False, report=False, say=said.append)
         run_suite("controllability", out=tmp_path / "a", **kw)
@@ -110,6 +115,45 @@ def test_run_trains_a_trainable_model_first_then_reuses_it(tmp_path, monkeypatch
         assert main(["train", "--model", MeanMotionAdapter.name, "--profile", "smoke", "--dataset",
                      str(suite_dataset), "--quiet"]) == 0
         assert MeanMotionAdapter.trained == 2
+        # once trained, the default model set includes it
+        run_suite("controllability", profile=smoke_profile, dataset=suite_dataset, out=tmp_path / "default2",
+                  show_progress=False, report=False, say=said.append)
+        assert MeanMotionAdapter.name in RunResult.load(tmp_path / "default2").models
         assert main(["train", "--model", "copy-last", "--profile", "smoke", "--dataset", str(suite_dataset)]) == 2
     finally:
         ADAPTERS.unregister(MeanMotionAdapter.name)
+
+
+class _WithMemory(WorldModel):
+    """copy-last that claims a keyframe memory and offers the no-memory variant (Table 2's ablation rows)."""
+
+    name = "with-memory-test"
+
+    def capabilities(self):
+        return Capabilities(memory=True, no_memory_variant=True)
+
+    def without_memory(self):
+        m = _WithMemory()
+        m.variant = "no-memory"
+        return m
+
+    def start(self, batch):
+        self.b = batch
+
+    def step(self, actions):
+        return Prediction(self.b.session_ids, dict(self.b.frames))
+
+
+def test_consistency_runs_the_no_memory_variant(tmp_path, suite_dataset, smoke_profile):
+    ADAPTERS.register(_WithMemory.name, _WithMemory)
+    try:
+        run_suite("consistency", models=[_WithMemory.name], profile=smoke_profile, dataset=suite_dataset,
+                  out=tmp_path, show_progress=False, report=True, say=lambda m: None)
+    finally:
+        ADAPTERS.unregister(_WithMemory.name)
+    res = RunResult.load(tmp_path)
+    assert set(res.models) == {"with-memory-test", "with-memory-test[no-memory]"}
+    ablation = res.models["with-memory-test[no-memory]"]
+    assert ablation.variant == "no-memory" and ablation.display_name == "with-memory-test (w/o memory)"
+    assert ablation.metrics["round_trip_h2"].n > 0
+    assert "(w/o memory)" in (tmp_path / "report" / "consistency_round_trip.md").read_text()
