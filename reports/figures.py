@@ -95,7 +95,15 @@ def _frame_image(frame: np.ndarray) -> Image.Image:
     return img.resize(size, Image.Resampling.NEAREST if h < STRIP_FRAME_SIDE else Image.Resampling.BILINEAR)
 
 
-def rollout_strip(title: str, rollouts: list[Rollout]) -> Image.Image:
+def provenance_line(result: RunResult) -> str:
+    """What produced a figure: platform, profile, metric backbone, dataset and code version (brief, Standards)."""
+    pf = result.platform
+    return (f"{pf.get('env', '?')} on {pf.get('machine', '?')}/{pf.get('device', '?')}, suite {result.suite}, "
+            f"profile {result.profile}, backbone {result.metric_backbone}, "
+            f"dataset {result.dataset.get('dataset_hash', '?')}, git {(result.git_hash or 'unknown')[:12]}")
+
+
+def rollout_strip(title: str, rollouts: list[Rollout], footer: str = "") -> Image.Image:
     """One image: per rollout a header line, step labels, the ground-truth row above the prediction row."""
     font = ImageFont.load_default()
     measure = ImageDraw.Draw(Image.new("RGB", (1, 1)))
@@ -111,7 +119,8 @@ def rollout_strip(title: str, rollouts: list[Rollout]) -> Image.Image:
         sections.append((r, steps, gt, pred, width))
     width = max([int(math.ceil(measure.textlength(title, font=font))) + 2 * pad]
                 + [s[4] + pad for s in sections])
-    height = line + pad + sum(2 * line + 2 * (STRIP_FRAME_SIDE + 2) + pad for _ in sections)
+    width = max(width, int(math.ceil(measure.textlength(footer, font=font))) + 2 * pad)
+    height = line + pad + sum(2 * line + 2 * (STRIP_FRAME_SIDE + 2) + pad for _ in sections) + line
     canvas = Image.new("RGB", (width, height), "white")
     draw = ImageDraw.Draw(canvas)
     draw.text((pad, 2), title, fill="black", font=font)
@@ -132,6 +141,7 @@ def rollout_strip(title: str, rollouts: list[Rollout]) -> Image.Image:
                 x += im.width + 2
             y += STRIP_FRAME_SIDE + 2
         y += pad
+    draw.text((pad, y), footer, fill=(80, 80, 80), font=font)
     return canvas
 
 
@@ -147,7 +157,7 @@ def write_rollout_strips(result: RunResult, rollouts: list[Rollout], out_dir: Pa
         name = method_label(result.models[key]) if key in result.models else key
         path = out_dir / strip_file_name(key)
         rollout_strip(f"{name}: ground truth (top) vs imagined rollout (bottom), suite {result.suite}",
-                      mine).save(path, format="PNG")
+                      mine, footer=provenance_line(result)).save(path, format="PNG")
         paths.append(path)
     return paths
 
@@ -184,8 +194,7 @@ def write_corruption_figure(result: RunResult, out_dir: Path) -> Path | None:
         ax.legend(fontsize=7)
     fig.suptitle("Action corruption tests (cf. paper Fig. ablate_action_corruption); error bars: 95% interval",
                  fontsize=10)
-    foot = f"suite {result.suite}, profile {result.profile}, backbone {result.metric_backbone}, " \
-           f"dataset {result.dataset.get('dataset_hash', '?')}, git {result.git_hash or 'unknown'}"
+    foot = provenance_line(result)
     if is_random_backbone(result):
         foot += " | WARNING: random LPIPS backbone, not comparable with the paper"
     fig.text(0.01, 0.01, foot, fontsize=7, color="darkred" if is_random_backbone(result) else "gray")
