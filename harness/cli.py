@@ -85,10 +85,14 @@ def cmd_data_info(args) -> int:
 def cmd_run(args) -> int:
     from harness.runner import run_suite
 
-    run_suite(args.suite, models=list(_csv(args.models)) if args.models else None,
-              profile=_profile(args), env=args.env, out=args.out, dataset=args.dataset,
-              require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
-              show_progress=not args.quiet, report=not args.no_report, say=_say)
+    run_dir = run_suite(args.suite, models=list(_csv(args.models)) if args.models else None,
+                        profile=_profile(args), env=args.env, out=args.out, dataset=args.dataset,
+                        require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
+                        show_progress=not args.quiet, report=not args.no_report, say=_say)
+    from harness.results import RunResult
+    from reports import tables_for, to_markdown
+
+    print(to_markdown(tables_for(RunResult.load(run_dir))[0]))  # the suite's main table, on stdout
     return 0
 
 

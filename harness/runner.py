@@ -195,6 +195,8 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     import metrics
 
     suite_obj: Suite = SUITES.get(suite)()
+    for name in models or ():
+        ADAPTERS.get(name)  # a typo fails now, not after minutes of data generation
     prof = profile if isinstance(profile, Profile) else load_profile(profile)
     data_dir = ensure_dataset(prof, env, dataset, show_progress, say)
     reader = DatasetReader(data_dir, verify=True)
