@@ -17,6 +17,8 @@ ADAPTERS: Registry[WorldModel] = Registry(
         # DESIGN.md: every table carries both reference rows, the floor and the no-dynamics baseline.
         "oracle": "adapters.oracle:OracleAdapter",
         "copy-last": "adapters.copy_last:CopyLastAdapter",
+        # the paper's model (Sec. 3), trained from scratch by the harness
+        "dworldeval": "adapters.dworldeval.adapter:DWorldEvalAdapter",
     },
 )
 

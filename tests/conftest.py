@@ -1,8 +1,21 @@
 import dataclasses
+import os
 
 import pytest
 
 from harness.config import load_profile
+
+
+@pytest.fixture(scope="session", autouse=True)
+def isolated_cache(tmp_path_factory):
+    """Tests never read or write the user's cache (datasets, checkpoints) in $HARNESS_CACHE."""
+    old = os.environ.get("HARNESS_CACHE")
+    os.environ["HARNESS_CACHE"] = str(tmp_path_factory.mktemp("harness_cache"))
+    yield
+    if old is None:
+        os.environ.pop("HARNESS_CACHE", None)
+    else:
+        os.environ["HARNESS_CACHE"] = old
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,108 @@
+"""``DWorldEvalAdapter``: the trained dWorldEval behind the harness's ``WorldModel`` interface.
+
+A session holds, per imagined rollout, the codes of its current frame (every view; its own last prediction
+after the first step), its keyframe memory (the most recent K frames at stride Δ, history view only, at
+reduced resolution, with their absolute frame indices: Sec. 3.2.2) and the instruction's text ids. ``step``
+builds the unified sequences of the batch, decodes future views and progress jointly with 16-step parallel
+decoding (Sec. 3.3) and detokenises the frames. ``without_memory()`` is the same weights with K = 0 (Table 2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from adapters.dworldeval.config import DWorldEvalConfig
+from adapters.dworldeval.diffusion import decode
+from adapters.dworldeval.image_tokenizer import downsample_frames
+from adapters.dworldeval.model import DWorldEvalModel
+from adapters.dworldeval.text_tokenizer import token_to_progress
+from harness.world_model import Capabilities, LoadContext, Prediction, RolloutStart, WorldModel
+
+
+class DWorldEvalAdapter(WorldModel):
+    name = "dworldeval"
+    trainable = True
+
+    def __init__(self, model: DWorldEvalModel, use_memory: bool = True, seed: int = 0) -> None:
+        self.model, self.use_memory, self.seed = model, use_memory, seed
+        self.variant = None if use_memory else "no-memory"
+        self._s = None
+
+    # ---- training / loading ----------------------------------------------------------------------------
+    @staticmethod
+    def config_for(profile) -> DWorldEvalConfig:
+        return DWorldEvalConfig.from_table(profile.models.get("dworldeval", {}),
+                                           where=f"profile {profile.name!r} [models.dworldeval]")
+
+    @classmethod
+    def train(cls, ctx: LoadContext, resume: bool = True, show_progress: bool = True) -> dict:
+        from adapters.dworldeval.train import train
+        from harness.data.reader import DatasetReader
+        from harness.envs import env_backend_class
+
+        env = DatasetReader(ctx.dataset_dir, verify=False).config["env"]
+        history_view = env_backend_class(env).third_person_view or ctx.views[0]
+        return train(cls.config_for(ctx.profile), ctx.dataset_dir, ctx.checkpoint_dir, history_view,
+                     resume=resume, show_progress=show_progress,
+                     log=lambda m: print(f"harness: {m}", flush=True))
+
+    @classmethod
+    def load(cls, ctx: LoadContext) -> "DWorldEvalAdapter":
+        return cls(DWorldEvalModel.load(ctx.checkpoint_dir))
+
+    def without_memory(self) -> "DWorldEvalAdapter":
+        return DWorldEvalAdapter(self.model, use_memory=False, seed=self.seed)
+
+    def capabilities(self) -> Capabilities:
+        cfg = self.model.cfg
+        return Capabilities(views=self.model.views, progress=True, memory=self.use_memory and cfg.history_frames > 0,
+                            no_memory_variant=self.use_memory and cfg.history_frames > 0, language=True,
+                            chunk_lengths=(cfg.chunk_min, min(cfg.chunk_max, 9)),
+                            resolutions=(self.model.resolution,))
+
+    # ---- sessions --------------------------------------------------------------------------------------
+    def start(self, batch: RolloutStart) -> None:
+        m = self.model
+        b = batch.batch_size
+        current = np.stack([m.encode_frames(batch.frames[v]) for v in m.views], axis=1)  # (b, v, h*w)
+        hist0 = m.encode_frames(downsample_frames(batch.frames[m.history_view], m.cfg.history_resolution))
+        self._s = {
+            "ids": list(batch.session_ids), "chunk": batch.chunk, "t": 0,
+            "text": [m.encode_instruction(s) for s in batch.instructions],
+            "current": current,
+            # memory: (frame index, history codes) of every frame so far; the window picks t - kΔ from it
+            "memory": [{0: hist0[i]} for i in range(b)],
+            "gen": torch.Generator().manual_seed(self.seed),
+        }
+
+    def step(self, actions: np.ndarray) -> Prediction:
+        m, s = self.model, self._s
+        b, d = actions.shape[0], actions.shape[1]
+        K = m.cfg.history_frames
+        t = s["t"]
+        idx = np.array([t - k * d for k in range(K, 0, -1)], dtype=np.int64)
+        idx = np.where(idx >= 0, idx, -1)
+        hidx = np.tile(idx, (b, 1)) if self.use_memory else np.full((b, K), -1, dtype=np.int64)
+        hcodes = None
+        if K:
+            nh = next(iter(s["memory"][0].values())).shape[0]
+            hcodes = np.zeros((b, K, nh), dtype=np.int64)
+            for i in range(b):
+                for k, j in enumerate(hidx[i]):
+                    if j >= 0:
+                        hcodes[i, k] = s["memory"][i][int(j)]
+        tokens = m.sequences(s["text"], np.full(b, d), hidx, hcodes, s["current"], m.action_tokens(list(actions)))
+        codes, prog, _ = decode(m.net, tokens, m.cfg.decode_steps, m.cfg.decode_temperature, s["gen"])
+        codes = codes.numpy().reshape(b, len(m.views), -1)
+        frames = {v: m.decode_frames(codes[:, i], m.resolution) for i, v in enumerate(m.views)}
+        s["t"] = t + d
+        s["current"] = codes
+        hist = m.encode_frames(downsample_frames(frames[m.history_view], m.cfg.history_resolution))
+        for i in range(b):
+            s["memory"][i][s["t"]] = hist[i]
+        progress = np.array([token_to_progress(int(p)) for p in prog], dtype=np.float64)
+        return Prediction(session_ids=list(s["ids"]), frames=frames, progress=progress)
+
+    def end(self) -> None:
+        self._s = None

@@ -1,0 +1,130 @@
+"""Masked discrete diffusion (Sec. 3.3, Eq. 1): the training objective and iterative parallel decoding.
+
+Training (Eq. 1): the context c_t stays clean; a level λ ~ U(0, 1) sets the mask rate ``m(λ) = λ`` (the linear
+schedule of LLaDA/MMaDA, which dWorldEval starts from; clamped below at ``min_rate`` so 1/m stays finite) and
+each target token (future views and progress) is replaced by ``[MASK]`` with probability m(λ)::
+
+    L = E[ -1/m(λ) · Σ_{j ∈ Ω_λ} w_j log p_θ(y_j | c_t, ỹ) ] / |y|,   w = 2 progress, 1 visual (App. A)
+
+Inference: MaskGIT-style confidence-based decoding — all target tokens start masked; each of S steps predicts
+every masked position, keeps the most confident predictions and re-masks the rest so that
+``N·cos(π/2 · s/S)`` stay masked after step s (a cosine schedule, as MaskGIT/MMaDA); the progress token is
+decoded jointly with the views. Notation: b - batch, t - target positions, c - classes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+from adapters.dworldeval.sequence import MASK
+
+
+def mask_rate(lam: torch.Tensor, min_rate: float) -> torch.Tensor:
+    """m(λ) = λ, clamped to [min_rate, 1]."""
+    return lam.clamp(min=min_rate, max=1.0)
+
+
+def corrupt(tokens: torch.Tensor, target_start: int, min_rate: float,
+            generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The forward process q_λ: mask target tokens of ``tokens`` int64 (b, n).
+
+    Returns (noisy tokens (b, n), masked bool (b, t), m(λ) float (b,)); at least one target token per sample is
+    masked (an all-visible target carries no loss).
+    """
+    b, n = tokens.shape
+    t = n - target_start
+    lam = torch.rand(b, generator=generator)
+    m = mask_rate(lam, min_rate)
+    masked = torch.rand(b, t, generator=generator) < m[:, None]
+    none = ~masked.any(dim=1)
+    if none.any():
+        pick = torch.randint(0, t, (int(none.sum()),), generator=generator)
+        masked[none.nonzero()[:, 0], pick] = True
+    noisy = tokens.clone()
+    noisy[:, target_start:][masked] = MASK
+    return noisy, masked, m
+
+
+def mdd_loss(model, tokens: torch.Tensor, w_visual: float, w_progress: float, min_rate: float,
+             generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+    """Eq. 1 on a batch of clean sequences ``tokens`` int64 (b, n); returns (loss, stats)."""
+    layout, vocab = model.layout, model.vocab
+    noisy, masked, m = corrupt(tokens, layout.target_start, min_rate, generator)
+    vis_logits, prog_logits = model(noisy)
+    target = tokens[:, layout.target_start:]
+    vis_y = target[:, :-1] - vocab.image0
+    prog_y = target[:, -1] - vocab.progress0
+    vis_ce = F.cross_entropy(vis_logits.transpose(1, 2), vis_y, reduction="none")  # (b, t-1)
+    prog_ce = F.cross_entropy(prog_logits, prog_y, reduction="none")  # (b,)
+    ce = torch.cat([w_visual * vis_ce, w_progress * prog_ce[:, None]], dim=1) * masked
+    loss = (ce.sum(dim=1) / m).mean() / target.shape[1]
+    with torch.no_grad():
+        vis_acc = ((vis_logits.argmax(-1) == vis_y) & masked[:, :-1]).sum() / masked[:, :-1].sum().clamp(min=1)
+        prog_mask = masked[:, -1]
+        prog_acc = ((prog_logits.argmax(-1) == prog_y) & prog_mask).sum() / prog_mask.sum().clamp(min=1)
+    return loss, {"loss": float(loss.detach()), "visual_acc": float(vis_acc), "progress_acc": float(prog_acc),
+                  "mask_rate": float(masked.float().mean())}
+
+
+def masked_after_step(total: int, steps: int) -> list[int]:
+    """How many target tokens stay masked after each decoding step: ``floor(N·cos(π/2 · s/S))``, s = 1..S.
+
+    Strictly non-increasing, 0 after the last step, and every step unmasks at least one token.
+    """
+    out, prev = [], total
+    for s in range(1, steps + 1):
+        k = int(math.floor(total * math.cos(math.pi / 2 * s / steps)))
+        k = min(k, prev - 1) if prev > 0 else 0
+        out.append(max(k, 0))
+        prev = out[-1]
+    out[-1] = 0
+    return out
+
+
+@torch.inference_mode()
+def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
+           generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Iterative parallel decoding of the target segment of ``tokens`` int64 (b, n) (target = ``[MASK]``).
+
+    Returns (image codes int64 (b, t-1), progress class int64 (b,), progress probabilities float (b, 11)).
+    ``temperature`` 0 picks the most likely token at each position; > 0 samples from the tempered softmax.
+    """
+    layout, vocab = model.layout, model.vocab
+    x = tokens.clone()
+    ts = layout.target_start
+    t = layout.target_len
+    b = x.shape[0]
+    masked = torch.ones(b, t, dtype=torch.bool)
+    schedule = masked_after_step(t, steps)
+    prog_probs = None
+    for keep_masked in schedule:
+        vis_logits, prog_logits = model(x)
+        logits_v = vis_logits.float()
+        probs_v = torch.softmax(logits_v / max(temperature, 1e-6), -1) if temperature > 0 else torch.softmax(logits_v, -1)
+        probs_p = torch.softmax(prog_logits.float() / max(temperature, 1e-6), -1) if temperature > 0 \
+            else torch.softmax(prog_logits.float(), -1)
+        prog_probs = torch.softmax(prog_logits.float(), -1)
+        if temperature > 0:
+            pick_v = torch.multinomial(probs_v.reshape(-1, probs_v.shape[-1]), 1, generator=generator).reshape(b, -1)
+            pick_p = torch.multinomial(probs_p, 1, generator=generator)[:, 0]
+        else:
+            pick_v, pick_p = probs_v.argmax(-1), probs_p.argmax(-1)
+        conf = torch.cat([probs_v.gather(-1, pick_v[..., None])[..., 0], probs_p.gather(-1, pick_p[:, None])], 1)
+        ids = torch.cat([pick_v + vocab.image0, (pick_p + vocab.progress0)[:, None]], 1)
+        # positions already decoded keep their token; among the masked ones, the least confident stay masked
+        conf = torch.where(masked, conf, torch.full_like(conf, float("inf")))
+        order = conf.argsort(dim=1)  # ascending: least confident first
+        still = torch.zeros_like(masked)
+        if keep_masked:
+            still.scatter_(1, order[:, :keep_masked], True)
+        newly = masked & ~still
+        cur = x[:, ts:]
+        cur[newly] = ids[newly]
+        cur[still] = MASK
+        x[:, ts:] = cur
+        masked = still
+    target = x[:, ts:]
+    return target[:, :-1] - vocab.image0, target[:, -1] - vocab.progress0, prog_probs

@@ -1,0 +1,493 @@
+"""MAGVIT-v2-style image tokenizer with lookup-free quantization (LFQ).
+
+Paper: dWorldEval (``shared/paper/dworldeval.tex``), Sec. 3.2.1 -- RGB observations become discrete codes
+through a MAGVIT-v2 tokenizer -- and Sec. 3.2.2 -- history keyframes are tokenized at reduced resolution. LFQ:
+Yu et al. 2023, "Language Model Beats Diffusion -- Tokenizer is Key to Visual Generation" (arXiv:2310.05737),
+Sec. 3.1. The paper uses a pretrained MAGVIT-v2; on a 2-core CPU we train a small one from scratch
+(``shared/CPU-SCALE.md``: at 64² the tokenizer is the binding limit, so it gets most of its budget).
+
+Einstein notation: b - batch, c - channels, d - LFQ bits (code dimension), n - codebook size 2**d,
+H W - pixel grid, h w - token grid (H / 2**len(channels)).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from einops import rearrange
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+WEIGHTS_FILE = "image_tokenizer.safetensors"
+CONFIG_FILE = "image_tokenizer.json"
+OPTIM_FILE = "image_tokenizer_optim.safetensors"
+SUMMARY_FILE = "image_tokenizer_summary.json"
+FORMAT_VERSION = 1
+# Soft code assignment p(c | z) = softmax(-||z - c||² / T): T = 1/100 as in MAGVIT-v2's open re-implementations;
+# small enough that p is ~one-hot at sign(z) except for channels near 0, which is where usage gradients act.
+ENTROPY_TEMPERATURE = 0.01
+# Up to 2**12 = 4096 codes the batch-mean code distribution is enumerated exactly; above, it is approximated by
+# the product of per-bit marginals (an upper bound on its entropy; per-sample entropy is exact at any size).
+EXACT_ENTROPY_MAX_BITS = 12
+HISTORY_EVERY = 4  # every 4th training batch is history-view frames at reduced resolution (Sec. 3.2.2)
+CHECKPOINT_EVERY = 200
+EVAL_FRAMES_PER_VIEW = 200
+CACHE_MAX_BYTES = 4 << 30  # above this the training-frame cache keeps every k-th frame (logged)
+INFER_CHUNK = 256  # frames per forward pass in encode/decode: bounded memory at any batch size
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageTokenizerConfig:
+    """Architecture and training hyper-parameters (JSON-serialisable; stored next to every checkpoint)."""
+
+    channels: tuple[int, ...] = (32, 64, 128)  # encoder widths; every stage halves H, W: 2**len downsampling
+    res_blocks: int = 1  # residual blocks per stage (encoder and decoder)
+    lfq_bits: int = 10  # d: codebook size 2**d = 1024, as the feasibility study's FSQ (1000 codes)
+    entropy_weight: float = 0.1  # MAGVIT-v2 Sec. 3.1
+    commitment_weight: float = 0.25  # VQ-VAE's beta
+    # LPIPS term; 0 by default because offline the project's LPIPS trunk is random (lpips[alex-random]).
+    perceptual_weight: float = 0.0
+    lr: float = 1e-3
+    batch_size: int = 32
+    steps: int = 2000
+    seed: int = 0
+
+    def __post_init__(self):
+        object.__setattr__(self, "channels", tuple(self.channels))
+        if not self.channels or any(not isinstance(c, int) or c < 1 for c in self.channels):
+            raise ValueError(f"channels: expected a non-empty tuple of positive ints, got {self.channels!r}")
+        if not 1 <= self.lfq_bits <= 20:
+            raise ValueError(f"lfq_bits: expected 1..20 (codebook 2**bits), got {self.lfq_bits}")
+        for name in ("res_blocks", "batch_size", "steps"):
+            if getattr(self, name) < (0 if name == "steps" else 1):
+                raise ValueError(f"{name}: expected a positive int, got {getattr(self, name)}")
+        for name in ("entropy_weight", "commitment_weight", "perceptual_weight"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
+        if not self.lr > 0:
+            raise ValueError(f"lr: expected > 0, got {self.lr}")
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["channels"] = list(self.channels)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "ImageTokenizerConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"ImageTokenizerConfig: unknown keys {unknown}; known: {sorted(known)}")
+        return cls(**{k: tuple(v) if k == "channels" else v for k, v in d.items()})
+
+
+def _entropy(p: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    return -(p * torch.log(p.clamp_min(1e-12))).sum(dim)
+
+
+class LookupFreeQuantizer(nn.Module):
+    """LFQ (MAGVIT-v2 Sec. 3.1): each of d channels is quantized to sign(z) in {-1, +1}; the codebook is
+    implicit, code index = sum_k bit_k 2**k with bit_k = (z_k > 0). No codebook lookup, no dead codes."""
+
+    def __init__(self, bits: int):
+        super().__init__()
+        self.bits = bits
+        self.register_buffer("powers", 2 ** torch.arange(bits, dtype=torch.long), persistent=False)
+
+    @property
+    def codebook_size(self) -> int:
+        return 2**self.bits
+
+    def indices_to_codes(self, indices: torch.Tensor) -> torch.Tensor:
+        """indices: long (...) in [0, n) -> float32 (..., d) codes in {-1, +1}."""
+        if indices.dtype != torch.long:
+            raise ValueError(f"indices: expected torch.long, got {indices.dtype}")
+        if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= self.codebook_size):
+            raise ValueError(f"indices: expected values in [0, {self.codebook_size}), "
+                             f"got [{int(indices.min())}, {int(indices.max())}]")
+        bits = (indices.unsqueeze(-1) & self.powers.to(indices.device)) > 0
+        return bits.float() * 2 - 1
+
+    def codes_to_indices(self, q: torch.Tensor) -> torch.Tensor:
+        """q: float (..., d) with entries in {-1, +1} -> long (...)."""
+        return ((q > 0).long() * self.powers.to(q.device)).sum(-1)
+
+    def entropy_loss(self, z: torch.Tensor) -> torch.Tensor:
+        """z: float (m, d) pre-quantization latents -> scalar: E_m[H(p(c|z))] - H(E_m[p(c|z)]).
+
+        The first term makes each position commit to one code; subtracting the entropy of the batch-mean
+        distribution rewards using many codes (MAGVIT-v2 eq. 3). Since ||z - c||² = ||z||² + d - 2 z.c, the
+        softmax over all codes factorises over bits: p(c_k = +1 | z_k) = sigmoid(4 z_k / T).
+        """
+        p_bit = torch.sigmoid(4 * z / ENTROPY_TEMPERATURE)  # (m, d): P(bit_k = 1)
+        per_bit = torch.stack([p_bit, 1 - p_bit], -1)  # (m, d, 2)
+        per_sample = _entropy(per_bit).sum(-1).mean()  # exact: entropy of a product = sum of entropies
+        if self.bits <= EXACT_ENTROPY_MAX_BITS:
+            codes = self.indices_to_codes(torch.arange(self.codebook_size, device=z.device))  # (n, d)
+            logits = 2 * z @ codes.T / ENTROPY_TEMPERATURE  # (m, n); -||z||² - d cancels in the softmax
+            codebook = _entropy(logits.softmax(-1).mean(0))
+        else:  # product of marginals: H(mean p) <= sum_k H(mean p_k)
+            codebook = _entropy(per_bit.mean(0)).sum()
+        return per_sample - codebook
+
+    def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
+        """z: float (b, d, h, w) -> (q float (b, d, h, w) in {-1,+1} with straight-through gradient,
+        indices long (b, h, w), {"commitment", "entropy"} scalar losses, unweighted)."""
+        if z.ndim != 4 or z.shape[1] != self.bits:
+            raise ValueError(f"z: expected (b, {self.bits}, h, w), got {tuple(z.shape)}")
+        q = torch.where(z > 0, 1.0, -1.0).to(z.dtype)  # sign, with 0 -> -1 to match bit_k = (z_k > 0)
+        flat = rearrange(z, "b d h w -> (b h w) d")
+        losses = {"commitment": F.mse_loss(z, q.detach())}
+        losses["entropy"] = self.entropy_loss(flat) if self.training else torch.zeros((), device=z.device)
+        indices = self.codes_to_indices(rearrange(q, "b d h w -> b h w d"))
+        return z + (q - z).detach(), indices, losses  # straight-through estimator
+
+
+def _groups(c: int) -> int:
+    return math.gcd(c, 8)  # GroupNorm groups must divide c; 8 for every width used here
+
+
+class ResBlock(nn.Module):
+    """GroupNorm -> SiLU -> conv3x3, twice, plus identity (MAGVIT-v2's residual block without the 3-D convs)."""
+
+    def __init__(self, c: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.GroupNorm(_groups(c), c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1),
+                                 nn.GroupNorm(_groups(c), c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1))
+
+    def forward(self, x):
+        return x + self.net(x)
+
+
+class ImageTokenizer(nn.Module):
+    """Fully convolutional encoder -> LFQ -> decoder: one set of weights tokenizes 64² current views and 32²
+    history keyframes (Sec. 3.2.2). Encoder: stem at full resolution, then per stage a stride-2 conv and
+    ``res_blocks`` residual blocks; the decoder mirrors it with nearest-neighbour upsampling + conv."""
+
+    def __init__(self, cfg: ImageTokenizerConfig = ImageTokenizerConfig()):
+        super().__init__()
+        self.cfg, ch = cfg, cfg.channels
+        enc = [nn.Conv2d(3, ch[0], 3, padding=1)]
+        for i, c in enumerate(ch):
+            enc.append(nn.Conv2d(ch[max(i - 1, 0)], c, 3, stride=2, padding=1))
+            enc += [ResBlock(c) for _ in range(cfg.res_blocks)]
+        enc += [nn.GroupNorm(_groups(ch[-1]), ch[-1]), nn.SiLU(), nn.Conv2d(ch[-1], cfg.lfq_bits, 1)]
+        self.encoder = nn.Sequential(*enc)
+        self.quantizer = LookupFreeQuantizer(cfg.lfq_bits)
+        dec = [nn.Conv2d(cfg.lfq_bits, ch[-1], 3, padding=1)]
+        for i in reversed(range(len(ch))):
+            dec += [ResBlock(ch[i]) for _ in range(cfg.res_blocks)]
+            dec += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(ch[i], ch[max(i - 1, 0)], 3, padding=1)]
+        # Final 1x1 conv at full resolution: a per-pixel colour readout after the last upsampling conv.
+        dec += [nn.GroupNorm(_groups(ch[0]), ch[0]), nn.SiLU(), nn.Conv2d(ch[0], 3, 1)]
+        self.decoder = nn.Sequential(*dec)
+        self.training_state: dict = {}  # filled by load() / the trainer: steps done, seconds, rng state
+
+    @property
+    def codebook_size(self) -> int:
+        return self.quantizer.codebook_size
+
+    @property
+    def downsample(self) -> int:
+        return 2 ** len(self.cfg.channels)
+
+    def tokens_shape(self, resolution) -> tuple[int, int]:
+        """Token grid (h, w) for frames of ``resolution`` (int for square frames, or (H, W))."""
+        H, W = (resolution, resolution) if isinstance(resolution, (int, np.integer)) else tuple(resolution)
+        f = self.downsample
+        if H % f or W % f or H < f or W < f:
+            raise ValueError(f"resolution: expected multiples of the downsampling factor {f}, got {H}x{W}")
+        return H // f, W // f
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """x: float32 (b, 3, H, W) in [-1, 1] -> (recon float32 (b, 3, H, W), losses {"recon", "commitment",
+        "entropy", "perceptual", "total"}; "total" is the weighted sum to minimise)."""
+        if x.ndim != 4 or x.shape[1] != 3 or not x.is_floating_point():
+            raise ValueError(f"x: expected float (b, 3, H, W) in [-1, 1], got {x.dtype} {tuple(x.shape)}")
+        self.tokens_shape(tuple(x.shape[2:]))
+        q, _, losses = self.quantizer(self.encoder(x))
+        recon = self.decoder(q)
+        # MSE on [-1, 1] pixels is what PSNR measures; L1 adds gradient for small residuals (sharper edges).
+        losses["recon"] = F.mse_loss(recon, x) + F.l1_loss(recon, x)
+        losses["perceptual"] = torch.zeros((), device=x.device)
+        if self.cfg.perceptual_weight > 0 and min(x.shape[2:]) >= 31:  # AlexNet's trunk needs >= 31 pixels
+            from metrics import lpips_net
+
+            losses["perceptual"] = lpips_net(device=x.device).model(recon, x).mean()
+        c = self.cfg
+        losses["total"] = (losses["recon"] + c.commitment_weight * losses["commitment"]
+                           + c.entropy_weight * losses["entropy"] + c.perceptual_weight * losses["perceptual"])
+        return recon, losses
+
+    # ---- inference (uint8 in / out, batched under inference_mode) ---------------------------------------------
+    def encode(self, frames) -> torch.Tensor:
+        """frames: uint8 (b, H, W, 3), numpy or torch -> token indices long (b, h, w) in [0, codebook_size)."""
+        if isinstance(frames, np.ndarray):
+            frames = torch.from_numpy(np.ascontiguousarray(frames))
+        if not isinstance(frames, torch.Tensor) or frames.dtype != torch.uint8 or frames.ndim != 4 \
+                or frames.shape[-1] != 3:
+            raise ValueError(f"frames: expected uint8 (b, H, W, 3), got "
+                             f"{getattr(frames, 'dtype', type(frames))} {tuple(getattr(frames, 'shape', ()))}")
+        h, w = self.tokens_shape(tuple(frames.shape[1:3]))
+        dev = next(self.parameters()).device
+        out = torch.empty((frames.shape[0], h, w), dtype=torch.long)
+        with torch.inference_mode():
+            for i in range(0, frames.shape[0], INFER_CHUNK):
+                x = frames[i:i + INFER_CHUNK].to(dev).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+                out[i:i + INFER_CHUNK] = self.quantizer.codes_to_indices(
+                    rearrange(self.encoder(x), "b d h w -> b h w d")).cpu()
+        return out
+
+    def decode(self, indices: torch.Tensor) -> np.ndarray:
+        """indices: long (b, h, w) -> frames uint8 (b, h * f, w * f, 3), f = downsample (clamped, rounded)."""
+        if not isinstance(indices, torch.Tensor) or indices.ndim != 3:
+            raise ValueError(f"indices: expected a torch.long tensor (b, h, w), got {getattr(indices, 'shape', indices)}")
+        dev = next(self.parameters()).device
+        f = self.downsample
+        out = np.empty((indices.shape[0], indices.shape[1] * f, indices.shape[2] * f, 3), np.uint8)
+        with torch.inference_mode():
+            for i in range(0, indices.shape[0], INFER_CHUNK):
+                q = rearrange(self.quantizer.indices_to_codes(indices[i:i + INFER_CHUNK].to(dev)), "b h w d -> b d h w")
+                x = self.decoder(q).add_(1.0).mul_(127.5).round_().clamp_(0, 255)
+                out[i:i + INFER_CHUNK] = x.to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
+        return out
+
+    # ---- checkpoint I/O (safetensors + JSON, never pickle) --------------------------------------------------
+    def save(self, directory, optimizer: torch.optim.Optimizer | None = None) -> None:
+        """Write WEIGHTS_FILE, CONFIG_FILE (config + ``training_state``) and, with ``optimizer``, OPTIM_FILE.
+
+        Each file is written to a temporary name and renamed (atomic on POSIX); the JSON is renamed last and
+        all three carry the step in their metadata, so a kill mid-save is detected on resume.
+        """
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        step = str(self.training_state.get("step", 0))
+        state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        _atomic(d / WEIGHTS_FILE, lambda p: save_file(state, str(p), metadata={"step": step}))
+        if optimizer is not None:
+            _atomic(d / OPTIM_FILE, lambda p: save_file(_flatten_optimizer(optimizer), str(p), metadata={"step": step}))
+        meta = {"format_version": FORMAT_VERSION, "config": self.cfg.to_json(), "training": self.training_state}
+        _atomic(d / CONFIG_FILE, lambda p: p.write_text(json.dumps(meta, indent=1) + "\n"))
+
+    @classmethod
+    def load(cls, directory) -> "ImageTokenizer":
+        """Read a :meth:`save`'d tokenizer (eval mode, CPU); ``training_state`` holds its training record."""
+        d = Path(directory)
+        for name in (CONFIG_FILE, WEIGHTS_FILE):
+            if not (d / name).is_file():
+                raise FileNotFoundError(f"{d / name}: missing; expected a directory written by ImageTokenizer.save")
+        meta = json.loads((d / CONFIG_FILE).read_text())
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{d / CONFIG_FILE}: format_version {meta.get('format_version')}, expected {FORMAT_VERSION}")
+        model = cls(ImageTokenizerConfig.from_json(meta["config"]))
+        model.load_state_dict(load_file(str(d / WEIGHTS_FILE)))
+        model.training_state = meta.get("training", {})
+        return model.eval()
+
+
+def _atomic(path: Path, write) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def _flatten_optimizer(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    """AdamW state as named tensors: ``"<param index>.<exp_avg|exp_avg_sq|step>"`` in param-group order."""
+    out = {}
+    for i, st in opt.state_dict()["state"].items():
+        for k, v in st.items():
+            out[f"{i}.{k}"] = torch.as_tensor(v).detach().cpu().contiguous()
+    return out
+
+
+def _restore_optimizer(opt: torch.optim.Optimizer, flat: dict[str, torch.Tensor]) -> None:
+    sd = opt.state_dict()
+    state: dict[int, dict] = {}
+    for key, v in flat.items():
+        i, k = key.split(".", 1)
+        state.setdefault(int(i), {})[k] = v
+    sd["state"] = state
+    opt.load_state_dict(sd)
+
+
+def downsample_frames(frames: np.ndarray, resolution: int) -> np.ndarray:
+    """Area-average uint8 (b, H, W, 3) frames to uint8 (b, r, r, 3), r = ``resolution`` (Sec. 3.2.2: history
+    keyframes at reduced resolution). H / r must be an integer factor; r == H returns ``frames`` itself."""
+    if not isinstance(frames, np.ndarray) or frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
+        raise ValueError(f"frames: expected numpy uint8 (b, H, W, 3), got {getattr(frames, 'dtype', type(frames))} "
+                         f"{getattr(frames, 'shape', '')}")
+    b, H, W, _ = frames.shape
+    if resolution < 1 or H % resolution or W % resolution or H // resolution != W // resolution:
+        raise ValueError(f"resolution: expected an integer factor of the {H}x{W} frames, got {resolution}")
+    f = H // resolution
+    if f == 1:
+        return frames
+    s = frames.reshape(b, resolution, f, resolution, f, 3).sum(axis=(2, 4), dtype=np.uint32)
+    return ((s + f * f // 2) // (f * f)).astype(np.uint8)  # integer round-half-up: exact and platform-free
+
+
+def _to_float(frames: np.ndarray) -> torch.Tensor:
+    """uint8 (b, H, W, 3) -> float32 (b, 3, H, W) in [-1, 1]."""
+    return torch.from_numpy(frames).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+
+
+def _load_frames(reader, split, views, history_view, history_resolution, log, max_bytes=CACHE_MAX_BYTES,
+                 per_view=None):
+    """Frames of ``split``: ({"full": uint8 (N, H, W, 3) over all views, "history": uint8 (M, r, r, 3)}, stride).
+    With ``per_view`` (eval), {view: first-per_view-evenly-spaced frames} instead, a fixed selection."""
+    refs = sorted(reader.episodes(split=split), key=lambda r: r.episode_id)
+    if not refs:
+        raise ValueError(f"reader: split {split!r} has no episodes")
+    need = tuple(dict.fromkeys(tuple(views) + ((history_view,) if history_view else ())))
+    res = reader.resolution
+    n_frames = sum(r.length + 1 for r in refs)
+    stride = max(1, math.ceil(n_frames * len(views) * res * res * 3 / max_bytes)) if per_view is None else 1
+    if stride > 1:
+        log(f"image tokenizer: {n_frames} frames per view exceed the {max_bytes >> 20} MiB cache; keeping every "
+            f"{stride}th frame")
+    chunks: dict[str, list] = {v: [] for v in need}
+    for ref in refs:
+        ep = reader.load_episode(ref, views=need)
+        for v in need:
+            chunks[v].append(ep.frames[v][::stride])
+    frames = {v: np.concatenate(c) for v, c in chunks.items()}
+    if per_view is not None:
+        sel = {v: np.unique(np.linspace(0, len(a) - 1, min(per_view, len(a))).round().astype(np.int64))
+               for v, a in frames.items()}
+        return {v: frames[v][sel[v]] for v in frames}, stride
+    out = {"full": np.concatenate([frames[v] for v in views])}
+    if history_view and history_resolution != res:
+        out["history"] = downsample_frames(frames[history_view], history_resolution)
+    return out, stride
+
+
+def _evaluate(model, frames: dict[str, np.ndarray], history_view, history_resolution) -> dict:
+    """Test reconstruction: PSNR (dB, uint8), LPIPS, codebook usage per view (+ history view at its resolution)."""
+    import metrics
+
+    net = metrics.lpips_net()
+    per_view, used = {}, set()
+    sets = [(v, a) for v, a in frames.items()]
+    if history_view and history_resolution is not None and history_resolution != frames[history_view].shape[1]:
+        sets.append((f"{history_view}@{history_resolution}", downsample_frames(frames[history_view], history_resolution)))
+    for name, a in sets:
+        idx = model.encode(a)
+        rec = model.decode(idx)
+        used |= set(np.unique(idx.numpy()).tolist())
+        lp = metrics.lpips_distance(a, rec, net) if min(a.shape[1:3]) >= 31 else None
+        per_view[name] = {"n": int(len(a)), "psnr_db": float(metrics.psnr(a, rec).mean()),
+                          "lpips": None if lp is None else float(lp.mean())}
+    full = [per_view[v] for v in frames]
+    return {"test_psnr_db": float(np.mean([p["psnr_db"] for p in full])),
+            "test_lpips": float(np.mean([p["lpips"] for p in full if p["lpips"] is not None] or [np.nan])),
+            "lpips_metric": net.name, "codebook_usage": len(used) / model.codebook_size, "per_view": per_view}
+
+
+def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, history_view=None,
+                          history_resolution=None, resume: bool = True, show_progress: bool = True,
+                          time_budget_s: float | None = None, log=print) -> dict:
+    """Train on random training-split frames of ``views`` (full resolution) plus, every HISTORY_EVERY-th batch,
+    ``history_view`` frames area-downsampled to ``history_resolution`` (Sec. 3.2.2); evaluate on the test split.
+
+    Args: ``reader``: ``harness.data.reader.DatasetReader``; ``out_dir``: checkpoint directory (resumed from
+    when ``resume`` and a checkpoint is there); ``time_budget_s``: wall-clock limit on this call's optimiser
+    steps (data loading and evaluation are not counted). Returns the summary (also written to SUMMARY_FILE).
+    """
+    from tqdm import tqdm
+
+    out_dir, t_start = Path(out_dir), time.time()
+    views = tuple(views)
+    if not views:
+        raise ValueError("views: expected at least one camera view")
+    if history_view is not None:
+        history_resolution = reader.resolution if history_resolution is None else int(history_resolution)
+    with torch.random.fork_rng(devices=[]):  # seeded init without disturbing the caller's global RNG
+        torch.manual_seed(cfg.seed)
+        model = ImageTokenizer(cfg)
+    model.tokens_shape(reader.resolution)
+    if history_view is not None:
+        model.tokens_shape(history_resolution)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.99), weight_decay=1e-4)
+    rng = np.random.default_rng(cfg.seed)
+    step, seconds = 0, 0.0
+    if resume and (out_dir / CONFIG_FILE).is_file() and (out_dir / OPTIM_FILE).is_file():
+        step, seconds, rng = _resume(model, opt, cfg, out_dir, log)
+    train, stride = _load_frames(reader, "train", views, history_view, history_resolution, log)
+    load_s = time.time() - t_start
+    warmup = max(1, min(100, cfg.steps // 10))
+    stopped, losses, t0 = "steps", {}, time.time()
+    bar = tqdm(total=cfg.steps, initial=step, disable=not show_progress, desc="image tokenizer", leave=False)
+    model.train()
+    while step < cfg.steps:
+        if time_budget_s is not None and time.time() - t0 >= time_budget_s:
+            stopped = "time_budget"
+            break
+        pool = train["history"] if "history" in train and step % HISTORY_EVERY == HISTORY_EVERY - 1 else train["full"]
+        x = _to_float(pool[rng.integers(0, len(pool), cfg.batch_size)])
+        # Linear warmup, then cosine decay to 10% at cfg.steps: the last steps refine at a small lr.
+        frac = (step - warmup) / max(1, cfg.steps - warmup)
+        lr = cfg.lr * (step + 1) / warmup if step < warmup else cfg.lr * (0.1 + 0.45 * (1 + math.cos(math.pi * frac)))
+        for g in opt.param_groups:
+            g["lr"] = lr
+        _, losses = model(x)
+        opt.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        opt.step()
+        step += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{losses['total'].item():.4f}", recon=f"{losses['recon'].item():.4f}")
+        if step % CHECKPOINT_EVERY == 0 or step == cfg.steps:
+            _checkpoint(model, opt, out_dir, step, seconds + time.time() - t0, rng, stopped)
+    bar.close()
+    seconds += time.time() - t0
+    _checkpoint(model, opt, out_dir, step, seconds, rng, stopped)
+    model.eval()
+    test, _ = _load_frames(reader, "test", views, history_view, history_resolution, log, per_view=EVAL_FRAMES_PER_VIEW)
+    summary = {"steps": step, "target_steps": cfg.steps, "stopped": stopped, "seconds": round(seconds, 2),
+               "seconds_this_call": round(time.time() - t_start, 2), "load_seconds": round(load_s, 2),
+               "params": sum(p.numel() for p in model.parameters()),
+               "train_frames": int(sum(len(a) for a in train.values())), "cache_stride": stride,
+               "final_loss": {k: v.item() for k, v in losses.items()},
+               **_evaluate(model, test, history_view, history_resolution),
+               "tokens_shape": list(model.tokens_shape(reader.resolution)), "config": cfg.to_json()}
+    _atomic(out_dir / SUMMARY_FILE, lambda p: p.write_text(json.dumps(summary, indent=1) + "\n"))
+    log(f"image tokenizer: {step} steps ({stopped}), {seconds:.0f} s, test PSNR {summary['test_psnr_db']:.2f} dB, "
+        f"{summary['lpips_metric']} {summary['test_lpips']:.4f}, codebook usage {summary['codebook_usage']:.1%}")
+    return summary
+
+
+def _checkpoint(model, opt, out_dir, step, seconds, rng, stopped) -> None:
+    model.training_state = {"step": step, "seconds": round(seconds, 3), "stopped": stopped,
+                            "rng": rng.bit_generator.state}
+    model.save(out_dir, optimizer=opt)
+
+
+def _resume(model, opt, cfg, out_dir: Path, log):
+    """Restore weights, AdamW state and the sampling RNG from ``out_dir``: (step, seconds, rng)."""
+    meta = json.loads((out_dir / CONFIG_FILE).read_text())
+    saved = ImageTokenizerConfig.from_json(meta["config"])
+    diff = [f.name for f in dataclasses.fields(cfg) if f.name != "steps" and getattr(saved, f.name) != getattr(cfg, f.name)]
+    if diff:  # only the step target may change between calls (to train longer)
+        raise ValueError(f"cfg: differs from the checkpoint in {out_dir} in {diff}; use another out_dir or resume=False")
+    tr = meta["training"]
+    from safetensors import safe_open
+
+    for name in (WEIGHTS_FILE, OPTIM_FILE):
+        with safe_open(str(out_dir / name), "pt") as f:
+            if (f.metadata() or {}).get("step") != str(tr["step"]):
+                raise ValueError(f"{out_dir / name}: step {(f.metadata() or {}).get('step')} does not match "
+                                 f"{CONFIG_FILE} step {tr['step']} (interrupted save); delete {out_dir} to restart")
+    model.load_state_dict(load_file(str(out_dir / WEIGHTS_FILE)))
+    _restore_optimizer(opt, load_file(str(out_dir / OPTIM_FILE)))
+    rng = np.random.default_rng()
+    rng.bit_generator.state = tr["rng"]
+    log(f"image tokenizer: resuming from step {tr['step']} in {out_dir}")
+    return int(tr["step"]), float(tr["seconds"]), rng

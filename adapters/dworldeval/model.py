@@ -1,0 +1,120 @@
+"""``DWorldEvalModel``: the tokenizers, the sequence layout and the transformer of one trained dWorldEval, and
+the one function that turns a batch of contexts into token sequences (shared by training and inference, so
+the two cannot drift).
+
+A checkpoint directory holds (all safetensors + JSON):
+    action_tokenizer*.json   FAST (BPE) + normalisation statistics     text_tokenizer.json
+    image_tokenizer/         the LFQ autoencoder                         transformer.{safetensors,json}
+    model.json               config, views, layout
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from adapters.dworldeval.action_tokenizer import FastActionTokenizer
+from adapters.dworldeval.checkpoint import load_checkpoint
+from adapters.dworldeval.config import DWorldEvalConfig
+from adapters.dworldeval.image_tokenizer import ImageTokenizer
+from adapters.dworldeval.sequence import INDEX_DIGITS, SequenceLayout, Vocab, assemble, digits
+from adapters.dworldeval.text_tokenizer import TextTokenizer
+from adapters.dworldeval.transformer import MaskedDiffusionTransformer
+
+MODEL_JSON = "model.json"
+IMAGE_DIR = "image_tokenizer"
+TRANSFORMER = "transformer"
+
+
+class DWorldEvalModel:
+    def __init__(self, cfg: DWorldEvalConfig, views: tuple[str, ...], history_view: str, resolution: int,
+                 image_tokenizer: ImageTokenizer, action_tokenizer: FastActionTokenizer,
+                 text_tokenizer: TextTokenizer, action_len: int) -> None:
+        self.cfg, self.views, self.history_view, self.resolution = cfg, tuple(views), history_view, resolution
+        self.image, self.actions, self.text = image_tokenizer, action_tokenizer, text_tokenizer
+        h, w = image_tokenizer.tokens_shape(resolution)
+        hh, hw = image_tokenizer.tokens_shape(cfg.history_resolution)
+        self.layout = SequenceLayout(text_len=cfg.max_text_tokens, history_frames=cfg.history_frames,
+                                     history_tokens=hh * hw, views=len(views), frame_tokens=h * w,
+                                     action_len=action_len)
+        self.vocab = Vocab(text_size=text_tokenizer.vocab_size, codebook_size=image_tokenizer.codebook_size,
+                           action_size=action_tokenizer.vocab_size)
+        self.digit_ids = [text_tokenizer.encode_frame_index(d)[-1] for d in range(10)]
+        self.net = MaskedDiffusionTransformer(self.vocab, self.layout, cfg.d_model, cfg.layers, cfg.heads,
+                                              cfg.mlp_ratio, cfg.dropout)
+        self.truncated_action_chunks = 0  # chunks whose FAST encoding exceeded action_len (tail dropped)
+
+    # ---- sequences -------------------------------------------------------------------------------------
+    def action_tokens(self, chunks: list[np.ndarray]) -> list[list[int]]:
+        """FAST ids per chunk; an encoding longer than the layout keeps its first ``action_len`` tokens — with
+        frequency-major flattening that drops the finest temporal detail first — and is counted."""
+        out = []
+        for ids in self.actions.encode_batch([np.asarray(c, dtype=np.float32) for c in chunks]):
+            if len(ids) > self.layout.action_len:
+                self.truncated_action_chunks += 1
+                ids = ids[: self.layout.action_len]
+            out.append(list(ids))
+        return out
+
+    def sequences(self, instructions: list[np.ndarray], chunk: np.ndarray, history_index: np.ndarray,
+                  history_codes: np.ndarray | None, current_codes: np.ndarray, actions: list[list[int]],
+                  target_codes: np.ndarray | None = None, progress: np.ndarray | None = None) -> torch.Tensor:
+        """Token ids int64 (b, n).
+
+        ``instructions``: per sample text ids (``max_text_tokens``, padded); ``chunk``: int (b,) Δ;
+        ``history_index``: int (b, K) absolute frame index of each keyframe, -1 where absent;
+        ``history_codes``: int (b, K, hh*hw); ``current_codes``/``target_codes``: int (b, v, h*w);
+        ``progress``: int (b,) progress class 0..10.
+        """
+        b, K = len(instructions), self.layout.history_frames
+        present = history_index >= 0 if K else None
+        idx = None
+        if K:
+            idx = np.zeros((b, K, INDEX_DIGITS), dtype=np.int64)
+            for i in range(b):
+                for k in range(K):
+                    if present[i, k]:
+                        idx[i, k] = digits(int(history_index[i, k]), self.digit_ids)
+        chunk_digit = np.array([self.digit_ids[int(c) % 10] for c in chunk], dtype=np.int64)
+        tokens = assemble(self.layout, self.vocab, np.stack(instructions), chunk_digit, idx, history_codes, present,
+                          current_codes, actions, target_codes, progress)
+        return torch.from_numpy(tokens)
+
+    def encode_instruction(self, text: str) -> np.ndarray:
+        """Text ids (``max_text_tokens``); the text tokenizer's padding becomes -1 (the sequence's [PAD])."""
+        ids = np.asarray(self.text.encode_instruction(text, self.cfg.max_text_tokens), dtype=np.int64)
+        return np.where(ids == self.text.pad_id, -1, ids)
+
+    def encode_frames(self, frames: np.ndarray) -> np.ndarray:
+        """uint8 (b, H, W, 3) -> codebook ids int64 (b, h*w)."""
+        with torch.inference_mode():
+            return self.image.encode(frames).reshape(frames.shape[0], -1).numpy().astype(np.int64)
+
+    def decode_frames(self, codes: np.ndarray, resolution: int) -> np.ndarray:
+        h, w = self.image.tokens_shape(resolution)
+        with torch.inference_mode():
+            return self.image.decode(torch.as_tensor(codes, dtype=torch.long).reshape(-1, h, w))
+
+    # ---- files -----------------------------------------------------------------------------------------
+    def meta(self) -> dict:
+        return {"config": self.cfg.to_json(), "views": list(self.views), "history_view": self.history_view,
+                "resolution": self.resolution, "action_len": self.layout.action_len,
+                "layout": asdict(self.layout), "vocab": asdict(self.vocab)}
+
+    @classmethod
+    def load(cls, directory: Path, with_weights: bool = True) -> "DWorldEvalModel":
+        directory = Path(directory)
+        meta = json.loads((directory / MODEL_JSON).read_text())
+        cfg = DWorldEvalConfig.from_table(meta["config"], where=str(directory / MODEL_JSON))
+        model = cls(cfg, tuple(meta["views"]), meta["history_view"], int(meta["resolution"]),
+                    ImageTokenizer.load(directory / IMAGE_DIR), FastActionTokenizer.load(directory),
+                    TextTokenizer.load(directory), int(meta["action_len"]))
+        if with_weights:
+            load_checkpoint(directory, TRANSFORMER, model.net)
+        model.net.eval()
+        model.image.eval()
+        return model

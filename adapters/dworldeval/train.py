@@ -1,0 +1,217 @@
+"""Training dWorldEval from scratch on a harness dataset: tokenizers, then the transformer (Eq. 1).
+
+Every stage resumes: a stage whose output exists is skipped, the image tokenizer and the transformer continue
+from their last checkpoint. Windows (App. A): Δ ~ U{chunk_min..chunk_max}, t ~ U{0..T−Δ}; history keyframes at
+t − kΔ, k = 1..K (the sliding window at stride Δ of Sec. 3.2.2; frames before 0 are absent), dropped as a whole
+with probability ``history_dropout`` so that K = 0 at inference (the "w/o memory" ablation) is in-distribution.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from adapters.dworldeval.action_tokenizer import FastActionTokenizer
+from adapters.dworldeval.checkpoint import exists, load_checkpoint, save_checkpoint
+from adapters.dworldeval.config import DWorldEvalConfig
+from adapters.dworldeval.diffusion import mdd_loss
+from adapters.dworldeval.image_tokenizer import (ImageTokenizer, ImageTokenizerConfig, downsample_frames,
+                                                 train_image_tokenizer)
+from adapters.dworldeval.model import IMAGE_DIR, MODEL_JSON, TRANSFORMER, DWorldEvalModel
+from adapters.dworldeval.text_tokenizer import TextTokenizer, progress_to_token
+from harness.data.reader import DatasetReader
+
+TOKEN_CACHE = "token_cache.npz"
+
+
+def training_chunks(reader: DatasetReader, refs, lo: int, hi: int) -> list[np.ndarray]:
+    """Non-overlapping ground-truth chunks of every length Δ in [lo, hi] (FAST is fitted on these)."""
+    out = []
+    for ref in refs:
+        a = reader.load_episode(ref, views=()).actions
+        for d in range(lo, hi + 1):
+            out.extend(a[s: s + d] for s in range(0, len(a) - d + 1, d))
+    return out
+
+
+def _inverse(chunk: np.ndarray) -> np.ndarray:
+    """Time-reversed chunk with translation negated (the round-trip suite's inverse, Sec. 4.2.2)."""
+    c = chunk[::-1].copy()
+    c[:, :3] *= -1
+    return c
+
+
+class TokenCache:
+    """Codebook ids of every frame of the training (and validation) episodes, computed once."""
+
+    def __init__(self, model: DWorldEvalModel, reader: DatasetReader, refs, path: Path, log) -> None:
+        if path.exists():
+            with np.load(path, allow_pickle=False) as z:
+                self.arrays = {k: z[k] for k in z.files}
+            return
+        log(f"dworldeval: tokenizing {len(refs)} episodes into {path.name}")
+        arrays = {}
+        views = model.views
+        for ref in refs:
+            ep = reader.load_episode(ref, views=views)
+            key = ref.episode_id.replace("/", "__")
+            for i, v in enumerate(views):
+                arrays[f"{key}|cur{i}"] = model.encode_frames(ep.frames[v]).astype(np.int16)
+            hist = downsample_frames(ep.frames[model.history_view], model.cfg.history_resolution)
+            arrays[f"{key}|hist"] = model.encode_frames(hist).astype(np.int16)
+            arrays[f"{key}|progress"] = ep.progress.astype(np.float32)
+            arrays[f"{key}|actions"] = ep.actions.astype(np.float32)
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez(tmp, **arrays)
+        tmp.replace(path)
+        self.arrays = arrays
+
+    def get(self, episode_id: str, what: str) -> np.ndarray:
+        return self.arrays[f"{episode_id.replace('/', '__')}|{what}"]
+
+
+def sample_batch(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict, rng: np.random.Generator,
+                 batch: int, history_dropout: float, chunk: int | None = None) -> torch.Tensor:
+    cfg, K, V = model.cfg, model.cfg.history_frames, len(model.views)
+    texts, chunks, hidx, hcodes, cur, tgt, prog, acts = [], [], [], [], [], [], [], []
+    for _ in range(batch):
+        ref = refs[rng.integers(len(refs))]
+        d = int(chunk or rng.integers(cfg.chunk_min, cfg.chunk_max + 1))
+        d = min(d, ref.length)
+        t = int(rng.integers(0, ref.length - d + 1))
+        texts.append(instructions[ref.episode_id])
+        chunks.append(d)
+        idx = np.array([t - k * d for k in range(K, 0, -1)], dtype=np.int64)
+        if rng.random() < history_dropout:
+            idx[:] = -1
+        idx[idx < 0] = -1
+        hidx.append(idx)
+        hist = cache.get(ref.episode_id, "hist")
+        hcodes.append(hist[np.maximum(idx, 0)] if K else np.zeros((0, hist.shape[1]), np.int16))
+        cur.append(np.stack([cache.get(ref.episode_id, f"cur{i}")[t] for i in range(V)]))
+        tgt.append(np.stack([cache.get(ref.episode_id, f"cur{i}")[t + d] for i in range(V)]))
+        prog.append(progress_to_token(float(cache.get(ref.episode_id, "progress")[t + d])))
+        acts.append(cache.get(ref.episode_id, "actions")[t: t + d])
+    return model.sequences(texts, np.array(chunks), np.stack(hidx) if K else np.zeros((batch, 0), np.int64),
+                           np.stack(hcodes).astype(np.int64) if K else None, np.stack(cur).astype(np.int64),
+                           model.action_tokens(acts), np.stack(tgt).astype(np.int64), np.array(prog))
+
+
+def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str, resume: bool = True,
+          show_progress: bool = True, log=print) -> dict:
+    from tqdm import tqdm
+
+    out.mkdir(parents=True, exist_ok=True)
+    reader = DatasetReader(dataset_dir, verify=False)
+    train_refs = reader.episodes(split="train")
+    val_refs = reader.episodes(split="val") or reader.episodes(split="test")
+    views, summary, t_all = reader.views, {}, time.time()
+
+    # 1. FAST action tokenizer, fitted on forward and inverse training chunks (the consistency suite feeds both)
+    t0 = time.time()
+    if not (out / "action_tokenizer.json").exists():
+        chunks = training_chunks(reader, train_refs, cfg.chunk_min, cfg.chunk_max)
+        fast = FastActionTokenizer().fit(chunks + [_inverse(c) for c in chunks], vocab_size=cfg.fast_vocab_size,
+                                         scale=cfg.fast_scale)
+        fast.save(out)
+        summary["fast_compression_ratio"] = float(fast.compression_ratio(chunks[:2000]))
+    fast = FastActionTokenizer.load(out)
+    chunks = training_chunks(reader, train_refs, cfg.chunk_min, cfg.chunk_max)
+    lengths = [len(x) for x in fast.encode_batch(chunks + [_inverse(c) for c in chunks])]
+    action_len = int(max(lengths))
+    summary["fast_seconds"] = round(time.time() - t0, 1)
+    summary["fast_max_tokens"] = action_len
+
+    # 2. text tokens: instruction words, digits for frame indices and Δ
+    if not (out / "text_tokenizer.json").exists():
+        instr = sorted({reader.load_episode(r, views=()).instruction for r in reader.episodes()})
+        TextTokenizer().fit(instr).save(out)
+    text = TextTokenizer.load(out)
+
+    # 3. image tokenizer (LFQ autoencoder)
+    t0 = time.time()
+    tok_cfg = ImageTokenizerConfig(channels=cfg.tokenizer_channels, res_blocks=cfg.tokenizer_res_blocks,
+                                   lfq_bits=cfg.lfq_bits, lr=cfg.tokenizer_lr, batch_size=cfg.tokenizer_batch_size,
+                                   steps=cfg.tokenizer_steps, seed=cfg.seed)
+    if not (out / IMAGE_DIR / "image_tokenizer_summary.json").exists():
+        summary["image_tokenizer"] = train_image_tokenizer(
+            reader, tok_cfg, out / IMAGE_DIR, views, history_view, cfg.history_resolution, resume=resume,
+            show_progress=show_progress, time_budget_s=cfg.tokenizer_seconds, log=log)
+    else:
+        summary["image_tokenizer"] = json.loads((out / IMAGE_DIR / "image_tokenizer_summary.json").read_text())
+    summary["image_tokenizer_seconds_this_call"] = round(time.time() - t0, 1)
+    image = ImageTokenizer.load(out / IMAGE_DIR)
+    image.eval()
+
+    model = DWorldEvalModel(cfg, views, history_view, reader.resolution, image, fast, text, action_len)
+    (out / MODEL_JSON).write_text(json.dumps(model.meta(), indent=1) + "\n")
+
+    # 4. tokens of every training/validation frame, once
+    t0 = time.time()
+    cache = TokenCache(model, reader, train_refs + [r for r in val_refs if r not in train_refs],
+                       out / TOKEN_CACHE, log)
+    summary["tokenize_seconds"] = round(time.time() - t0, 1)
+    instructions = {r.episode_id: model.encode_instruction(reader.load_episode(r, views=()).instruction)
+                    for r in train_refs + val_refs}
+
+    # 5. the transformer (Eq. 1), AdamW
+    torch.manual_seed(cfg.seed)
+    net = model.net
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
+    step, losses, seconds_before = 0, [], 0.0
+    if resume and exists(out, TRANSFORMER):
+        meta = load_checkpoint(out, TRANSFORMER, net, opt)
+        step, losses, seconds_before = meta["step"], meta.get("losses", []), meta.get("seconds", 0.0)
+        log(f"dworldeval: resuming the transformer at step {step}")
+    rng = np.random.default_rng([cfg.seed, step])
+    gen = torch.Generator().manual_seed(cfg.seed + step)
+    t0, stop = time.time(), "steps"
+    bar = tqdm(total=cfg.steps, initial=step, desc="dworldeval transformer", disable=not show_progress)
+    net.train()
+    while step < cfg.steps:
+        if seconds_before + time.time() - t0 > cfg.seconds:
+            stop = "seconds"
+            break
+        tokens = sample_batch(model, cache, train_refs, instructions, rng, cfg.batch_size, cfg.history_dropout)
+        warm = min(1.0, (step + 1) / 100)  # linear warm-up over 100 steps
+        for g in opt.param_groups:
+            g["lr"] = cfg.lr * warm
+        loss, stats = mdd_loss(net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        step += 1
+        losses.append(round(stats["loss"], 5))
+        bar.update(1)
+        bar.set_postfix(loss=f"{np.mean(losses[-50:]):.3f}", vis=f"{stats['visual_acc']:.2f}")
+        if step % cfg.checkpoint_every == 0:
+            save_checkpoint(out, TRANSFORMER, net, opt, {"step": step, "losses": losses,
+                                                         "seconds": seconds_before + time.time() - t0})
+    bar.close()
+    seconds = seconds_before + time.time() - t0
+    save_checkpoint(out, TRANSFORMER, net, opt, {"step": step, "losses": losses, "seconds": seconds})
+    net.eval()
+    summary.update(transformer_steps=step, transformer_seconds=round(seconds, 1), transformer_stopped_by=stop,
+                   transformer_params=net.parameter_count(), sequence_length=model.layout.length,
+                   final_train_loss=float(np.mean(losses[-50:])) if losses else None,
+                   validation=validate(model, cache, val_refs, instructions, cfg),
+                   total_seconds_this_call=round(time.time() - t_all, 1))
+    (out / "train_summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
+    return summary
+
+
+@torch.no_grad()
+def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict, cfg: DWorldEvalConfig,
+             batches: int = 8) -> dict:
+    """Eq. 1 loss and masked-token accuracies on held-out windows (fixed seed)."""
+    if not refs:
+        return {}
+    rng, gen = np.random.default_rng(12345), torch.Generator().manual_seed(12345)
+    stats = [mdd_loss(model.net, sample_batch(model, cache, refs, instructions, rng, cfg.batch_size, 0.0),
+                      cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1] for _ in range(batches)]
+    return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
