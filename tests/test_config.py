@@ -17,7 +17,7 @@ def test_profile_file_errors_name_key_and_expectation(tmp_path):
     text.write_text(base.replace("resolution = 32", 'resolution = "big"'))
     with pytest.raises(ConfigError, match=r"\[data\]: resolution must be int, got 'big'"):
         load_profile("mine", text)
-    text.write_text(base + "\ncolour = 3\n")
+    text.write_text(base.replace("[data]\n", "[data]\ncolour = 3\n"))
     with pytest.raises(ConfigError, match="unknown key 'colour'"):
         load_profile("mine", text)
     text.write_text("[data\n")

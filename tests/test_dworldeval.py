@@ -158,3 +158,13 @@ def test_adapter_contract_and_reload_determinism(trained, suite_dataset):
     ablation = a.without_memory()
     assert ablation.variant == "no-memory" and not ablation.capabilities().memory
     _rollout(ablation, reader)
+
+
+def test_profile_table_typos_are_named():
+    from adapters.dworldeval.config import DWorldEvalConfig
+    from harness.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown key.*d_modle"):
+        DWorldEvalConfig.from_table({"d_modle": 3})
+    with pytest.raises(ConfigError, match="layers must be int"):
+        DWorldEvalConfig.from_table({"layers": "four"})

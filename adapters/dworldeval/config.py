@@ -23,6 +23,7 @@ class DWorldEvalConfig:
     tokenizer_steps: int = 2000
     tokenizer_batch_size: int = 32
     tokenizer_lr: float = 1e-3
+    tokenizer_entropy_weight: float = 0.02  # LFQ entropy term; 0.1 kept every code in use but cost ~1 dB PSNR
     tokenizer_seconds: float = 300.0  # wall-clock cap (quick: "each trains in <= 10 min")
     # -- action tokenizer (FAST) --
     fast_vocab_size: int = 512

@@ -136,6 +136,7 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     t0 = time.time()
     tok_cfg = ImageTokenizerConfig(channels=cfg.tokenizer_channels, res_blocks=cfg.tokenizer_res_blocks,
                                    lfq_bits=cfg.lfq_bits, lr=cfg.tokenizer_lr, batch_size=cfg.tokenizer_batch_size,
+                                   entropy_weight=cfg.tokenizer_entropy_weight,
                                    steps=cfg.tokenizer_steps, seed=cfg.seed)
     if not (out / IMAGE_DIR / "image_tokenizer_summary.json").exists():
         summary["image_tokenizer"] = train_image_tokenizer(
