@@ -28,18 +28,22 @@ def imagine(model: WorldModel, requests: list[RolloutRequest], reader: DatasetRe
 
     Sessions of one batch may have different lengths: a finished session is stepped with zero actions until the
     longest one ends, and its extra outputs are dropped. ``episodes`` are the loaded episodes of the batch (the
-    suites score against them without reading the files again).
+    suites score against them without reading the files again). Sessions start from every view the model
+    supports (it may condition on views the suite does not score); ``views`` are the ones returned and checked.
     """
     caps = model.capabilities()
     name = model.result_key
     resolution = reader.resolution
+    # a session starts from every view the model supports (it may condition on views the suite does not score)
+    start_views = tuple(views) if caps.views is None else \
+        tuple(v for v in reader.views if v in caps.views or v in views)
     for batch in batches_by_length(requests, batch_size):
-        episodes = {r.ref.episode_id: reader.load_episode(r.ref, views=views) for r in batch}
+        episodes = {r.ref.episode_id: reader.load_episode(r.ref, views=start_views) for r in batch}
         ids = [r.key for r in batch]
         eps = [episodes[r.ref.episode_id] for r in batch]
         start = RolloutStart(
             session_ids=ids,
-            frames={v: np.stack([ep.frames[v][0] for ep in eps]) for v in views},
+            frames={v: np.stack([ep.frames[v][0] for ep in eps]) for v in start_views},
             instructions=[ep.instruction for ep in eps],
             chunk=chunk,
             # privileged facts only for the reference adapters that declare they read the simulator

@@ -146,3 +146,26 @@ def test_privileged_context_only_for_privileged_adapters(suite_dataset):
     list(imagine(Spy(), _requests(reader), reader, reader.views, 4, 8, "metaworld"))
     assert seen == [[]]
     assert EpisodeContext("e", "metaworld", "reach-v3", 0).task == "reach-v3"
+
+
+def test_sessions_start_from_every_view_the_model_supports(suite_dataset):
+    """A suite scoring only the third-person view still gives a multi-view model all its views at start."""
+    reader = DatasetReader(suite_dataset)
+    seen = []
+
+    class TwoViews(WorldModel):
+        name = "two-views-test"
+
+        def capabilities(self):
+            return Capabilities(views=("corner", "gripperPOV"))
+
+        def start(self, batch):
+            seen.append(sorted(batch.frames))
+            self.b = batch
+
+        def step(self, actions):
+            return Prediction(self.b.session_ids, dict(self.b.frames))
+
+    (_, outputs, _), = list(imagine(TwoViews(), _requests(reader), reader, ("corner",), 4, 8, "metaworld"))
+    assert seen == [["corner", "gripperPOV"]]
+    assert set(outputs[0].frames) == {"corner"}

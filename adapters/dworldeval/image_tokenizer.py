@@ -41,6 +41,7 @@ HISTORY_EVERY = 4  # every 4th training batch is history-view frames at reduced 
 CHECKPOINT_EVERY = 200
 EVAL_FRAMES_PER_VIEW = 200
 CACHE_MAX_BYTES = 4 << 30  # above this the training-frame cache keeps every k-th frame (logged)
+ZERO_INIT = True
 INFER_CHUNK = 256  # frames per forward pass in encode/decode: bounded memory at any batch size
 
 
@@ -162,6 +163,9 @@ class ResBlock(nn.Module):
         super().__init__()
         self.net = nn.Sequential(nn.GroupNorm(_groups(c), c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1),
                                  nn.GroupNorm(_groups(c), c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1))
+        if ZERO_INIT:  # each block starts as the identity: a deep stack trains like a shallow one at first
+            nn.init.zeros_(self.net[-1].weight)
+            nn.init.zeros_(self.net[-1].bias)
 
     def forward(self, x):
         return x + self.net(x)
