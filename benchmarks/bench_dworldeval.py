@@ -67,7 +67,7 @@ def progress_accuracy(adapter, reader, chunk: int, episodes: int, batch: int) ->
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--profile", default="quick")
-    ap.add_argument("--episodes", type=int, default=40)
+    ap.add_argument("--episodes", type=int, default=10)
     args = ap.parse_args()
     prof = load_profile(args.profile)
     data = default_dataset_dir(prof.data)
@@ -85,8 +85,6 @@ def main() -> None:
     out["frames_per_second"] = {f"batch_{b}": round(frames_per_second(adapter, reader, chunk, b), 2) for b in (1, 16)}
     print(out["frames_per_second"])
     out["progress"] = progress_accuracy(adapter, reader, chunk, args.episodes, prof.eval.batch_size)
-    out["progress_no_memory"] = progress_accuracy(adapter.without_memory(), reader, chunk, args.episodes,
-                                                  prof.eval.batch_size)
     out["truncated_action_chunks"] = adapter.model.truncated_action_chunks
     print(json.dumps(out["progress"], indent=1))
     path = Path(__file__).parent / "results" / f"dworldeval_{prof.name}.json"
