@@ -22,7 +22,7 @@ def save_checkpoint(directory: Path, stem: str, model: torch.nn.Module, optimize
                     meta: dict) -> None:
     """``<stem>.safetensors`` (weights), ``<stem>.optim.safetensors`` (AdamW moments), ``<stem>.json`` (meta)."""
     directory.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().contiguous().clone() for k, v in model.state_dict().items()}
+    state = {k: v.detach().cpu().contiguous().clone() for k, v in model.state_dict().items()}
     _atomic(directory / f"{stem}.safetensors", lambda p: save_file(state, str(p)))
     opt_meta = {}
     if optimizer is not None:
@@ -30,7 +30,7 @@ def save_checkpoint(directory: Path, stem: str, model: torch.nn.Module, optimize
         for i, (_, s) in enumerate(sorted(optimizer.state_dict()["state"].items())):
             for k, v in s.items():
                 if torch.is_tensor(v):
-                    tensors[f"{i}.{k}"] = v.detach().contiguous().clone().reshape(v.shape)
+                    tensors[f"{i}.{k}"] = v.detach().cpu().contiguous().clone().reshape(v.shape)
         _atomic(directory / f"{stem}.optim.safetensors", lambda p: save_file(tensors, str(p)))
         opt_meta = {"param_groups": [{k: v for k, v in g.items() if k != "params"}
                                      for g in optimizer.state_dict()["param_groups"]]}

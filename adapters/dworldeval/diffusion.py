@@ -36,6 +36,7 @@ def corrupt(tokens: torch.Tensor, target_start: int, min_rate: float,
     """
     b, n = tokens.shape
     t = n - target_start
+    # drawn on the CPU (where the seeded generator lives), then moved to the model's device
     lam = torch.rand(b, generator=generator)
     m = mask_rate(lam, min_rate)
     masked = torch.rand(b, t, generator=generator) < m[:, None]
@@ -43,6 +44,7 @@ def corrupt(tokens: torch.Tensor, target_start: int, min_rate: float,
     if none.any():
         pick = torch.randint(0, t, (int(none.sum()),), generator=generator)
         masked[none.nonzero()[:, 0], pick] = True
+    masked, m = masked.to(tokens.device), m.to(tokens.device)
     noisy = tokens.clone()
     noisy[:, target_start:][masked] = MASK
     return noisy, masked, m
@@ -93,11 +95,12 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
     ``temperature`` 0 picks the most likely token at each position; > 0 samples from the tempered softmax.
     """
     layout, vocab = model.layout, model.vocab
-    x = tokens.clone()
+    device = next(model.parameters()).device
+    x = tokens.to(device).clone()
     ts = layout.target_start
     t = layout.target_len
     b = x.shape[0]
-    masked = torch.ones(b, t, dtype=torch.bool)
+    masked = torch.ones(b, t, dtype=torch.bool, device=device)
     schedule = masked_after_step(t, steps)
     prog_probs = None
     for keep_masked in schedule:
@@ -107,9 +110,10 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
         probs_p = torch.softmax(prog_logits.float() / max(temperature, 1e-6), -1) if temperature > 0 \
             else torch.softmax(prog_logits.float(), -1)
         prog_probs = torch.softmax(prog_logits.float(), -1)
-        if temperature > 0:
-            pick_v = torch.multinomial(probs_v.reshape(-1, probs_v.shape[-1]), 1, generator=generator).reshape(b, -1)
-            pick_p = torch.multinomial(probs_p, 1, generator=generator)[:, 0]
+        if temperature > 0:  # sampled on the CPU with the session's seeded generator
+            pick_v = torch.multinomial(probs_v.reshape(-1, probs_v.shape[-1]).cpu(), 1,
+                                       generator=generator).reshape(b, -1).to(device)
+            pick_p = torch.multinomial(probs_p.cpu(), 1, generator=generator)[:, 0].to(device)
         else:
             pick_v, pick_p = probs_v.argmax(-1), probs_p.argmax(-1)
         conf = torch.cat([probs_v.gather(-1, pick_v[..., None])[..., 0], probs_p.gather(-1, pick_p[:, None])], 1)
@@ -126,5 +130,5 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
         cur[still] = MASK
         x[:, ts:] = cur
         masked = still
-    target = x[:, ts:]
-    return target[:, :-1] - vocab.image0, target[:, -1] - vocab.progress0, prog_probs
+    target = x[:, ts:].cpu()
+    return target[:, :-1] - vocab.image0, target[:, -1] - vocab.progress0, prog_probs.cpu()

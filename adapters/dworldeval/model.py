@@ -115,6 +115,8 @@ class DWorldEvalModel:
                     TextTokenizer.load(directory), int(meta["action_len"]))
         if with_weights:
             load_checkpoint(directory, TRANSFORMER, model.net)
+        if torch.cuda.is_available():  # inference on a GPU when one is present (decode moves tokens to it)
+            model.net.to("cuda")
         model.net.eval()
         model.image.eval()
         return model

@@ -162,6 +162,8 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     # 5. the transformer (Eq. 1), AdamW
     torch.manual_seed(cfg.seed)
     net = model.net
+    device = "cuda" if torch.cuda.is_available() else "cpu"  # the paper profile on a GPU; quick on the CPU
+    net.to(device)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
     step, losses, seconds_before = 0, [], 0.0
     if resume and exists(out, TRANSFORMER):
@@ -177,7 +179,8 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
         if seconds_before + time.time() - t0 > cfg.seconds:
             stop = "seconds"
             break
-        tokens = sample_batch(model, cache, train_refs, instructions, rng, cfg.batch_size, cfg.history_dropout)
+        tokens = sample_batch(model, cache, train_refs, instructions, rng, cfg.batch_size,
+                              cfg.history_dropout).to(device)
         warm = min(1.0, (step + 1) / 100)  # linear warm-up over 100 steps
         for g in opt.param_groups:
             g["lr"] = cfg.lr * warm
@@ -213,6 +216,7 @@ def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict
     if not refs:
         return {}
     rng, gen = np.random.default_rng(12345), torch.Generator().manual_seed(12345)
-    stats = [mdd_loss(model.net, sample_batch(model, cache, refs, instructions, rng, cfg.batch_size, 0.0),
+    device = next(model.net.parameters()).device
+    stats = [mdd_loss(model.net, sample_batch(model, cache, refs, instructions, rng, cfg.batch_size, 0.0).to(device),
                       cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1] for _ in range(batches)]
     return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
