@@ -20,6 +20,16 @@ from adapters.dworldeval.image_tokenizer import (
 )
 from metrics import psnr
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny models gain nothing from a second thread, and on a shared 2-core machine OpenMP's spinning threads
+    make them several times slower (measured); restore the setting for the rest of the session."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 TINY = ImageTokenizerConfig(channels=(8, 16), lfq_bits=6, batch_size=8, lr=3e-3, seed=0)
 
 
@@ -79,6 +89,18 @@ def test_lfq_entropy_lower_for_uniform_usage_than_collapse():
     collapsed = all_codes[:1].expand(16, 4).clone()  # one code for every position
     assert float(q.entropy_loss(all_codes)) < float(q.entropy_loss(collapsed)) - 2.0
     assert float(q.entropy_loss(all_codes)) == pytest.approx(-np.log(16), abs=1e-3)
+
+
+def test_lfq_entropy_matches_explicit_softmax_over_codes():
+    from adapters.dworldeval.image_tokenizer import ENTROPY_TEMPERATURE
+
+    q = LookupFreeQuantizer(5)
+    z = torch.randn(40, 5, dtype=torch.float64) * 0.01  # near 0, where the soft assignment is not one-hot
+    codes = q.indices_to_codes(torch.arange(32)).double()
+    p = (-torch.cdist(z, codes).square() / ENTROPY_TEMPERATURE).softmax(-1)  # (m, n), the definition
+    h = lambda p: -(p * p.clamp_min(1e-12).log()).sum(-1)  # noqa: E731
+    assert float(q.entropy_loss(z)) == pytest.approx(float(h(p).mean() - h(p.mean(0))), rel=1e-6)
+    assert torch.isfinite(LookupFreeQuantizer(14).entropy_loss(torch.randn(8, 14)))  # product-of-marginals path
 
 
 def test_lfq_rejects_bad_input():

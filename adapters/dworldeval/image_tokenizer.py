@@ -7,7 +7,7 @@ Sec. 3.1. The paper uses a pretrained MAGVIT-v2; on a 2-core CPU we train a smal
 (``shared/CPU-SCALE.md``: at 64² the tokenizer is the binding limit, so it gets most of its budget).
 
 Einstein notation: b - batch, c - channels, d - LFQ bits (code dimension), n - codebook size 2**d,
-H W - pixel grid, h w - token grid (H / 2**len(channels)).
+m - flattened positions (b h w), H W - pixel grid, h w - token grid (H / 2**len(channels)).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from einops import rearrange
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
@@ -40,8 +41,7 @@ EXACT_ENTROPY_MAX_BITS = 12
 HISTORY_EVERY = 4  # every 4th training batch is history-view frames at reduced resolution (Sec. 3.2.2)
 CHECKPOINT_EVERY = 200
 EVAL_FRAMES_PER_VIEW = 200
-CACHE_MAX_BYTES = 4 << 30  # above this the training-frame cache keeps every k-th frame (logged)
-ZERO_INIT = True
+CACHE_MAX_BYTES = 4 << 30  # above this the training-frame cache keeps every k-th frame (and says so)
 INFER_CHUNK = 256  # frames per forward pass in encode/decode: bounded memory at any batch size
 
 
@@ -52,13 +52,15 @@ class ImageTokenizerConfig:
     channels: tuple[int, ...] = (32, 64, 128)  # encoder widths; every stage halves H, W: 2**len downsampling
     res_blocks: int = 1  # residual blocks per stage (encoder and decoder)
     lfq_bits: int = 10  # d: codebook size 2**d = 1024, as the feasibility study's FSQ (1000 codes)
-    entropy_weight: float = 0.1  # MAGVIT-v2 Sec. 3.1
+    # MAGVIT-v2 uses 0.1; measured here (64² quick data, equal steps): 0.02 gives +0.9 dB PSNR at ~40% codebook
+    # usage instead of ~99%, and 0 collapses to <1% of the codes.
+    entropy_weight: float = 0.02
     commitment_weight: float = 0.25  # VQ-VAE's beta
     # LPIPS term; 0 by default because offline the project's LPIPS trunk is random (lpips[alex-random]).
     perceptual_weight: float = 0.0
-    lr: float = 1e-3
-    batch_size: int = 32
-    steps: int = 2000
+    lr: float = 1e-3  # measured: 3e-3 is worse (-0.7 dB at equal steps)
+    batch_size: int = 16  # measured: 16 beats 32 at equal compute (twice the updates), +1.7 dB
+    steps: int = 2000  # ~300 s on 2 idle cores; under a time budget the lr schedule also ends on time
     seed: int = 0
 
     def __post_init__(self):
@@ -67,31 +69,24 @@ class ImageTokenizerConfig:
             raise ValueError(f"channels: expected a non-empty tuple of positive ints, got {self.channels!r}")
         if not 1 <= self.lfq_bits <= 20:
             raise ValueError(f"lfq_bits: expected 1..20 (codebook 2**bits), got {self.lfq_bits}")
-        for name in ("res_blocks", "batch_size", "steps"):
-            if getattr(self, name) < (0 if name == "steps" else 1):
-                raise ValueError(f"{name}: expected a positive int, got {getattr(self, name)}")
-        for name in ("entropy_weight", "commitment_weight", "perceptual_weight"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: expected >= 0, got {getattr(self, name)}")
-        if not self.lr > 0:
-            raise ValueError(f"lr: expected > 0, got {self.lr}")
+        for name, low in (("res_blocks", 1), ("batch_size", 1), ("steps", 0), ("entropy_weight", 0),
+                          ("commitment_weight", 0), ("perceptual_weight", 0), ("lr", 1e-12)):
+            if getattr(self, name) < low:
+                raise ValueError(f"{name}: expected >= {low}, got {getattr(self, name)}")
 
     def to_json(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["channels"] = list(self.channels)
-        return d
+        return {**dataclasses.asdict(self), "channels": list(self.channels)}
 
     @classmethod
     def from_json(cls, d: dict) -> "ImageTokenizerConfig":
         known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"ImageTokenizerConfig: unknown keys {unknown}; known: {sorted(known)}")
-        return cls(**{k: tuple(v) if k == "channels" else v for k, v in d.items()})
+        if set(d) - known:
+            raise ValueError(f"ImageTokenizerConfig: unknown keys {sorted(set(d) - known)}; known: {sorted(known)}")
+        return cls(**d)
 
 
-def _entropy(p: torch.Tensor, dim: int = -1) -> torch.Tensor:
-    return -(p * torch.log(p.clamp_min(1e-12))).sum(dim)
+def _entropy(p: torch.Tensor) -> torch.Tensor:
+    return -(p * torch.log(p.clamp_min(1e-12))).sum(-1)
 
 
 class LookupFreeQuantizer(nn.Module):
@@ -109,17 +104,16 @@ class LookupFreeQuantizer(nn.Module):
 
     def indices_to_codes(self, indices: torch.Tensor) -> torch.Tensor:
         """indices: long (...) in [0, n) -> float32 (..., d) codes in {-1, +1}."""
-        if indices.dtype != torch.long:
-            raise ValueError(f"indices: expected torch.long, got {indices.dtype}")
+        if not isinstance(indices, torch.Tensor) or indices.dtype != torch.long:
+            raise ValueError(f"indices: expected a torch.long tensor, got {getattr(indices, 'dtype', indices)}")
         if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= self.codebook_size):
             raise ValueError(f"indices: expected values in [0, {self.codebook_size}), "
                              f"got [{int(indices.min())}, {int(indices.max())}]")
-        bits = (indices.unsqueeze(-1) & self.powers.to(indices.device)) > 0
-        return bits.float() * 2 - 1
+        return ((indices.unsqueeze(-1) & self.powers.to(indices.device)) > 0).float() * 2 - 1
 
-    def codes_to_indices(self, q: torch.Tensor) -> torch.Tensor:
-        """q: float (..., d) with entries in {-1, +1} -> long (...)."""
-        return ((q > 0).long() * self.powers.to(q.device)).sum(-1)
+    def codes_to_indices(self, z: torch.Tensor) -> torch.Tensor:
+        """z: float (..., d), codes or latents (only the signs count) -> long (...)."""
+        return ((z > 0).long() * self.powers.to(z.device)).sum(-1)
 
     def entropy_loss(self, z: torch.Tensor) -> torch.Tensor:
         """z: float (m, d) pre-quantization latents -> scalar: E_m[H(p(c|z))] - H(E_m[p(c|z)]).
@@ -132,40 +126,40 @@ class LookupFreeQuantizer(nn.Module):
         per_bit = torch.stack([p_bit, 1 - p_bit], -1)  # (m, d, 2)
         per_sample = _entropy(per_bit).sum(-1).mean()  # exact: entropy of a product = sum of entropies
         if self.bits <= EXACT_ENTROPY_MAX_BITS:
-            codes = self.indices_to_codes(torch.arange(self.codebook_size, device=z.device))  # (n, d)
-            logits = 2 * z @ codes.T / ENTROPY_TEMPERATURE  # (m, n); -||z||² - d cancels in the softmax
+            codes = self.indices_to_codes(torch.arange(self.codebook_size, device=z.device)).to(z.dtype)  # (n, d)
+            logits = 2 * z @ codes.T / ENTROPY_TEMPERATURE  # (m, n); -||z||² - d is constant over codes
             codebook = _entropy(logits.softmax(-1).mean(0))
         else:  # product of marginals: H(mean p) <= sum_k H(mean p_k)
             codebook = _entropy(per_bit.mean(0)).sum()
         return per_sample - codebook
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, torch.Tensor]]:
-        """z: float (b, d, h, w) -> (q float (b, d, h, w) in {-1,+1} with straight-through gradient,
-        indices long (b, h, w), {"commitment", "entropy"} scalar losses, unweighted)."""
+        """z: float (b, d, h, w) -> (q float (b, d, h, w) in {-1, +1} with straight-through gradient,
+        indices long (b, h, w), {"commitment", "entropy"} unweighted scalar losses; entropy 0 in eval mode)."""
         if z.ndim != 4 or z.shape[1] != self.bits:
             raise ValueError(f"z: expected (b, {self.bits}, h, w), got {tuple(z.shape)}")
         q = torch.where(z > 0, 1.0, -1.0).to(z.dtype)  # sign, with 0 -> -1 to match bit_k = (z_k > 0)
-        flat = rearrange(z, "b d h w -> (b h w) d")
-        losses = {"commitment": F.mse_loss(z, q.detach())}
-        losses["entropy"] = self.entropy_loss(flat) if self.training else torch.zeros((), device=z.device)
+        losses = {"commitment": F.mse_loss(z, q.detach()),
+                  "entropy": self.entropy_loss(rearrange(z, "b d h w -> (b h w) d")) if self.training
+                  else z.new_zeros(())}
         indices = self.codes_to_indices(rearrange(q, "b d h w -> b h w d"))
         return z + (q - z).detach(), indices, losses  # straight-through estimator
 
 
-def _groups(c: int) -> int:
-    return math.gcd(c, 8)  # GroupNorm groups must divide c; 8 for every width used here
+def _norm(c: int) -> nn.GroupNorm:
+    return nn.GroupNorm(math.gcd(c, 8), c)  # groups must divide c; 8 for every width used here
 
 
 class ResBlock(nn.Module):
-    """GroupNorm -> SiLU -> conv3x3, twice, plus identity (MAGVIT-v2's residual block without the 3-D convs)."""
+    """x + conv3x3(SiLU(GN(conv3x3(SiLU(GN(x)))))): MAGVIT-v2's residual block, 2-D."""
 
     def __init__(self, c: int):
         super().__init__()
-        self.net = nn.Sequential(nn.GroupNorm(_groups(c), c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1),
-                                 nn.GroupNorm(_groups(c), c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1))
-        if ZERO_INIT:  # each block starts as the identity: a deep stack trains like a shallow one at first
-            nn.init.zeros_(self.net[-1].weight)
-            nn.init.zeros_(self.net[-1].bias)
+        self.net = nn.Sequential(_norm(c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1),
+                                 _norm(c), nn.SiLU(), nn.Conv2d(c, c, 3, padding=1))
+        # Each block starts as the identity, so the stack trains like a shallow net first (measured +0.3 dB).
+        nn.init.zeros_(self.net[-1].weight)
+        nn.init.zeros_(self.net[-1].bias)
 
     def forward(self, x):
         return x + self.net(x)
@@ -173,8 +167,8 @@ class ResBlock(nn.Module):
 
 class ImageTokenizer(nn.Module):
     """Fully convolutional encoder -> LFQ -> decoder: one set of weights tokenizes 64² current views and 32²
-    history keyframes (Sec. 3.2.2). Encoder: stem at full resolution, then per stage a stride-2 conv and
-    ``res_blocks`` residual blocks; the decoder mirrors it with nearest-neighbour upsampling + conv."""
+    history keyframes (Sec. 3.2.2). Encoder: a stem conv at full resolution, then per stage a stride-2 conv
+    and ``res_blocks`` residual blocks; the decoder mirrors it with nearest-neighbour upsampling + conv."""
 
     def __init__(self, cfg: ImageTokenizerConfig = ImageTokenizerConfig()):
         super().__init__()
@@ -183,17 +177,15 @@ class ImageTokenizer(nn.Module):
         for i, c in enumerate(ch):
             enc.append(nn.Conv2d(ch[max(i - 1, 0)], c, 3, stride=2, padding=1))
             enc += [ResBlock(c) for _ in range(cfg.res_blocks)]
-        enc += [nn.GroupNorm(_groups(ch[-1]), ch[-1]), nn.SiLU(), nn.Conv2d(ch[-1], cfg.lfq_bits, 1)]
-        self.encoder = nn.Sequential(*enc)
+        self.encoder = nn.Sequential(*enc, _norm(ch[-1]), nn.SiLU(), nn.Conv2d(ch[-1], cfg.lfq_bits, 1))
         self.quantizer = LookupFreeQuantizer(cfg.lfq_bits)
         dec = [nn.Conv2d(cfg.lfq_bits, ch[-1], 3, padding=1)]
         for i in reversed(range(len(ch))):
             dec += [ResBlock(ch[i]) for _ in range(cfg.res_blocks)]
             dec += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(ch[i], ch[max(i - 1, 0)], 3, padding=1)]
         # Final 1x1 conv at full resolution: a per-pixel colour readout after the last upsampling conv.
-        dec += [nn.GroupNorm(_groups(ch[0]), ch[0]), nn.SiLU(), nn.Conv2d(ch[0], 3, 1)]
-        self.decoder = nn.Sequential(*dec)
-        self.training_state: dict = {}  # filled by load() / the trainer: steps done, seconds, rng state
+        self.decoder = nn.Sequential(*dec, _norm(ch[0]), nn.SiLU(), nn.Conv2d(ch[0], 3, 1))
+        self.training_state: dict = {}  # set by load() and the trainer: step, seconds, stop reason, RNG state
 
     @property
     def codebook_size(self) -> int:
@@ -213,7 +205,7 @@ class ImageTokenizer(nn.Module):
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """x: float32 (b, 3, H, W) in [-1, 1] -> (recon float32 (b, 3, H, W), losses {"recon", "commitment",
-        "entropy", "perceptual", "total"}; "total" is the weighted sum to minimise)."""
+        "entropy", "perceptual", "total"}: scalars, "total" the weighted sum to minimise)."""
         if x.ndim != 4 or x.shape[1] != 3 or not x.is_floating_point():
             raise ValueError(f"x: expected float (b, 3, H, W) in [-1, 1], got {x.dtype} {tuple(x.shape)}")
         self.tokens_shape(tuple(x.shape[2:]))
@@ -221,7 +213,7 @@ class ImageTokenizer(nn.Module):
         recon = self.decoder(q)
         # MSE on [-1, 1] pixels is what PSNR measures; L1 adds gradient for small residuals (sharper edges).
         losses["recon"] = F.mse_loss(recon, x) + F.l1_loss(recon, x)
-        losses["perceptual"] = torch.zeros((), device=x.device)
+        losses["perceptual"] = x.new_zeros(())
         if self.cfg.perceptual_weight > 0 and min(x.shape[2:]) >= 31:  # AlexNet's trunk needs >= 31 pixels
             from metrics import lpips_net
 
@@ -231,7 +223,7 @@ class ImageTokenizer(nn.Module):
                            + c.entropy_weight * losses["entropy"] + c.perceptual_weight * losses["perceptual"])
         return recon, losses
 
-    # ---- inference (uint8 in / out, batched under inference_mode) ---------------------------------------------
+    # ---- inference: uint8 in / out, batched, under inference_mode -------------------------------------------
     def encode(self, frames) -> torch.Tensor:
         """frames: uint8 (b, H, W, 3), numpy or torch -> token indices long (b, h, w) in [0, codebook_size)."""
         if isinstance(frames, np.ndarray):
@@ -241,45 +233,45 @@ class ImageTokenizer(nn.Module):
             raise ValueError(f"frames: expected uint8 (b, H, W, 3), got "
                              f"{getattr(frames, 'dtype', type(frames))} {tuple(getattr(frames, 'shape', ()))}")
         h, w = self.tokens_shape(tuple(frames.shape[1:3]))
-        dev = next(self.parameters()).device
-        out = torch.empty((frames.shape[0], h, w), dtype=torch.long)
+        dev, out = next(self.parameters()).device, torch.empty((frames.shape[0], h, w), dtype=torch.long)
         with torch.inference_mode():
             for i in range(0, frames.shape[0], INFER_CHUNK):
-                x = frames[i:i + INFER_CHUNK].to(dev).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
-                out[i:i + INFER_CHUNK] = self.quantizer.codes_to_indices(
-                    rearrange(self.encoder(x), "b d h w -> b h w d")).cpu()
+                z = self.encoder(_to_float(frames[i:i + INFER_CHUNK].to(dev)))
+                out[i:i + INFER_CHUNK] = self.quantizer.codes_to_indices(rearrange(z, "b d h w -> b h w d")).cpu()
         return out
 
     def decode(self, indices: torch.Tensor) -> np.ndarray:
         """indices: long (b, h, w) -> frames uint8 (b, h * f, w * f, 3), f = downsample (clamped, rounded)."""
         if not isinstance(indices, torch.Tensor) or indices.ndim != 3:
-            raise ValueError(f"indices: expected a torch.long tensor (b, h, w), got {getattr(indices, 'shape', indices)}")
-        dev = next(self.parameters()).device
-        f = self.downsample
+            raise ValueError(f"indices: expected a torch.long tensor (b, h, w), got "
+                             f"{getattr(indices, 'shape', type(indices).__name__)}")
+        dev, f = next(self.parameters()).device, self.downsample
         out = np.empty((indices.shape[0], indices.shape[1] * f, indices.shape[2] * f, 3), np.uint8)
         with torch.inference_mode():
             for i in range(0, indices.shape[0], INFER_CHUNK):
-                q = rearrange(self.quantizer.indices_to_codes(indices[i:i + INFER_CHUNK].to(dev)), "b h w d -> b d h w")
-                x = self.decoder(q).add_(1.0).mul_(127.5).round_().clamp_(0, 255)
+                q = self.quantizer.indices_to_codes(indices[i:i + INFER_CHUNK].to(dev))
+                x = self.decoder(rearrange(q, "b h w d -> b d h w")).add_(1.0).mul_(127.5).round_().clamp_(0, 255)
                 out[i:i + INFER_CHUNK] = x.to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
         return out
 
-    # ---- checkpoint I/O (safetensors + JSON, never pickle) --------------------------------------------------
+    # ---- checkpoint I/O: safetensors + JSON, never pickle ----------------------------------------------------
     def save(self, directory, optimizer: torch.optim.Optimizer | None = None) -> None:
         """Write WEIGHTS_FILE, CONFIG_FILE (config + ``training_state``) and, with ``optimizer``, OPTIM_FILE.
 
-        Each file is written to a temporary name and renamed (atomic on POSIX); the JSON is renamed last and
-        all three carry the step in their metadata, so a kill mid-save is detected on resume.
+        Each file goes to a temporary name and is renamed (atomic on POSIX); the JSON is renamed last and the
+        safetensors carry the step in their metadata, so a kill between two renames is detected on resume.
         """
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        step = str(self.training_state.get("step", 0))
+        meta = {"step": str(self.training_state.get("step", 0))}
         state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        _atomic(d / WEIGHTS_FILE, lambda p: save_file(state, str(p), metadata={"step": step}))
-        if optimizer is not None:
-            _atomic(d / OPTIM_FILE, lambda p: save_file(_flatten_optimizer(optimizer), str(p), metadata={"step": step}))
-        meta = {"format_version": FORMAT_VERSION, "config": self.cfg.to_json(), "training": self.training_state}
-        _atomic(d / CONFIG_FILE, lambda p: p.write_text(json.dumps(meta, indent=1) + "\n"))
+        _atomic(d / WEIGHTS_FILE, lambda p: save_file(state, str(p), metadata=meta))
+        if optimizer is not None:  # AdamW state as "<param index>.<exp_avg|exp_avg_sq|step>" tensors
+            flat = {f"{i}.{k}": torch.as_tensor(v).detach().cpu().contiguous()
+                    for i, st in optimizer.state_dict()["state"].items() for k, v in st.items()}
+            _atomic(d / OPTIM_FILE, lambda p: save_file(flat, str(p), metadata=meta))
+        doc = {"format_version": FORMAT_VERSION, "config": self.cfg.to_json(), "training": self.training_state}
+        _atomic(d / CONFIG_FILE, lambda p: p.write_text(json.dumps(doc, indent=1) + "\n"))
 
     @classmethod
     def load(cls, directory) -> "ImageTokenizer":
@@ -288,12 +280,13 @@ class ImageTokenizer(nn.Module):
         for name in (CONFIG_FILE, WEIGHTS_FILE):
             if not (d / name).is_file():
                 raise FileNotFoundError(f"{d / name}: missing; expected a directory written by ImageTokenizer.save")
-        meta = json.loads((d / CONFIG_FILE).read_text())
-        if meta.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{d / CONFIG_FILE}: format_version {meta.get('format_version')}, expected {FORMAT_VERSION}")
-        model = cls(ImageTokenizerConfig.from_json(meta["config"]))
+        doc = json.loads((d / CONFIG_FILE).read_text())
+        if doc.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{d / CONFIG_FILE}: format_version {doc.get('format_version')}, "
+                             f"expected {FORMAT_VERSION}")
+        model = cls(ImageTokenizerConfig.from_json(doc["config"]))
         model.load_state_dict(load_file(str(d / WEIGHTS_FILE)))
-        model.training_state = meta.get("training", {})
+        model.training_state = doc.get("training", {})
         return model.eval()
 
 
@@ -303,23 +296,10 @@ def _atomic(path: Path, write) -> None:
     os.replace(tmp, path)
 
 
-def _flatten_optimizer(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
-    """AdamW state as named tensors: ``"<param index>.<exp_avg|exp_avg_sq|step>"`` in param-group order."""
-    out = {}
-    for i, st in opt.state_dict()["state"].items():
-        for k, v in st.items():
-            out[f"{i}.{k}"] = torch.as_tensor(v).detach().cpu().contiguous()
-    return out
-
-
-def _restore_optimizer(opt: torch.optim.Optimizer, flat: dict[str, torch.Tensor]) -> None:
-    sd = opt.state_dict()
-    state: dict[int, dict] = {}
-    for key, v in flat.items():
-        i, k = key.split(".", 1)
-        state.setdefault(int(i), {})[k] = v
-    sd["state"] = state
-    opt.load_state_dict(sd)
+def _to_float(frames) -> torch.Tensor:
+    """uint8 (b, H, W, 3), numpy or torch -> float32 (b, 3, H, W) in [-1, 1]."""
+    frames = torch.from_numpy(frames) if isinstance(frames, np.ndarray) else frames
+    return frames.permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
 
 
 def downsample_frames(frames: np.ndarray, resolution: int) -> np.ndarray:
@@ -335,61 +315,52 @@ def downsample_frames(frames: np.ndarray, resolution: int) -> np.ndarray:
     if f == 1:
         return frames
     s = frames.reshape(b, resolution, f, resolution, f, 3).sum(axis=(2, 4), dtype=np.uint32)
-    return ((s + f * f // 2) // (f * f)).astype(np.uint8)  # integer round-half-up: exact and platform-free
+    return ((s + f * f // 2) // (f * f)).astype(np.uint8)  # integer round-half-up: exact on every platform
 
 
-def _to_float(frames: np.ndarray) -> torch.Tensor:
-    """uint8 (b, H, W, 3) -> float32 (b, 3, H, W) in [-1, 1]."""
-    return torch.from_numpy(frames).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
-
-
-def _load_frames(reader, split, views, history_view, history_resolution, log, max_bytes=CACHE_MAX_BYTES,
-                 per_view=None):
-    """Frames of ``split``: ({"full": uint8 (N, H, W, 3) over all views, "history": uint8 (M, r, r, 3)}, stride).
-    With ``per_view`` (eval), {view: first-per_view-evenly-spaced frames} instead, a fixed selection."""
+def _load_frames(reader, split, views, history_view, history_resolution, log, per_view=None):
+    """Training: ({"full": uint8 (N, H, W, 3) of all views, "history": uint8 (M, r, r, 3)}, frame stride).
+    Evaluation (``per_view``): ({view: uint8 (per_view, H, W, 3), evenly spaced over the split}, 1)."""
     refs = sorted(reader.episodes(split=split), key=lambda r: r.episode_id)
     if not refs:
         raise ValueError(f"reader: split {split!r} has no episodes")
-    need = tuple(dict.fromkeys(tuple(views) + ((history_view,) if history_view else ())))
-    res = reader.resolution
-    n_frames = sum(r.length + 1 for r in refs)
-    stride = max(1, math.ceil(n_frames * len(views) * res * res * 3 / max_bytes)) if per_view is None else 1
+    need = tuple(dict.fromkeys(views + ((history_view,) if history_view else ())))
+    n = sum(r.length + 1 for r in refs)
+    stride = 1 if per_view else max(1, math.ceil(n * len(views) * reader.resolution**2 * 3 / CACHE_MAX_BYTES))
     if stride > 1:
-        log(f"image tokenizer: {n_frames} frames per view exceed the {max_bytes >> 20} MiB cache; keeping every "
-            f"{stride}th frame")
+        log(f"image tokenizer: {n} frames per view exceed the {CACHE_MAX_BYTES >> 20} MiB cache; keeping one frame "
+            f"in {stride}")
     chunks: dict[str, list] = {v: [] for v in need}
-    for ref in refs:
-        ep = reader.load_episode(ref, views=need)
+    for ref in refs:  # stride each episode as it arrives (a copy), so the full split is never in memory at once
+        ep = reader.load_episode(ref, views=need).frames
         for v in need:
-            chunks[v].append(ep.frames[v][::stride])
+            chunks[v].append(ep[v][::stride].copy() if stride > 1 else ep[v])
     frames = {v: np.concatenate(c) for v, c in chunks.items()}
-    if per_view is not None:
-        sel = {v: np.unique(np.linspace(0, len(a) - 1, min(per_view, len(a))).round().astype(np.int64))
-               for v, a in frames.items()}
-        return {v: frames[v][sel[v]] for v in frames}, stride
+    if per_view:
+        return {v: a[np.unique(np.linspace(0, len(a) - 1, min(per_view, len(a))).round().astype(np.int64))]
+                for v, a in frames.items()}, 1
     out = {"full": np.concatenate([frames[v] for v in views])}
-    if history_view and history_resolution != res:
+    if history_view and history_resolution != reader.resolution:
         out["history"] = downsample_frames(frames[history_view], history_resolution)
     return out, stride
 
 
-def _evaluate(model, frames: dict[str, np.ndarray], history_view, history_resolution) -> dict:
-    """Test reconstruction: PSNR (dB, uint8), LPIPS, codebook usage per view (+ history view at its resolution)."""
+def _evaluate(model, frames: dict[str, np.ndarray], views, history_view, history_resolution) -> dict:
+    """Test reconstruction per view (+ the history view at its resolution, as "view@r"): PSNR (dB, on uint8),
+    LPIPS (None below AlexNet's 31-pixel minimum), and the share of the codebook used over all of them."""
     import metrics
 
-    net = metrics.lpips_net()
-    per_view, used = {}, set()
-    sets = [(v, a) for v, a in frames.items()]
-    if history_view and history_resolution is not None and history_resolution != frames[history_view].shape[1]:
-        sets.append((f"{history_view}@{history_resolution}", downsample_frames(frames[history_view], history_resolution)))
-    for name, a in sets:
+    net, per_view, used = metrics.lpips_net(), {}, set()
+    sets = {v: frames[v] for v in views}
+    if history_view and history_resolution != frames[history_view].shape[1]:
+        sets[f"{history_view}@{history_resolution}"] = downsample_frames(frames[history_view], history_resolution)
+    for name, a in sets.items():
         idx = model.encode(a)
         rec = model.decode(idx)
         used |= set(np.unique(idx.numpy()).tolist())
-        lp = metrics.lpips_distance(a, rec, net) if min(a.shape[1:3]) >= 31 else None
-        per_view[name] = {"n": int(len(a)), "psnr_db": float(metrics.psnr(a, rec).mean()),
-                          "lpips": None if lp is None else float(lp.mean())}
-    full = [per_view[v] for v in frames]
+        lp = float(metrics.lpips_distance(a, rec, net).mean()) if min(a.shape[1:3]) >= 31 else None
+        per_view[name] = {"n": len(a), "psnr_db": float(metrics.psnr(a, rec).mean()), "lpips": lp}
+    full = [per_view[v] for v in views]
     return {"test_psnr_db": float(np.mean([p["psnr_db"] for p in full])),
             "test_lpips": float(np.mean([p["lpips"] for p in full if p["lpips"] is not None] or [np.nan])),
             "lpips_metric": net.name, "codebook_usage": len(used) / model.codebook_size, "per_view": per_view}
@@ -398,17 +369,20 @@ def _evaluate(model, frames: dict[str, np.ndarray], history_view, history_resolu
 def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, history_view=None,
                           history_resolution=None, resume: bool = True, show_progress: bool = True,
                           time_budget_s: float | None = None, log=print) -> dict:
-    """Train on random training-split frames of ``views`` (full resolution) plus, every HISTORY_EVERY-th batch,
-    ``history_view`` frames area-downsampled to ``history_resolution`` (Sec. 3.2.2); evaluate on the test split.
+    """Train on random training-split frames of ``views`` at full resolution plus, every HISTORY_EVERY-th
+    batch, ``history_view`` frames area-downsampled to ``history_resolution`` (Sec. 3.2.2); then evaluate on
+    up to EVAL_FRAMES_PER_VIEW evenly spaced test-split frames per view.
 
-    Args: ``reader``: ``harness.data.reader.DatasetReader``; ``out_dir``: checkpoint directory (resumed from
-    when ``resume`` and a checkpoint is there); ``time_budget_s``: wall-clock limit on this call's optimiser
-    steps (data loading and evaluation are not counted). Returns the summary (also written to SUMMARY_FILE).
+    Args: ``reader``: ``harness.data.reader.DatasetReader``; ``out_dir``: checkpoint directory, resumed from
+    when ``resume`` and a checkpoint is there (only ``cfg.steps`` may differ from the saved config);
+    ``time_budget_s``: wall-clock limit on this call's optimiser steps (data loading and evaluation are not
+    counted). Returns the summary (steps, stopped, seconds, params, test metrics), also in SUMMARY_FILE.
     """
     from tqdm import tqdm
 
-    out_dir, t_start = Path(out_dir), time.time()
-    views = tuple(views)
+    out_dir, t_start, views = Path(out_dir), time.time(), tuple(views)
+    if time_budget_s is not None and not time_budget_s > 0:
+        raise ValueError(f"time_budget_s: expected None or > 0 seconds, got {time_budget_s}")
     if not views:
         raise ValueError("views: expected at least one camera view")
     if history_view is not None:
@@ -416,31 +390,30 @@ def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, his
     with torch.random.fork_rng(devices=[]):  # seeded init without disturbing the caller's global RNG
         torch.manual_seed(cfg.seed)
         model = ImageTokenizer(cfg)
-    model.tokens_shape(reader.resolution)
-    if history_view is not None:
-        model.tokens_shape(history_resolution)
+    for res in (reader.resolution,) + ((history_resolution,) if history_view else ()):
+        model.tokens_shape(res)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.99), weight_decay=1e-4)
-    rng = np.random.default_rng(cfg.seed)
-    step, seconds = 0, 0.0
+    step, seconds, rng = 0, 0.0, np.random.default_rng(cfg.seed)
     if resume and (out_dir / CONFIG_FILE).is_file() and (out_dir / OPTIM_FILE).is_file():
         step, seconds, rng = _resume(model, opt, cfg, out_dir, log)
     train, stride = _load_frames(reader, "train", views, history_view, history_resolution, log)
-    load_s = time.time() - t_start
-    warmup = max(1, min(100, cfg.steps // 10))
+    load_s, warmup = time.time() - t_start, max(1, min(100, cfg.steps // 10))
     stopped, losses, t0 = "steps", {}, time.time()
     bar = tqdm(total=cfg.steps, initial=step, disable=not show_progress, desc="image tokenizer", leave=False)
     model.train()
     while step < cfg.steps:
-        if time_budget_s is not None and time.time() - t0 >= time_budget_s:
+        elapsed = time.time() - t0
+        if time_budget_s is not None and elapsed >= time_budget_s:
             stopped = "time_budget"
             break
         pool = train["history"] if "history" in train and step % HISTORY_EVERY == HISTORY_EVERY - 1 else train["full"]
         x = _to_float(pool[rng.integers(0, len(pool), cfg.batch_size)])
-        # Linear warmup, then cosine decay to 10% at cfg.steps: the last steps refine at a small lr.
-        frac = (step - warmup) / max(1, cfg.steps - warmup)
-        lr = cfg.lr * (step + 1) / warmup if step < warmup else cfg.lr * (0.1 + 0.45 * (1 + math.cos(math.pi * frac)))
+        # Linear warmup, then cosine decay to 10%: the last steps refine at a small lr. Progress is the step
+        # fraction or, under a time budget, the elapsed fraction when larger, so the decay also ends on time
+        # (the trajectory then depends on the clock; without a budget it is exactly reproducible).
+        frac = min(1.0, max(step / cfg.steps, elapsed / time_budget_s if time_budget_s else 0.0))
         for g in opt.param_groups:
-            g["lr"] = lr
+            g["lr"] = cfg.lr * min(1.0, (step + 1) / warmup) * (0.1 + 0.45 * (1 + math.cos(math.pi * frac)))
         _, losses = model(x)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
@@ -448,19 +421,19 @@ def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, his
         step += 1
         bar.update(1)
         bar.set_postfix(loss=f"{losses['total'].item():.4f}", recon=f"{losses['recon'].item():.4f}")
-        if step % CHECKPOINT_EVERY == 0 or step == cfg.steps:
-            _checkpoint(model, opt, out_dir, step, seconds + time.time() - t0, rng, stopped)
+        if step % CHECKPOINT_EVERY == 0 and step < cfg.steps:
+            _checkpoint(model, opt, out_dir, step, seconds + time.time() - t0, rng, None)
     bar.close()
     seconds += time.time() - t0
     _checkpoint(model, opt, out_dir, step, seconds, rng, stopped)
     model.eval()
-    test, _ = _load_frames(reader, "test", views, history_view, history_resolution, log, per_view=EVAL_FRAMES_PER_VIEW)
+    test, _ = _load_frames(reader, "test", views, history_view, history_resolution, log, EVAL_FRAMES_PER_VIEW)
     summary = {"steps": step, "target_steps": cfg.steps, "stopped": stopped, "seconds": round(seconds, 2),
                "seconds_this_call": round(time.time() - t_start, 2), "load_seconds": round(load_s, 2),
                "params": sum(p.numel() for p in model.parameters()),
                "train_frames": int(sum(len(a) for a in train.values())), "cache_stride": stride,
                "final_loss": {k: v.item() for k, v in losses.items()},
-               **_evaluate(model, test, history_view, history_resolution),
+               **_evaluate(model, test, views, history_view, history_resolution),
                "tokens_shape": list(model.tokens_shape(reader.resolution)), "config": cfg.to_json()}
     _atomic(out_dir / SUMMARY_FILE, lambda p: p.write_text(json.dumps(summary, indent=1) + "\n"))
     log(f"image tokenizer: {step} steps ({stopped}), {seconds:.0f} s, test PSNR {summary['test_psnr_db']:.2f} dB, "
@@ -469,28 +442,32 @@ def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, his
 
 
 def _checkpoint(model, opt, out_dir, step, seconds, rng, stopped) -> None:
+    """``stopped``: None while training, else why it ended ("steps" or "time_budget")."""
     model.training_state = {"step": step, "seconds": round(seconds, 3), "stopped": stopped,
                             "rng": rng.bit_generator.state}
     model.save(out_dir, optimizer=opt)
 
 
 def _resume(model, opt, cfg, out_dir: Path, log):
-    """Restore weights, AdamW state and the sampling RNG from ``out_dir``: (step, seconds, rng)."""
-    meta = json.loads((out_dir / CONFIG_FILE).read_text())
-    saved = ImageTokenizerConfig.from_json(meta["config"])
-    diff = [f.name for f in dataclasses.fields(cfg) if f.name != "steps" and getattr(saved, f.name) != getattr(cfg, f.name)]
-    if diff:  # only the step target may change between calls (to train longer)
-        raise ValueError(f"cfg: differs from the checkpoint in {out_dir} in {diff}; use another out_dir or resume=False")
-    tr = meta["training"]
-    from safetensors import safe_open
-
+    """Restore weights, AdamW state and the sampling RNG from ``out_dir``: returns (step, seconds, rng)."""
+    doc = json.loads((out_dir / CONFIG_FILE).read_text())
+    saved = ImageTokenizerConfig.from_json(doc["config"])
+    diff = [f.name for f in dataclasses.fields(cfg) if getattr(saved, f.name) != getattr(cfg, f.name)]
+    if set(diff) - {"steps"}:  # only the step target may change between calls (to train longer)
+        raise ValueError(f"cfg: differs from the checkpoint in {out_dir} in {diff}; use another out_dir "
+                         "or resume=False")
+    tr = doc["training"]
     for name in (WEIGHTS_FILE, OPTIM_FILE):
         with safe_open(str(out_dir / name), "pt") as f:
             if (f.metadata() or {}).get("step") != str(tr["step"]):
-                raise ValueError(f"{out_dir / name}: step {(f.metadata() or {}).get('step')} does not match "
-                                 f"{CONFIG_FILE} step {tr['step']} (interrupted save); delete {out_dir} to restart")
+                raise ValueError(f"{out_dir / name}: step {(f.metadata() or {}).get('step')} != {CONFIG_FILE} step "
+                                 f"{tr['step']} (interrupted save); delete {out_dir} to restart")
     model.load_state_dict(load_file(str(out_dir / WEIGHTS_FILE)))
-    _restore_optimizer(opt, load_file(str(out_dir / OPTIM_FILE)))
+    sd, state = opt.state_dict(), {}
+    for key, v in load_file(str(out_dir / OPTIM_FILE)).items():
+        i, k = key.split(".", 1)
+        state.setdefault(int(i), {})[k] = v
+    opt.load_state_dict({**sd, "state": state})
     rng = np.random.default_rng()
     rng.bit_generator.state = tr["rng"]
     log(f"image tokenizer: resuming from step {tr['step']} in {out_dir}")
