@@ -19,6 +19,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--seconds", nargs="*", default=[], metavar="SUITE=S")
+    ap.add_argument("--name", help="output name (default suites_<profile>)")
     args = ap.parse_args()
     seconds = dict(s.split("=") for s in args.seconds)
     out, profile = {}, None
@@ -33,7 +34,7 @@ def main() -> None:
                                   "excluded": m.excluded} for name, m in mr.metrics.items()}
                        for k, mr in r.models.items()},
         }
-    path = Path(__file__).parent / "results" / f"suites_{profile}.json"
+    path = Path(__file__).parent / "results" / f"{args.name or 'suites_' + profile}.json"
     path.write_text(json.dumps(out, indent=1, allow_nan=True) + "\n")
     print(f"wrote {path}")
 
