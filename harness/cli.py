@@ -117,19 +117,15 @@ def cmd_train(args) -> int:
     from harness.data.reader import DatasetReader
     from harness.models import ADAPTERS
     from harness.paths import checkpoint_dir
-    from harness.runner import ensure_dataset
+    from harness.runner import ensure_dataset, load_context
     from harness.training import train_model
-    from harness.world_model import LoadContext
 
     cls = ADAPTERS.get(args.model)
     if not cls.trainable:
         raise HarnessError(f"world model {args.model!r} is not trainable (nothing to train)")
     prof = _profile(args)
     reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
-    ctx = LoadContext(profile=prof, dataset_dir=reader.root, dataset_hash=reader.dataset_hash,
-                      resolution=reader.resolution, views=reader.views,
-                      action_dim=int(reader.load_episode(reader.episodes()[0], views=()).actions.shape[1]),
-                      checkpoint_dir=checkpoint_dir(args.model, prof.name, reader.dataset_hash))
+    ctx = load_context(prof, reader, checkpoint_dir(args.model, prof.name, reader.dataset_hash))
     train_model(cls, ctx, resume=not args.restart, show_progress=not args.quiet, say=_say)
     return 0
 

@@ -14,6 +14,7 @@ Run directory (names are constants below)::
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 import os
@@ -120,19 +121,24 @@ def ensure_dataset(profile: Profile, env: str | None, dataset: str | Path | None
     return out
 
 
+def load_context(profile: Profile, reader: DatasetReader, checkpoint: Path | None = None) -> LoadContext:
+    """What a model is built from for this profile and dataset."""
+    return LoadContext(profile=profile, dataset_dir=reader.root, dataset_hash=reader.dataset_hash,
+                       resolution=reader.resolution, views=reader.views,
+                       action_dim=int(reader.load_episode(reader.episodes()[0], views=()).actions.shape[1]),
+                       checkpoint_dir=checkpoint)
+
+
 def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader: DatasetReader, views, env: str,
                  show_progress: bool, say) -> tuple[list[PlannedModel], dict[str, str]]:
     explicit = names is not None
     names = list(ADAPTERS.names()) if names is None else names
     ev, planned, skipped, problems = profile.eval, [], {}, []
-    base = LoadContext(profile=profile, dataset_dir=reader.root, dataset_hash=reader.dataset_hash,
-                       resolution=reader.resolution, views=reader.views,
-                       action_dim=int(reader.load_episode(reader.episodes()[0], views=()).actions.shape[1]))
+    base = load_context(profile, reader)
     for name in names:
         cls = ADAPTERS.get(name)
         if cls.trainable:
-            ctx = LoadContext(**{**base.__dict__, "checkpoint_dir": checkpoint_dir(name, profile.name,
-                                                                                  reader.dataset_hash)})
+            ctx = dataclasses.replace(base, checkpoint_dir=checkpoint_dir(name, profile.name, reader.dataset_hash))
             if not explicit and not is_trained(ctx.checkpoint_dir):
                 # the default model set includes trained models only; naming one in --models trains it
                 skipped[name] = (f"no checkpoint for profile {profile.name} and dataset {reader.dataset_hash}: "

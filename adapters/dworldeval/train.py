@@ -24,6 +24,7 @@ from adapters.dworldeval.image_tokenizer import (ImageTokenizer, ImageTokenizerC
 from adapters.dworldeval.model import IMAGE_DIR, MODEL_JSON, TRANSFORMER, DWorldEvalModel
 from adapters.dworldeval.text_tokenizer import TextTokenizer, progress_to_token
 from harness.data.reader import DatasetReader
+from harness.envs import make_env
 
 TOKEN_CACHE = "token_cache.npz"
 
@@ -36,13 +37,6 @@ def training_chunks(reader: DatasetReader, refs, lo: int, hi: int) -> list[np.nd
         for d in range(lo, hi + 1):
             out.extend(a[s: s + d] for s in range(0, len(a) - d + 1, d))
     return out
-
-
-def _inverse(chunk: np.ndarray) -> np.ndarray:
-    """Time-reversed chunk with translation negated (the round-trip suite's inverse, Sec. 4.2.2)."""
-    c = chunk[::-1].copy()
-    c[:, :3] *= -1
-    return c
 
 
 class TokenCache:
@@ -111,17 +105,18 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     val_refs = reader.episodes(split="val") or reader.episodes(split="test")
     views, summary, t_all = reader.views, {}, time.time()
 
-    # 1. FAST action tokenizer, fitted on forward and inverse training chunks (the consistency suite feeds both)
+    # 1. FAST action tokenizer, fitted on forward and inverse training chunks (the consistency suite feeds both;
+    #    the inverse is the platform's own, Sec. 4.2.2)
     t0 = time.time()
+    chunks = training_chunks(reader, train_refs, cfg.chunk_min, cfg.chunk_max)
+    with make_env(reader.config["env"]) as env:
+        both = chunks + [env.inverse_chunk(c) for c in chunks]
     if not (out / "action_tokenizer.json").exists():
-        chunks = training_chunks(reader, train_refs, cfg.chunk_min, cfg.chunk_max)
-        fast = FastActionTokenizer().fit(chunks + [_inverse(c) for c in chunks], vocab_size=cfg.fast_vocab_size,
-                                         scale=cfg.fast_scale)
+        fast = FastActionTokenizer().fit(both, vocab_size=cfg.fast_vocab_size, scale=cfg.fast_scale)
         fast.save(out)
         summary["fast_compression_ratio"] = float(fast.compression_ratio(chunks[:2000]))
     fast = FastActionTokenizer.load(out)
-    chunks = training_chunks(reader, train_refs, cfg.chunk_min, cfg.chunk_max)
-    lengths = [len(x) for x in fast.encode_batch(chunks + [_inverse(c) for c in chunks])]
+    lengths = [len(x) for x in fast.encode_batch(both)]
     action_len = int(max(lengths))
     summary["fast_seconds"] = round(time.time() - t0, 1)
     summary["fast_max_tokens"] = action_len

@@ -9,7 +9,7 @@ whether a model follows actions it rarely saw succeed.
 from __future__ import annotations
 
 from harness.suites.base import RolloutRequest, Suite, SuiteContext, capped, ground_truth_chunks, ground_truth_frames
-from harness.suites.scoring import base_record, mean_metric, score_videos, values_of
+from harness.suites.scoring import base_record, score_videos, view_metric
 
 SUBSETS = {"expert": "test_success", "failure": "test_failure"}  # D_succ, D_fail by the simulator's verdict
 
@@ -57,8 +57,5 @@ class ControllabilitySuite(Suite):
             recs = [r for r in records if r["subset"] == subset]
             labels = {"subset": subset, "view": v}
             for metric in ("lpips", "delta_lpips", "psnr", "ssim"):
-                excluded = int(values_of(recs, ("values", v, "delta_excluded")).sum()) \
-                    if metric == "delta_lpips" and recs else 0
-                out[f"{metric}_{subset}"] = mean_metric(metric, values_of(recs, ("values", v, metric)), labels,
-                                                        ev.bootstrap_resamples, ev.seed, excluded)
+                out[f"{metric}_{subset}"] = view_metric(metric, recs, v, labels, ev)
         return out

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from harness.suites.base import Suite
 from harness.suites.controllability import open_loop_requests, score_open_loop
-from harness.suites.scoring import mean_metric, values_of
+from harness.suites.scoring import view_metric
 
 
 class FidelitySuite(Suite):
@@ -30,8 +30,5 @@ class FidelitySuite(Suite):
         out = {}
         for v in ctx.views:
             for metric in ("lpips", "delta_lpips", "psnr", "ssim"):
-                excluded = int(values_of(records, ("values", v, "delta_excluded")).sum()) \
-                    if metric == "delta_lpips" and records else 0
-                out[f"{metric}_{v}"] = mean_metric(metric, values_of(records, ("values", v, metric)),
-                                                   {"view": v}, ev.bootstrap_resamples, ev.seed, excluded)
+                out[f"{metric}_{v}"] = view_metric(metric, records, v, {"view": v}, ev)
         return out

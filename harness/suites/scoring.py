@@ -64,6 +64,14 @@ def mean_metric(metric: str, values: np.ndarray, labels: dict, resamples: int, s
                        higher_is_better=HIGHER_IS_BETTER[metric], labels=labels, excluded=int(excluded))
 
 
+def view_metric(metric: str, records: list[dict], view: str, labels: dict, ev) -> MetricValue:
+    """Mean of ``record["values"][view][metric]`` over ``records``; ΔLPIPS also counts its excluded steps."""
+    excluded = int(values_of(records, ("values", view, "delta_excluded")).sum()) \
+        if metric == "delta_lpips" and records else 0
+    return mean_metric(metric, values_of(records, ("values", view, metric)), labels, ev.bootstrap_resamples,
+                       ev.seed, excluded)
+
+
 def ranking_metrics(records: list[dict], label: dict, resamples: int, seed: int) -> dict[str, MetricValue]:
     """Pearson r and MMRV between real and imagined success rates over policies (Sec. 4.2.3, DESIGN.md).
 

@@ -15,7 +15,7 @@ import numpy as np
 import metrics
 from harness.suites.base import RolloutRequest, Suite
 from harness.suites.controllability import open_loop_requests, score_open_loop
-from harness.suites.scoring import mean_metric, ranking_metrics, values_of
+from harness.suites.scoring import ranking_metrics, view_metric
 
 
 def p_label(p: float) -> str:
@@ -60,10 +60,7 @@ class ShuffleSuite(Suite):
         out = {}
 
         def add(key, metric, recs, labels):
-            excluded = int(values_of(recs, ("values", v, "delta_excluded")).sum()) \
-                if metric == "delta_lpips" and recs else 0
-            out[key] = mean_metric(metric, values_of(recs, ("values", v, metric)), {**labels, "view": v},
-                                   ev.bootstrap_resamples, ev.seed, excluded)
+            out[key] = view_metric(metric, recs, v, {**labels, "view": v}, ev)
 
         for cond in ("aligned", "shuffled"):
             recs = [r for r in records if r["condition"] == cond]
