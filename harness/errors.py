@@ -20,6 +20,10 @@ class DatasetError(HarnessError):
     """A dataset file is missing, truncated, corrupt or does not match its manifest."""
 
 
+class CheckpointError(HarnessError):
+    """A checkpoint is missing, corrupt, or was written by an incompatible version of its adapter."""
+
+
 def did_you_mean(name: str, choices, kind: str) -> UnknownNameError:
     """Build an ``UnknownNameError`` with close matches, e.g. ``Unknown task 'pick-plac'. Did you mean: pick-place-v3?``"""
     import difflib

@@ -93,6 +93,54 @@ def test_padding_is_ignored_by_attention():
     assert torch.allclose(out1[0], out2[0], atol=1e-5) and torch.allclose(out1[1], out2[1], atol=1e-5)
 
 
+def test_future_views_share_the_current_views_position_embeddings():
+    ids = LAYOUT.position_ids()
+    frames = LAYOUT.views * LAYOUT.frame_tokens
+    cur = ids[LAYOUT.current_start: LAYOUT.current_start + frames]
+    assert np.array_equal(ids[LAYOUT.target_start: LAYOUT.target_start + frames], cur)
+    rest = np.delete(ids, np.arange(LAYOUT.target_start, LAYOUT.target_start + frames))
+    assert len(np.unique(rest)) == len(rest)  # every other slot has its own position
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2)
+    assert net.position.shape[0] == LAYOUT.length - frames
+
+
+def test_image_head_is_tied_to_the_code_embeddings():
+    """Raising one code's embedding changes the image logits: the head reads the token table."""
+    torch.manual_seed(0)
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2).eval()
+    t = _fixed_sequences(1)
+    assert not any("visual_head" in k for k in net.state_dict())
+    before, _ = net(t)
+    with torch.no_grad():
+        net.token.weight[VOCAB.image0 + 3] *= 10.0
+    after, _ = net(t)
+    assert not torch.allclose(before[..., 3], after[..., 3])
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_precision_keeps_fp32_weights_and_outputs(precision):
+    torch.manual_seed(0)
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2, precision=precision).eval()
+    vis, prog = net(_fixed_sequences(2))
+    assert vis.dtype == prog.dtype == torch.float32 and torch.isfinite(vis).all()
+    assert all(p.dtype == torch.float32 for p in net.parameters())
+    ref = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2, precision="fp32").eval()
+    ref.load_state_dict(net.state_dict())
+    assert torch.allclose(vis, ref(_fixed_sequences(2))[0], atol=0.1 if precision == "bf16" else 0)
+
+
+def test_lr_schedule_warms_up_decays_and_ends_on_the_clock():
+    from adapters.dworldeval.schedule import budget_fraction, warmup_cosine
+
+    assert warmup_cosine(1.0, 0, 10, 0.0) == pytest.approx(0.1)
+    assert warmup_cosine(1.0, 9, 10, 0.0) == pytest.approx(1.0)
+    assert warmup_cosine(1.0, 50, 10, 1.0) == pytest.approx(0.1)  # the floor at the end
+    assert warmup_cosine(1.0, 50, 10, 0.5) == pytest.approx(0.55)
+    assert budget_fraction(10, 100, 0.0, None) == pytest.approx(0.1)
+    assert budget_fraction(10, 100, 30.0, 60.0) == pytest.approx(0.5)  # time ahead of steps
+    assert budget_fraction(100, 100, 1.0, 60.0) == 1.0
+
+
 # ---- the whole pipeline on the smoke data ------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, suite_dataset, smoke_profile):
@@ -111,6 +159,9 @@ def trained(tmp_path_factory, suite_dataset, smoke_profile):
 def test_training_runs_every_stage(trained):
     ctx, summary = trained
     assert summary["transformer_steps"] == 30 and np.isfinite(summary["final_train_loss"])
+    val = summary["validation"]
+    assert 0 <= val["copy_current_acc"] <= 1 and np.isfinite(val["action_loss_gap"])
+    assert val["action_loss_gap"] == pytest.approx(val["shuffled_actions_loss"] - val["loss"])
     for f in ("model.json", "transformer.safetensors", "transformer.json", "action_tokenizer.json",
               "text_tokenizer.json", "image_tokenizer/image_tokenizer.safetensors"):
         assert (ctx.checkpoint_dir / f).exists(), f
@@ -160,6 +211,28 @@ def test_adapter_contract_and_reload_determinism(trained, suite_dataset):
     _rollout(ablation, reader)
 
 
+def test_a_checkpoint_of_another_architecture_is_refused_by_name(trained, tmp_path):
+    import json
+    import shutil
+
+    from adapters.dworldeval.model import DWorldEvalModel
+    from harness.errors import CheckpointError
+
+    ctx, _ = trained
+    old = tmp_path / "old"
+    shutil.copytree(ctx.checkpoint_dir, old)
+    meta = json.loads((old / "model.json").read_text())
+    del meta["architecture"]  # what architecture 1 wrote
+    (old / "model.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="architecture 1.*reads 2.*train again"):
+        DWorldEvalModel.load(old)
+    (old / "model.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="model.json: not valid JSON"):
+        DWorldEvalModel.load(old)
+    with pytest.raises(CheckpointError, match="missing"):
+        DWorldEvalModel.load(tmp_path / "nowhere")
+
+
 def test_profile_table_typos_are_named():
     from adapters.dworldeval.config import DWorldEvalConfig
     from harness.errors import ConfigError
@@ -168,3 +241,5 @@ def test_profile_table_typos_are_named():
         DWorldEvalConfig.from_table({"d_modle": 3})
     with pytest.raises(ConfigError, match="layers must be int"):
         DWorldEvalConfig.from_table({"layers": "four"})
+    with pytest.raises(ConfigError, match='precision must be one of "auto"'):
+        DWorldEvalConfig.from_table({"precision": "fp16"})

@@ -41,6 +41,7 @@ class DWorldEvalConfig:
     heads: int = 6
     mlp_ratio: float = 4.0
     dropout: float = 0.0
+    precision: str = "auto"  # "auto": bf16 autocast where the device has fast bf16 matmuls, else "fp32"
     # -- masked discrete diffusion (Eq. 1) --
     w_progress: float = 2.0  # App. A: w_score = 2
     w_visual: float = 1.0  # App. A: w_vis = 1
@@ -67,6 +68,7 @@ class DWorldEvalConfig:
             (0.0 < self.min_mask_rate < 1.0, "min_mask_rate", "in (0, 1)"),
             (self.decode_steps >= 1, "decode_steps", ">= 1"),
             (self.steps >= 0 and self.tokenizer_steps >= 0, "steps", ">= 0"),
+            (self.precision in ("auto", "bf16", "fp32"), "precision", 'one of "auto", "bf16", "fp32"'),
         ]
         for ok, key, expected in checks:
             if not ok:

@@ -27,6 +27,8 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from adapters.dworldeval.schedule import budget_fraction, warmup_cosine
+
 WEIGHTS_FILE = "image_tokenizer.safetensors"
 CONFIG_FILE = "image_tokenizer.json"
 OPTIM_FILE = "image_tokenizer_optim.safetensors"
@@ -408,12 +410,9 @@ def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, his
             break
         pool = train["history"] if "history" in train and step % HISTORY_EVERY == HISTORY_EVERY - 1 else train["full"]
         x = _to_float(pool[rng.integers(0, len(pool), cfg.batch_size)])
-        # Linear warmup, then cosine decay to 10%: the last steps refine at a small lr. Progress is the step
-        # fraction or, under a time budget, the elapsed fraction when larger, so the decay also ends on time
-        # (the trajectory then depends on the clock; without a budget it is exactly reproducible).
-        frac = min(1.0, max(step / cfg.steps, elapsed / time_budget_s if time_budget_s else 0.0))
+        frac = budget_fraction(step, cfg.steps, elapsed, time_budget_s)
         for g in opt.param_groups:
-            g["lr"] = cfg.lr * min(1.0, (step + 1) / warmup) * (0.1 + 0.45 * (1 + math.cos(math.pi * frac)))
+            g["lr"] = warmup_cosine(cfg.lr, step, warmup, frac)
         _, losses = model(x)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()

@@ -24,8 +24,12 @@ from adapters.dworldeval.image_tokenizer import ImageTokenizer
 from adapters.dworldeval.sequence import INDEX_DIGITS, SequenceLayout, Vocab, assemble, digits
 from adapters.dworldeval.text_tokenizer import TextTokenizer
 from adapters.dworldeval.transformer import MaskedDiffusionTransformer
+from harness.errors import CheckpointError
 
 MODEL_JSON = "model.json"
+# Bumped whenever the transformer's parameters change meaning, so an older checkpoint is refused by name
+# instead of failing inside load_state_dict. 2: shared current/target position embeddings, tied image head.
+ARCHITECTURE = 2
 IMAGE_DIR = "image_tokenizer"
 TRANSFORMER = "transformer"
 
@@ -45,7 +49,7 @@ class DWorldEvalModel:
                            action_size=action_tokenizer.vocab_size)
         self.digit_ids = [text_tokenizer.encode_frame_index(d)[-1] for d in range(10)]
         self.net = MaskedDiffusionTransformer(self.vocab, self.layout, cfg.d_model, cfg.layers, cfg.heads,
-                                              cfg.mlp_ratio, cfg.dropout)
+                                              cfg.mlp_ratio, cfg.dropout, cfg.precision)
         self.truncated_action_chunks = 0  # chunks whose FAST encoding exceeded action_len (tail dropped)
 
     # ---- sequences -------------------------------------------------------------------------------------
@@ -101,14 +105,14 @@ class DWorldEvalModel:
 
     # ---- files -----------------------------------------------------------------------------------------
     def meta(self) -> dict:
-        return {"config": self.cfg.to_json(), "views": list(self.views), "history_view": self.history_view,
+        return {"architecture": ARCHITECTURE, "config": self.cfg.to_json(), "views": list(self.views), "history_view": self.history_view,
                 "resolution": self.resolution, "action_len": self.layout.action_len,
                 "layout": asdict(self.layout), "vocab": asdict(self.vocab)}
 
     @classmethod
     def load(cls, directory: Path, with_weights: bool = True) -> "DWorldEvalModel":
         directory = Path(directory)
-        meta = json.loads((directory / MODEL_JSON).read_text())
+        meta = read_model_meta(directory)
         cfg = DWorldEvalConfig.from_table(meta["config"], where=str(directory / MODEL_JSON))
         model = cls(cfg, tuple(meta["views"]), meta["history_view"], int(meta["resolution"]),
                     ImageTokenizer.load(directory / IMAGE_DIR), FastActionTokenizer.load(directory),
@@ -120,3 +124,22 @@ class DWorldEvalModel:
         model.net.eval()
         model.image.eval()
         return model
+
+
+def read_model_meta(directory: Path) -> dict:
+    """``model.json`` of a checkpoint directory, refused by name when missing, corrupt or of another
+    architecture version."""
+    path = Path(directory) / MODEL_JSON
+    try:
+        meta = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: missing; not a dworldeval checkpoint directory") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CheckpointError(f"{path}: not valid JSON ({e})") from None
+    found = meta.get("architecture", 1) if isinstance(meta, dict) else None
+    if found != ARCHITECTURE:
+        raise CheckpointError(
+            f"{directory}: a dworldeval checkpoint of architecture {found}, this version reads {ARCHITECTURE}; "
+            f"delete the directory (or its transformer.* files and complete.json to keep the tokenizers) "
+            f"and train again")
+    return meta

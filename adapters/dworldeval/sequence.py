@@ -100,6 +100,20 @@ class SequenceLayout:
     def length(self) -> int:
         return self.target_start + self.target_len
 
+    def position_ids(self) -> np.ndarray:
+        """Position-embedding id of every slot: a future-view token shares its id with the current-view token
+        at the same view and grid cell (the modality embedding tells them apart); every other slot has its own.
+
+        Why: most of a future frame is the current frame (about 80% of quick's target tokens equal the token
+        at the same cell), and with one independent embedding per slot a small model spends its budget
+        learning that alignment; sharing the spatial embedding makes "look at the same cell" the default, as
+        video transformers share spatial embeddings across frames (measured in the closing note of issue 4).
+        """
+        ids = np.arange(self.length, dtype=np.int64)
+        frames = self.views * self.frame_tokens
+        ids[self.target_start: self.target_start + frames] = ids[self.current_start: self.current_start + frames]
+        return np.unique(ids, return_inverse=True)[1].astype(np.int64)  # compact: 0..distinct-1
+
     def modality_ids(self) -> np.ndarray:
         m = np.empty(self.length, dtype=np.int64)
         m[: self.text_len + 1] = TEXT

@@ -21,7 +21,8 @@ from adapters.dworldeval.config import DWorldEvalConfig
 from adapters.dworldeval.diffusion import mdd_loss
 from adapters.dworldeval.image_tokenizer import (ImageTokenizer, ImageTokenizerConfig, downsample_frames,
                                                  train_image_tokenizer)
-from adapters.dworldeval.model import IMAGE_DIR, MODEL_JSON, TRANSFORMER, DWorldEvalModel
+from adapters.dworldeval.model import IMAGE_DIR, MODEL_JSON, TRANSFORMER, DWorldEvalModel, read_model_meta
+from adapters.dworldeval.schedule import budget_fraction, warmup_cosine
 from adapters.dworldeval.text_tokenizer import TextTokenizer, progress_to_token
 from harness.data.reader import DatasetReader
 from harness.envs import make_env
@@ -144,6 +145,8 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     image.eval()
 
     model = DWorldEvalModel(cfg, views, history_view, reader.resolution, image, fast, text, action_len)
+    if resume and exists(out, TRANSFORMER):
+        read_model_meta(out)  # an older architecture's transformer is refused, not loaded into this one
     (out / MODEL_JSON).write_text(json.dumps(model.meta(), indent=1) + "\n")
 
     # 4. tokens of every training/validation frame, once
@@ -176,9 +179,9 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
             break
         tokens = sample_batch(model, cache, train_refs, instructions, rng, cfg.batch_size,
                               cfg.history_dropout).to(device)
-        warm = min(1.0, (step + 1) / 100)  # linear warm-up over 100 steps
+        frac = budget_fraction(step, cfg.steps, seconds_before + time.time() - t0, cfg.seconds)
         for g in opt.param_groups:
-            g["lr"] = cfg.lr * warm
+            g["lr"] = warmup_cosine(cfg.lr, step, 100, frac)
         loss, stats = mdd_loss(net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -207,11 +210,34 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
 @torch.no_grad()
 def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict, cfg: DWorldEvalConfig,
              batches: int = 8) -> dict:
-    """Eq. 1 loss and masked-token accuracies on held-out windows (fixed seed)."""
+    """Eq. 1 loss and masked-token accuracies on held-out windows (fixed seed, Δ the middle of the range).
+
+    Two diagnostics say what the accuracies mean: ``copy_current_acc`` is the share of target tokens equal to
+    the current frame's token at the same cell (what "predict no change" scores), and ``action_loss_gap`` is
+    the loss with each window's action tokens swapped for another window's (same masks) minus the loss with
+    its own — above 0 only when the model uses its actions (the shuffle suite's question, asked per token).
+    """
     if not refs:
         return {}
+    layout = model.layout
     rng, gen = np.random.default_rng(12345), torch.Generator().manual_seed(12345)
     device = next(model.net.parameters()).device
-    stats = [mdd_loss(model.net, sample_batch(model, cache, refs, instructions, rng, cfg.batch_size, 0.0).to(device),
-                      cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1] for _ in range(batches)]
-    return {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
+    chunk = (cfg.chunk_min + cfg.chunk_max) // 2
+    stats, shuffled, copy = [], [], []
+    for _ in range(batches):
+        tokens = sample_batch(model, cache, refs, instructions, rng, cfg.batch_size, 0.0, chunk=chunk).to(device)
+        state = gen.get_state()
+        stats.append(mdd_loss(model.net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1])
+        gen.set_state(state)
+        other = tokens.clone()
+        acts = slice(layout.action_start, layout.target_start)
+        other[:, acts] = tokens.roll(1, dims=0)[:, acts]
+        shuffled.append(mdd_loss(model.net, other, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1]["loss"])
+        frames = layout.views * layout.frame_tokens
+        cur = tokens[:, layout.current_start: layout.current_start + frames]
+        copy.append(float((cur == tokens[:, layout.target_start: layout.target_start + frames]).float().mean()))
+    out = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
+    out.update(shuffled_actions_loss=float(np.mean(shuffled)), copy_current_acc=float(np.mean(copy)),
+               chunk=chunk)
+    out["action_loss_gap"] = out["shuffled_actions_loss"] - out["loss"]
+    return out
