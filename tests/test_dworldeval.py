@@ -211,6 +211,17 @@ def test_adapter_contract_and_reload_determinism(trained, suite_dataset):
     _rollout(ablation, reader)
 
 
+def test_resuming_under_other_model_values_is_refused_by_name(trained, smoke_profile):
+    from adapters.dworldeval.adapter import DWorldEvalAdapter
+    from harness.errors import CheckpointError
+
+    ctx, _ = trained
+    table = smoke_profile.models["dworldeval"]
+    other = dataclasses.replace(smoke_profile, models={"dworldeval": {**table, "fast_vocab_size": 70}})
+    with pytest.raises(CheckpointError, match="fast_vocab_size: .* -> 70.*delete the directory"):
+        DWorldEvalAdapter.train(dataclasses.replace(ctx, profile=other), show_progress=False)
+
+
 def test_a_checkpoint_of_another_architecture_is_refused_by_name(trained, tmp_path):
     import json
     import shutil

@@ -69,6 +69,34 @@ class TokenCache:
         return self.arrays[f"{episode_id.replace('/', '__')}|{what}"]
 
 
+TRAIN_CONFIG = "train_config.json"
+# Keys a resumed training may change: budgets and inference settings. Every other key shapes a stage's output
+# (a tokenizer, the layout, the weights), so a checkpoint trained under other values is refused, never mixed.
+RESUMABLE_KEYS = frozenset({"steps", "seconds", "tokenizer_steps", "tokenizer_seconds", "checkpoint_every",
+                            "decode_steps", "decode_temperature", "precision"})
+
+
+def check_resumable_config(cfg: DWorldEvalConfig, out: Path, resume: bool) -> None:
+    """Record the configuration of a new training in ``train_config.json``; on a resume, refuse by name any
+    key that differs from the recorded one (outside ``RESUMABLE_KEYS``)."""
+    from harness.errors import CheckpointError
+
+    path, current = out / TRAIN_CONFIG, json.loads(json.dumps(cfg.to_json()))
+    if resume and path.exists():
+        try:
+            recorded = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise CheckpointError(f"{path}: not valid JSON ({e})") from None
+        changed = sorted(k for k in set(current) | set(recorded)
+                         if k not in RESUMABLE_KEYS and current.get(k) != recorded.get(k))
+        if changed:
+            detail = ", ".join(f"{k}: {recorded.get(k)!r} -> {current.get(k)!r}" for k in changed)
+            raise CheckpointError(f"{out}: this checkpoint was trained with other [models.dworldeval] values "
+                                  f"({detail}); delete the directory to train under the new ones")
+        return
+    path.write_text(json.dumps(current, indent=1) + "\n")
+
+
 def sample_batch(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict, rng: np.random.Generator,
                  batch: int, history_dropout: float, chunk: int | None = None) -> torch.Tensor:
     cfg, K, V = model.cfg, model.cfg.history_frames, len(model.views)
@@ -101,6 +129,7 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
+    check_resumable_config(cfg, out, resume)
     reader = DatasetReader(dataset_dir, verify=False)
     train_refs = reader.episodes(split="train")
     val_refs = reader.episodes(split="val") or reader.episodes(split="test")
