@@ -104,6 +104,24 @@ def test_future_views_share_the_current_views_position_embeddings():
     assert net.position.shape[0] == LAYOUT.length - frames
 
 
+def test_sdpa_blocks_match_pytorchs_encoder_layer():
+    """The hand-written block computes what nn.TransformerEncoderLayer computes with the same parameters and
+    padding mask (so the speed-up changes no checkpoint)."""
+    from adapters.dworldeval.transformer import encoder_block
+
+    torch.manual_seed(0)
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 2, 4).eval()
+    x = torch.randn(3, LAYOUT.length, 32)
+    pad = torch.zeros(3, LAYOUT.length, dtype=torch.bool)
+    pad[:, 2:5] = True
+    ours = x
+    for layer in net.blocks.layers:
+        ours = encoder_block(layer, ours, ~pad[:, None, None, :])
+    with torch.no_grad():
+        ref = net.blocks(x, src_key_padding_mask=pad)
+    assert torch.allclose(ours, ref, atol=1e-5)
+
+
 def test_image_head_is_tied_to_the_code_embeddings():
     """Raising one code's embedding changes the image logits: the head reads the token table."""
     torch.manual_seed(0)

@@ -14,6 +14,7 @@ Notation: b - batch, n - sequence, t - target positions, d - model width, c - co
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from adapters.dworldeval.sequence import N_MODALITIES, PAD, SequenceLayout, Vocab
@@ -33,6 +34,24 @@ def autocast_dtype(precision: str, device: str) -> torch.dtype | None:
     if precision == "fp32" or (precision == "auto" and not bf16_matmuls_are_fast(device)):
         return None
     return torch.bfloat16
+
+
+def encoder_block(layer: nn.TransformerEncoderLayer, x: torch.Tensor, attend: torch.Tensor) -> torch.Tensor:
+    """One pre-LN encoder block (``norm_first=True``, GELU, its dropouts) computed from ``layer``'s parameters
+    with ``scaled_dot_product_attention`` and a boolean key mask ``attend`` (b, 1, 1, n).
+
+    Why not ``layer(x, src_key_padding_mask=...)``: on the CPU PyTorch's padding-mask path is several times
+    slower (measured on 2 cores at batch 16: a bf16 forward 910 -> 142 ms, forward + backward 2.6 -> 1.1 s),
+    and its inference fast path slower still. Same parameters, so checkpoints are unchanged; fp32 outputs
+    agree to ~1e-5 (a test compares the two)."""
+    attn = layer.self_attn
+    b, n, d = x.shape
+    heads = attn.num_heads
+    q, k, v = F.linear(layer.norm1(x), attn.in_proj_weight, attn.in_proj_bias) \
+        .view(b, n, 3, heads, d // heads).permute(2, 0, 3, 1, 4)
+    y = F.scaled_dot_product_attention(q, k, v, attn_mask=attend, dropout_p=attn.dropout if layer.training else 0.0)
+    x = x + layer.dropout1(attn.out_proj(y.transpose(1, 2).reshape(b, n, d)))
+    return x + layer.dropout2(layer.linear2(layer.dropout(F.gelu(layer.linear1(layer.norm2(x))))))
 
 
 class MaskedDiffusionTransformer(nn.Module):
@@ -67,7 +86,9 @@ class MaskedDiffusionTransformer(nn.Module):
 
     def _forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = self.token(tokens) + self.modality(self.modality_ids)[None] + self.position[self.position_ids][None]
-        x = self.blocks(x, src_key_padding_mask=tokens == PAD)
+        attend = (tokens != PAD)[:, None, None, :]  # (b, 1, 1, n): every query sees every non-[PAD] key
+        for layer in self.blocks.layers:
+            x = encoder_block(layer, x, attend)
         target = self.norm(x[:, self.layout.target_start:])
         codes = self.token.weight[self.vocab.image0: self.vocab.image0 + self.vocab.codebook_size]
         visual = nn.functional.linear(target[:, :-1], codes, self.visual_bias)
