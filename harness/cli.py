@@ -154,6 +154,12 @@ def cmd_envs(args) -> int:
     return 0
 
 
+def cmd_doctor(args) -> int:
+    from harness.doctor import main as doctor
+
+    return doctor([args.env] if args.env else None)
+
+
 def _add_data_args(group) -> None:
     group.add_argument("--profile", default="quick", metavar="NAME", help="smoke | quick | paper (default quick)")
     group.add_argument("--profile-file", metavar="TOML", help="a profile file of your own with the same tables")
@@ -232,6 +238,11 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("envs", help="list environment backends, their tasks and views")
     e.add_argument("env", nargs="?", metavar="ENV")
     e.set_defaults(func=cmd_envs)
+
+    d = sub.add_parser("doctor", help="which platforms, metric backbone and accelerator work in this environment, "
+                       "and how to enable the rest")
+    d.add_argument("env", nargs="?", metavar="ENV", help="check one platform only")
+    d.set_defaults(func=cmd_doctor)
     return p
 
 

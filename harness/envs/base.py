@@ -69,6 +69,10 @@ class EnvBackend(abc.ABC):
     name: str = ""
     #: the shared global view that Table 1 scores and that history keyframes use (Sec. 3.2.2)
     third_person_view: str = ""
+    #: distributions whose versions ``harness doctor`` reports for this platform
+    requirements: tuple[str, ...] = ()
+    #: the exact command that makes this platform usable (``harness doctor`` prints it when it is not)
+    enable_command: str = ""
 
     # ---- tasks and views -------------------------------------------------------------------------------
     @abc.abstractmethod

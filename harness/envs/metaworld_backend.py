@@ -68,6 +68,8 @@ class MetaWorldBackend(EnvBackend):
 
     name = "metaworld"
     third_person_view = "corner"
+    requirements = ("metaworld", "mujoco", "gymnasium")
+    enable_command = "bash scripts/setup.sh  (Meta-World is a core dependency of the harness)"
 
     def __init__(self, resolution: int = 64, views=DEFAULT_VIEWS, fast_render: bool = True) -> None:
         if int(resolution) < 8:

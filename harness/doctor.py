@@ -1,0 +1,112 @@
+"""``harness doctor``: what this Python environment can do — which simulator platforms work, which LPIPS
+backbone the metrics will use, which accelerator trains and decodes — and the exact command to fix each
+thing that does not.
+
+Every check actually exercises its part (a platform resets a task and renders a frame; LPIPS looks for the
+pretrained trunk's file), so "usable" means usable, not merely importable.
+"""
+
+from __future__ import annotations
+
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from importlib import metadata
+
+
+@dataclass(frozen=True)
+class Check:
+    """One line of the report. ``status``: "ok", "fail" (unusable), "warn" (works, degraded) or "info"."""
+
+    area: str
+    name: str
+    status: str
+    detail: str
+    fix: str = ""
+
+
+def _versions(distributions) -> str:
+    out = []
+    for d in distributions:
+        try:
+            out.append(f"{d} {metadata.version(d)}")
+        except metadata.PackageNotFoundError:
+            out.append(f"{d} missing")
+    return ", ".join(out)
+
+
+def check_platform(name: str) -> Check:
+    """Import the backend, reset its first task and render every default view at 32²."""
+    from harness.envs import ENV_BACKENDS
+
+    hint = ""
+    t0 = time.perf_counter()
+    try:
+        cls = ENV_BACKENDS.get(name)
+        hint = cls.enable_command
+        with cls(resolution=32) as env:
+            task = env.task_names()[0]
+            env.reset(task, seed=0)
+            frames = env.render(env.views)
+            shapes = {v: f.shape for v, f in frames.items()}
+            if any(s != (32, 32, 3) for s in shapes.values()):
+                raise RuntimeError(f"rendered {shapes}, expected (32, 32, 3) per view")
+            n_tasks, views = len(env.task_names()), ", ".join(env.view_names())
+    except Exception as e:  # noqa: BLE001 — any failure means the platform is not usable here; say which
+        return Check("platform", name, "fail", f"{type(e).__name__}: {e}".splitlines()[0][:300], hint)
+    cls_doc = _versions(cls.requirements)
+    return Check("platform", name, "ok", f"{n_tasks} tasks; views {views}; reset + render "
+                 f"{time.perf_counter() - t0:.1f} s ({cls_doc})")
+
+
+def check_lpips() -> Check:
+    from metrics.lpips_model import ALEXNET_URL, alexnet_path
+
+    path = alexnet_path()
+    if path.is_file() and path.stat().st_size > 0:
+        return Check("metric", "lpips", "ok", f"pretrained AlexNet trunk at {path}: tables say lpips[alex]")
+    return Check("metric", "lpips", "warn",
+                 "no pretrained AlexNet trunk: metrics fall back to a seeded random one and every table says "
+                 "lpips[alex-random] (one download is tried at first use)",
+                 f"download {ALEXNET_URL} to {path}")
+
+
+def check_accelerator() -> Check:
+    import torch
+
+    if torch.cuda.is_available():
+        return Check("compute", "accelerator", "ok", f"CUDA: {torch.cuda.get_device_name(0)}")
+    from adapters.dworldeval.transformer import bf16_matmuls_are_fast
+
+    bf16 = "bf16 autocast (fast bf16 matmuls)" if bf16_matmuls_are_fast("cpu") else "fp32"
+    return Check("compute", "accelerator", "info", f"CPU only ({torch.get_num_threads()} threads); trainable models "
+                 f"train and decode on the CPU in {bf16}")
+
+
+def run_checks(platforms: list[str] | None = None) -> list[Check]:
+    from harness.envs import ENV_BACKENDS
+
+    import torch
+
+    checks = [Check("python", "interpreter", "info", f"Python {platform.python_version()} on {platform.platform()}; "
+                    f"torch {torch.__version__}")]
+    checks += [check_platform(name) for name in (platforms or list(ENV_BACKENDS))]
+    checks += [check_lpips(), check_accelerator()]
+    return checks
+
+
+def format_report(checks: list[Check]) -> str:
+    lines = []
+    for c in checks:
+        lines.append(f"[{c.status.upper():4s}] {c.area:9s} {c.name:12s} {c.detail}")
+        if c.status in ("fail", "warn") and c.fix:
+            lines.append(f"{'':29s}to enable: {c.fix}")
+    return "\n".join(lines)
+
+
+def main(platforms: list[str] | None = None, out=None) -> int:
+    """Print the report; exit status 1 when a platform asked for (or, by default, any registered) fails."""
+    checks = run_checks(platforms)
+    print(format_report(checks), file=out or sys.stdout)
+    return 1 if any(c.status == "fail" for c in checks) else 0

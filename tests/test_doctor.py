@@ -1,0 +1,55 @@
+"""``harness doctor``: every registered platform is exercised (reset + render), failures name the fix."""
+
+import pytest
+
+from harness.cli import main
+from harness.envs import ENV_BACKENDS
+from harness.envs.metaworld_backend import MetaWorldBackend
+
+
+class _BrokenRenderer(MetaWorldBackend):
+    """A platform that imports and resets but cannot render (e.g. a missing GL driver)."""
+
+    name = "broken-gl"
+    enable_command = "apt-get install libegl1  (example)"
+
+    def render(self, views):
+        raise RuntimeError("failed to create an EGL context")
+
+
+@pytest.fixture
+def broken_platform():
+    ENV_BACKENDS.register(_BrokenRenderer.name, _BrokenRenderer)
+    yield _BrokenRenderer.name
+    ENV_BACKENDS.unregister(_BrokenRenderer.name)
+
+
+def test_doctor_reports_the_default_platform_usable(capsys):
+    assert main(["doctor", "metaworld"]) == 0
+    out = capsys.readouterr().out
+    assert "[OK  ] platform  metaworld" in out and "metaworld 3.1.1" in out and "reset + render" in out
+    assert "accelerator" in out and "lpips" in out
+
+
+def test_doctor_names_a_broken_platform_and_its_fix(capsys, broken_platform):
+    assert main(["doctor"]) == 1
+    out = capsys.readouterr().out
+    assert "[OK  ] platform  metaworld" in out
+    assert "[FAIL] platform  broken-gl    RuntimeError: failed to create an EGL context" in out
+    assert "to enable: apt-get install libegl1  (example)" in out
+
+
+def test_doctor_says_which_lpips_backbone_the_tables_will_name(tmp_path, monkeypatch):
+    import metrics.lpips_model as lm
+    from harness.doctor import check_lpips
+
+    monkeypatch.setattr(lm, "alexnet_path", lambda: tmp_path / lm.ALEXNET_FILE)
+    missing = check_lpips()
+    assert missing.status == "warn" and "lpips[alex-random]" in missing.detail and lm.ALEXNET_URL in missing.fix
+    (tmp_path / lm.ALEXNET_FILE).write_bytes(b"x")
+    assert check_lpips().status == "ok"
+
+
+def test_doctor_unknown_platform_suggests_names(capsys):
+    assert main(["doctor", "metaworl"]) == 1
+    assert "Did you mean: metaworld" in capsys.readouterr().out
