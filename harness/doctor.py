@@ -55,9 +55,8 @@ def check_platform(name: str) -> Check:
             n_tasks, views = len(env.task_names()), ", ".join(env.view_names())
     except Exception as e:  # noqa: BLE001 — any failure means the platform is not usable here; say which
         return Check("platform", name, "fail", f"{type(e).__name__}: {e}".splitlines()[0][:300], hint)
-    cls_doc = _versions(cls.requirements)
     return Check("platform", name, "ok", f"{n_tasks} tasks; views {views}; reset + render "
-                 f"{time.perf_counter() - t0:.1f} s ({cls_doc})")
+                 f"{time.perf_counter() - t0:.1f} s ({_versions(cls.requirements)})")
 
 
 def check_lpips() -> Check:
@@ -77,7 +76,7 @@ def check_accelerator() -> Check:
 
     if torch.cuda.is_available():
         return Check("compute", "accelerator", "ok", f"CUDA: {torch.cuda.get_device_name(0)}")
-    from adapters.dworldeval.transformer import bf16_matmuls_are_fast
+    from harness.compute import bf16_matmuls_are_fast
 
     bf16 = "bf16 autocast (fast bf16 matmuls)" if bf16_matmuls_are_fast("cpu") else "fp32"
     return Check("compute", "accelerator", "info", f"CPU only ({torch.get_num_threads()} threads); trainable models "

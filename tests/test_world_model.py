@@ -31,33 +31,30 @@ def test_registry_checks_base_class_and_name():
         reg.get("wrong-name")
 
 
+class _AbstractMethods:
+    """The three abstract methods, so each refusal test below is about the one thing it leaves out."""
+
+    def capabilities(self):
+        return Capabilities()
+
+    def start(self, batch):
+        pass
+
+    def step(self, actions):
+        pass
+
+
 def test_subclass_without_name_is_refused():
     with pytest.raises(TypeError, match="must set the class attribute `name`"):
-        class NoName(WorldModel):
-            def capabilities(self):
-                return Capabilities()
-
-            def start(self, batch):
-                pass
-
-            def step(self, actions):
-                pass
+        class NoName(_AbstractMethods, WorldModel):
+            pass
 
 
 def test_trainable_subclass_needs_train_and_load():
     with pytest.raises(TypeError, match="train"):
-        class Half(WorldModel):
+        class Half(_AbstractMethods, WorldModel):
             name = "half"
             trainable = True
-
-            def capabilities(self):
-                return Capabilities()
-
-            def start(self, batch):
-                pass
-
-            def step(self, actions):
-                pass
 
 
 def _pred(B=2, res=8, views=("corner",), **kw):

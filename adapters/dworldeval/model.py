@@ -105,8 +105,8 @@ class DWorldEvalModel:
 
     # ---- files -----------------------------------------------------------------------------------------
     def meta(self) -> dict:
-        return {"architecture": ARCHITECTURE, "config": self.cfg.to_json(), "views": list(self.views), "history_view": self.history_view,
-                "resolution": self.resolution, "action_len": self.layout.action_len,
+        return {"architecture": ARCHITECTURE, "config": self.cfg.to_json(), "views": list(self.views),
+                "history_view": self.history_view, "resolution": self.resolution, "action_len": self.layout.action_len,
                 "layout": asdict(self.layout), "vocab": asdict(self.vocab)}
 
     @classmethod

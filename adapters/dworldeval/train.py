@@ -26,6 +26,7 @@ from adapters.dworldeval.schedule import budget_fraction, warmup_cosine
 from adapters.dworldeval.text_tokenizer import TextTokenizer, progress_to_token
 from harness.data.reader import DatasetReader
 from harness.envs import make_env
+from harness.errors import CheckpointError
 
 TOKEN_CACHE = "token_cache.npz"
 
@@ -79,9 +80,8 @@ RESUMABLE_KEYS = frozenset({"steps", "seconds", "tokenizer_steps", "tokenizer_se
 def check_resumable_config(cfg: DWorldEvalConfig, out: Path, resume: bool) -> None:
     """Record the configuration of a new training in ``train_config.json``; on a resume, refuse by name any
     key that differs from the recorded one (outside ``RESUMABLE_KEYS``)."""
-    from harness.errors import CheckpointError
-
-    path, current = out / TRAIN_CONFIG, json.loads(json.dumps(cfg.to_json()))
+    path = out / TRAIN_CONFIG
+    current = json.loads(json.dumps(cfg.to_json()))  # as JSON reads it back (tuples become lists)
     if resume and path.exists():
         try:
             recorded = json.loads(path.read_text())
@@ -252,6 +252,10 @@ def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict
     rng, gen = np.random.default_rng(12345), torch.Generator().manual_seed(12345)
     device = next(model.net.parameters()).device
     chunk = (cfg.chunk_min + cfg.chunk_max) // 2
+    acts = slice(layout.action_start, layout.target_start)
+    frames = layout.views * layout.frame_tokens
+    current = slice(layout.current_start, layout.current_start + frames)
+    future = slice(layout.target_start, layout.target_start + frames)
     stats, shuffled, copy = [], [], []
     for _ in range(batches):
         tokens = sample_batch(model, cache, refs, instructions, rng, cfg.batch_size, 0.0, chunk=chunk).to(device)
@@ -259,12 +263,9 @@ def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict
         stats.append(mdd_loss(model.net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1])
         gen.set_state(state)
         other = tokens.clone()
-        acts = slice(layout.action_start, layout.target_start)
         other[:, acts] = tokens.roll(1, dims=0)[:, acts]
         shuffled.append(mdd_loss(model.net, other, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1]["loss"])
-        frames = layout.views * layout.frame_tokens
-        cur = tokens[:, layout.current_start: layout.current_start + frames]
-        copy.append(float((cur == tokens[:, layout.target_start: layout.target_start + frames]).float().mean()))
+        copy.append(float((tokens[:, current] == tokens[:, future]).float().mean()))
     out = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
     out.update(shuffled_actions_loss=float(np.mean(shuffled)), copy_current_acc=float(np.mean(copy)),
                chunk=chunk)

@@ -18,15 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from adapters.dworldeval.sequence import N_MODALITIES, PAD, SequenceLayout, Vocab
-
-
-def bf16_matmuls_are_fast(device: str) -> bool:
-    """Whether bfloat16 autocast speeds up this device: CUDA with bf16, or a CPU with AMX / AVX512-BF16
-    (measured on this project's 2-core Xeon: a d = 128 training step 450 -> 308 ms, d = 192 713 -> 400 ms)."""
-    if device.startswith("cuda"):
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    cpu = torch.cpu
-    return any(getattr(cpu, f, lambda: False)() for f in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+from harness.compute import bf16_matmuls_are_fast
 
 
 def autocast_dtype(precision: str, device: str) -> torch.dtype | None:
@@ -91,7 +83,7 @@ class MaskedDiffusionTransformer(nn.Module):
             x = encoder_block(layer, x, attend)
         target = self.norm(x[:, self.layout.target_start:])
         codes = self.token.weight[self.vocab.image0: self.vocab.image0 + self.vocab.codebook_size]
-        visual = nn.functional.linear(target[:, :-1], codes, self.visual_bias)
+        visual = F.linear(target[:, :-1], codes, self.visual_bias)
         return visual, self.progress_head(target[:, -1])
 
     def parameter_count(self) -> int:
