@@ -34,11 +34,11 @@ def _csv(text: str | None):
 
 
 def cmd_data_generate(args) -> int:
-    from harness.config import load_profile, override
+    from harness.config import data_config_for, load_profile
     from harness.data.generate import generate_dataset
 
     profile = load_profile(args.profile, args.profile_file)
-    cfg = override(profile.data, env=args.env, tasks=_csv(args.tasks), episodes_per_task=args.episodes,
+    cfg = data_config_for(profile.data, env=args.env, tasks=_csv(args.tasks), episodes_per_task=args.episodes,
                    resolution=args.resolution, views=_csv(args.views), workers=args.workers, seed=args.seed,
                    failure_share=args.failure_share)
     out = Path(args.out) if args.out else default_dataset_dir(cfg)
@@ -143,12 +143,20 @@ def cmd_models(args) -> int:
 
 def cmd_envs(args) -> int:
     from harness.envs import ENV_BACKENDS, make_env
+    from harness.errors import PlatformUnavailable
 
     names = [args.env] if args.env else list(ENV_BACKENDS)
     for name in names:
         with make_env(name) as env:
+            try:
+                tasks = env.task_names()
+            except PlatformUnavailable as e:
+                if args.env:
+                    raise
+                print(f"{name}: not usable here ({e})")
+                continue
             print(f"{name}: views {', '.join(env.view_names())}")
-            for t in env.task_names():
+            for t in tasks:
                 spec = env.task_spec(t)
                 print(f"  {t:26s} {spec.max_steps:4d} steps  [{spec.family}] {spec.instruction}")
     return 0

@@ -182,3 +182,22 @@ def override(cfg, **changes):
     hints = typing.get_type_hints(type(cfg))
     clean = {k: _check_type(v, hints[k], f"--{k.replace('_', '-')}") for k, v in changes.items() if v is not None}
     return dataclasses.replace(cfg, **clean)
+
+
+def data_config_for(base: DataConfig, env: str | None = None, **changes) -> DataConfig:
+    """The data config of a run or a generation on platform ``env`` (default: ``base``'s own).
+
+    A profile's ``[data]`` table names one platform's tasks and views; on another platform, that backend's
+    ``data_defaults`` (its tasks, views, episode count) replace them first. Then the non-None ``changes`` (CLI
+    flags) apply, and group names among the tasks (a LIBERO suite) are expanded, so that naming a suite and
+    listing its tasks give the same config hash.
+    """
+    from harness.envs import env_backend_class
+
+    env = env or base.env
+    backend = env_backend_class(env)
+    cfg = base if env == base.env else override(base, env=env, **backend.data_defaults)
+    cfg = override(cfg, **changes)
+    with backend(resolution=cfg.resolution, views=cfg.views) as b:
+        tasks = tuple(b.expand_task_names(cfg.tasks))
+    return dataclasses.replace(cfg, tasks=tasks) if tasks != cfg.tasks else cfg

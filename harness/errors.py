@@ -16,6 +16,10 @@ class UnknownNameError(HarnessError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class PlatformUnavailable(HarnessError):
+    """A simulator platform's optional extra is not installed (the message carries the command that fixes it)."""
+
+
 class DatasetError(HarnessError):
     """A dataset file is missing, truncated, corrupt or does not match its manifest."""
 

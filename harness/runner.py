@@ -112,7 +112,7 @@ def ensure_dataset(profile: Profile, env: str | None, dataset: str | Path | None
     from harness.data import layout
     from harness.data.generate import generate_dataset
 
-    cfg = override(profile.data, env=env)
+    cfg = data_config_for(profile.data, env=env)
     out = default_dataset_dir(cfg)
     if not (out / layout.MANIFEST).exists():
         say(f"no {cfg.env} dataset for profile {profile.name} at {out}; generating it first "

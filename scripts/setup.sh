@@ -2,13 +2,23 @@
 # Set up everything the harness needs on a fresh Debian/Ubuntu machine, idempotently:
 #   1. Debian packages for headless MuJoCo rendering (EGL / OSMesa on Mesa's software renderer), if missing;
 #   2. a virtual environment (.venv, or $HARNESS_VENV) with the pinned torch 2.14.1 / torchvision 0.29.1;
-#   3. the project itself, editable, with the test extras when called with --test.
-# Re-running is cheap: the pip step is skipped while pyproject.toml is unchanged.
+#   3. the project itself, editable, with the test extras (--test) and any platform extras (--with libero).
+# Re-running is cheap: the pip step is skipped while pyproject.toml and the extras are unchanged.
+#   bash scripts/setup.sh [--test] [--with EXTRA]...
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
+names=()
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --test) names+=(test) ;;
+    --with) shift; names+=("${1:?--with needs an extra name, e.g. --with libero}") ;;
+    *) echo "setup: error: unknown argument $1 (expected --test or --with EXTRA)" >&2; exit 2 ;;
+  esac
+  shift
+done
 extras=""
-[ "${1:-}" = "--test" ] && extras="[test]"
+[ ${#names[@]} -gt 0 ] && extras="[$(IFS=,; echo "${names[*]}")]"
 
 pkgs="libegl1 libopengl0 libegl-mesa0 libgl1-mesa-dri libosmesa6"
 if command -v dpkg-query >/dev/null 2>&1; then
@@ -43,7 +53,7 @@ fi
 venv="${HARNESS_VENV:-.venv}"
 [ -x "$venv/bin/python" ] || { echo "setup: creating $venv with $("$py" --version)" >&2; "$py" -m venv "$venv"; }
 
-stamp="$venv/.harness-setup-$(cat pyproject.toml | sha256sum | cut -c1-16)${extras:+-test}"
+stamp="$venv/.harness-setup-$( (cat pyproject.toml; echo "$extras") | sha256sum | cut -c1-16)"
 if [ ! -f "$stamp" ]; then
   echo "setup: installing the project$extras into $venv (torch 2.14.1 pinned; the first time takes minutes)" >&2
   "$venv/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip 2>/dev/null || true

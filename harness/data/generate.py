@@ -75,8 +75,11 @@ def validate_config(cfg: DataConfig) -> None:
     from harness.envs import make_env
 
     with make_env(cfg.env, resolution=cfg.resolution, views=cfg.views) as env:
-        for task in cfg.tasks:
-            env.task_spec(task)
+        expert = env.expert_policy()
+        uncovered = [task for task in cfg.tasks if not expert.supports(env.task_spec(task))]
+        if uncovered:
+            raise ConfigError(f"{cfg.env}: the scripted expert does not cover task(s) {', '.join(uncovered)} "
+                              f"(see `harness envs {cfg.env}` for each task's family); leave them out of --tasks")
 
 
 def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, show_progress: bool = True) -> dict:

@@ -13,7 +13,8 @@ from harness.registry import Registry
 #: as the world models', with its own entry-point group for third-party platforms
 ENV_BACKENDS: Registry[EnvBackend] = Registry(
     "environment", base_cls=EnvBackend, entry_point_group="harness.envs",
-    builtins={"metaworld": "harness.envs.metaworld_backend:MetaWorldBackend"},
+    builtins={"metaworld": "harness.envs.metaworld_backend:MetaWorldBackend",
+              "libero": "harness.envs.libero_backend:LiberoBackend"},
 )
 
 

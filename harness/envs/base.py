@@ -73,11 +73,18 @@ class EnvBackend(abc.ABC):
     requirements: tuple[str, ...] = ()
     #: the exact command that makes this platform usable (``harness doctor`` prints it when it is not)
     enable_command: str = ""
+    #: data-config values (tasks, views, episodes_per_task) used when a profile written for another platform
+    #: generates data on this one (``harness data generate --env NAME``)
+    data_defaults: dict = {}
 
     # ---- tasks and views -------------------------------------------------------------------------------
     @abc.abstractmethod
     def task_names(self) -> list[str]:
         """All task names this backend offers."""
+
+    def expand_task_names(self, names) -> list[str]:
+        """Task names with any group name (e.g. a benchmark suite) replaced by its tasks; default: as given."""
+        return list(names)
 
     @abc.abstractmethod
     def task_spec(self, task: str) -> TaskSpec:

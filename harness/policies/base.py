@@ -33,6 +33,10 @@ class Policy(abc.ABC):
     #: whether ``act`` needs ``Observation.images``
     needs_images: bool = False
 
+    def supports(self, spec) -> bool:
+        """Whether this policy can act on the task ``spec`` (a ``TaskSpec``); data generation checks it first."""
+        return True
+
     def reset(self, task: str, seed: int) -> None:
         """Start a new episode; stochastic policies reseed here so an episode is a function of its seed."""
 

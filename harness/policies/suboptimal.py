@@ -2,6 +2,9 @@
 
 Each wrapper is seeded from the episode seed and its own name, so an episode is a function of
 ``(task, seed, policy name)``. Whether an episode fails is decided by the simulator, never by the wrapper.
+
+Action convention shared by the platforms (Meta-World ``[dx, dy, dz, g]``, LIBERO ``[dx, dy, dz, ax, ay, az, g]``):
+the **last** dimension is the gripper command, positive closes; the others are motion deltas.
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ class _Wrapper(Policy):
     def __init__(self, base: Policy, low: np.ndarray, high: np.ndarray) -> None:
         self.base, self.low, self.high = base, np.asarray(low, np.float32), np.asarray(high, np.float32)
         self.rng = np.random.default_rng(0)
+
+    def supports(self, spec) -> bool:
+        return self.base.supports(spec)
 
     def reset(self, task: str, seed: int) -> None:
         self.base.reset(task, seed)
@@ -85,8 +91,8 @@ class Stall(_Wrapper):
         if self.t < self.onset:
             self.held = action
             return action
-        out = np.zeros_like(action)
-        out[3:] = self.held[3:] if self.held is not None else action[3:]
+        out = np.zeros_like(action)  # no motion ...
+        out[-1] = self.held[-1] if self.held is not None else action[-1]  # ... and the gripper as it was
         return out
 
 
@@ -110,9 +116,9 @@ class EarlyRelease(_Wrapper):
         self.closed_at = None
 
     def perturb(self, action):
-        if self.closed_at is None and action[3] > 0:
+        if self.closed_at is None and action[-1] > 0:
             self.closed_at = self.t
         if self.closed_at is not None and self.t >= self.closed_at + self.delay:
             action = action.copy()
-            action[3] = self.low[3]
+            action[-1] = self.low[-1]
         return action
