@@ -38,7 +38,7 @@ def cmd_data_generate(args) -> int:
     from harness.data.generate import generate_dataset
 
     profile = load_profile(args.profile, args.profile_file)
-    cfg = data_config_for(profile.data, env=args.env, tasks=_csv(args.tasks), episodes_per_task=args.episodes,
+    cfg = data_config_for(profile, env=args.env, tasks=_csv(args.tasks), episodes_per_task=args.episodes,
                    resolution=args.resolution, views=_csv(args.views), workers=args.workers, seed=args.seed,
                    failure_share=args.failure_share)
     out = Path(args.out) if args.out else default_dataset_dir(cfg)
@@ -83,15 +83,32 @@ def cmd_data_info(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from harness.runner import run_suite
-
-    run_dir = run_suite(args.suite, models=list(_csv(args.models)) if args.models else None,
-                        profile=_profile(args), env=args.env, out=args.out, dataset=args.dataset,
-                        require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
-                        show_progress=not args.quiet, report=not args.no_report, say=_say)
+    from harness.errors import ConfigError
     from harness.results import RunResult
     from reports import tables_for, to_markdown
 
+    from harness.runner import run_over_platforms, run_suite
+
+    envs = list(_csv(args.env) or ())
+    common = dict(models=list(_csv(args.models)) if args.models else None, profile=_profile(args), out=args.out,
+                  require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
+                  show_progress=not args.quiet, report=not args.no_report, say=_say)
+    if args.suite == "fidelity" and not envs and args.dataset is None:
+        from harness.envs import usable_platforms
+
+        envs = usable_platforms()  # Table 4 over every platform present in this environment
+        _say(f"fidelity over the platforms present: {', '.join(envs)} (choose with --env A,B)")
+    if len(envs) > 1:
+        if args.dataset is not None:
+            raise ConfigError("--dataset names one platform's dataset; it cannot be combined with several --env")
+        run_dir = run_over_platforms(args.suite, envs, **common)
+        from reports.build import platform_runs
+        from reports.tables import fidelity_tables_over
+
+        results = [RunResult.load(d) for d in platform_runs(run_dir)]
+        print(to_markdown(fidelity_tables_over(results)[0]))
+        return 0
+    run_dir = run_suite(args.suite, env=envs[0] if envs else None, dataset=args.dataset, **common)
     print(to_markdown(tables_for(RunResult.load(run_dir))[0]))  # the suite's main table, on stdout
     return 0
 
@@ -168,10 +185,15 @@ def cmd_doctor(args) -> int:
     return doctor([args.env] if args.env else None)
 
 
-def _add_data_args(group) -> None:
+def _add_data_args(group, several_envs: bool = False) -> None:
     group.add_argument("--profile", default="quick", metavar="NAME", help="smoke | quick | paper (default quick)")
     group.add_argument("--profile-file", metavar="TOML", help="a profile file of your own with the same tables")
-    group.add_argument("--env", metavar="NAME", help="environment backend (default: the profile's, metaworld)")
+    if several_envs:
+        group.add_argument("--env", metavar="A,B", help="environment backend (default: the profile's, metaworld); "
+                           "the fidelity suite takes several, comma-separated, and defaults to every platform "
+                           "present (Table 4 over platforms)")
+    else:
+        group.add_argument("--env", metavar="NAME", help="environment backend (default: the profile's, metaworld)")
     group.add_argument("--dataset", metavar="DIR", help="use this dataset instead of the profile's (generated "
                        "into the cache when missing)")
 
@@ -218,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="controllability | consistency | shuffle | fidelity")
     what.add_argument("--models", metavar="A,B", help="comma-separated world models (default: every registered "
                       "model that can run the suite; see `harness models`)")
-    _add_data_args(what)
+    _add_data_args(what, several_envs=True)
     how = r.add_argument_group("how")
     how.add_argument("--out", metavar="DIR", help="run directory (default runs/<suite>-<env>-<profile>); an "
                      "existing one is resumed")

@@ -117,6 +117,9 @@ class Profile:
     eval: EvalConfig
     #: ``[models.<name>]`` tables, read by the trainable adapter of that name (its own config class)
     models: dict = dataclasses.field(default_factory=dict)
+    #: ``[platforms.<env>]`` tables: ``[data]`` values used when this profile generates data on platform ``env``
+    #: (its tasks, views, episode count...), checked against DataConfig's keys and types
+    platforms: dict = dataclasses.field(default_factory=dict)
 
 
 def _coerce(cls, table: dict, where: str):
@@ -169,12 +172,19 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
     unknown = set(raw) - {"data", "eval"} - set(_EXTRA_TABLES)
     if unknown:
         raise ConfigError(f"{where}: unknown table(s) {sorted(unknown)}; known: data, eval, {', '.join(_EXTRA_TABLES)}")
-    return Profile(name=name, data=_coerce(DataConfig, raw["data"], f"{where} [data]"),
-                   eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]"), models=dict(raw.get("models", {})))
+    data = _coerce(DataConfig, raw["data"], f"{where} [data]")
+    platforms = {}
+    for env, table in dict(raw.get("platforms", {})).items():
+        if not isinstance(table, dict) or "env" in table:
+            raise ConfigError(f"{where} [platforms.{env}]: expected a table of [data] keys (without env)")
+        _coerce(DataConfig, {**data.to_json(), **table, "env": env}, f"{where} [platforms.{env}]")  # check keys
+        platforms[str(env)] = dict(table)
+    return Profile(name=name, data=data, eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]"),
+                   models=dict(raw.get("models", {})), platforms=platforms)
 
 
 #: per-model tables (``[models.<name>]``) that trainable adapters read themselves
-_EXTRA_TABLES = ("models",)
+_EXTRA_TABLES = ("models", "platforms")
 
 
 def override(cfg, **changes):
@@ -184,19 +194,25 @@ def override(cfg, **changes):
     return dataclasses.replace(cfg, **clean)
 
 
-def data_config_for(base: DataConfig, env: str | None = None, **changes) -> DataConfig:
-    """The data config of a run or a generation on platform ``env`` (default: ``base``'s own).
+def data_config_for(profile: Profile, env: str | None = None, **changes) -> DataConfig:
+    """The data config of a run or a generation on platform ``env`` (default: the profile's own).
 
-    A profile's ``[data]`` table names one platform's tasks and views; on another platform, that backend's
-    ``data_defaults`` (its tasks, views, episode count) replace them first. Then the non-None ``changes`` (CLI
-    flags) apply, and group names among the tasks (a LIBERO suite) are expanded, so that naming a suite and
-    listing its tasks give the same config hash.
+    A profile's ``[data]`` table names one platform's tasks and views; on another platform its
+    ``[platforms.<env>]`` table (or, without one, that backend's ``data_defaults``) replaces them first. Then
+    the non-None ``changes`` (CLI flags) apply, and group names among the tasks (a LIBERO suite) are expanded,
+    so that naming a suite and listing its tasks give the same config hash.
     """
     from harness.envs import env_backend_class
 
+    base = profile.data
     env = env or base.env
     backend = env_backend_class(env)
-    cfg = base if env == base.env else override(base, env=env, **backend.data_defaults)
+    if env == base.env:
+        cfg = base
+    else:
+        table = profile.platforms.get(env, backend.data_defaults)
+        cfg = _coerce(DataConfig, {**base.to_json(), **table, "env": env},
+                      f"profile {profile.name!r} [platforms.{env}]")
     cfg = override(cfg, **changes)
     with backend(resolution=cfg.resolution, views=cfg.views) as b:
         tasks = tuple(b.expand_task_names(cfg.tasks))

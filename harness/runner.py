@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.config import Profile, load_profile, override
+from harness.config import Profile, data_config_for, load_profile
 from harness.data.reader import DatasetReader
 from harness.errors import ConfigError
 from harness.models import ADAPTERS
@@ -112,7 +112,7 @@ def ensure_dataset(profile: Profile, env: str | None, dataset: str | Path | None
     from harness.data import layout
     from harness.data.generate import generate_dataset
 
-    cfg = data_config_for(profile.data, env=env)
+    cfg = data_config_for(profile, env=env)
     out = default_dataset_dir(cfg)
     if not (out / layout.MANIFEST).exists():
         say(f"no {cfg.env} dataset for profile {profile.name} at {out}; generating it first "
@@ -280,6 +280,39 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
 
         html = build_report(run_dir)
         say(f"report: {html}")
+    return run_dir
+
+
+def run_over_platforms(suite: str, envs: list[str], profile: str | Profile = "quick", out: str | Path | None = None,
+                       report: bool = True, say=print, **kwargs) -> Path:
+    """``suite`` on each platform of ``envs`` into ``<out>/<env>/``, then one report over all of them.
+
+    Only the fidelity suite has a table over platforms (the paper's Table 4: one row group per platform); each
+    platform's run is an ordinary run directory, resumed and reported on its own.
+    """
+    from reports.build import PLATFORMS
+
+    if suite != "fidelity":
+        raise ConfigError(f"suite {suite}: only the fidelity suite compares platforms (Table 4); "
+                          f"run it with one --env at a time")
+    if len(set(envs)) != len(envs) or not envs:
+        raise ConfigError(f"--env: expected distinct platform names, got {envs}")
+    prof = profile if isinstance(profile, Profile) else load_profile(profile)
+    run_dir = Path(out) if out is not None else default_run_dir(suite, "platforms", prof.name)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    doc = {"suite": suite, "platforms": list(envs)}
+    marker = run_dir / PLATFORMS
+    if marker.exists() and json.loads(marker.read_text()) != doc and not kwargs.get("overwrite"):
+        raise ConfigError(f"{run_dir} holds a run over platforms {json.loads(marker.read_text())['platforms']}, "
+                          f"not {list(envs)}; choose another --out or pass --overwrite")
+    marker.write_text(json.dumps(doc, indent=1) + "\n")
+    for env in envs:
+        say(f"platform {env}: suite {suite} into {run_dir / env}")
+        run_suite(suite, profile=prof, env=env, out=run_dir / env, report=report, say=say, **kwargs)
+    if report:
+        from reports import build_report
+
+        say(f"report over platforms {', '.join(envs)}: {build_report(run_dir)}")
     return run_dir
 
 

@@ -6,6 +6,7 @@ entries in results.json order, so the golden tests can compare the .md / .tex / 
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -15,6 +16,7 @@ from reports.table import Table
 from reports.tables import tables_for
 
 REPORT_DIR = "report"  # <run_dir>/report/
+PLATFORMS = "platforms.json"  # a run over several platforms: {"suite": ..., "platforms": [env, ...]}
 REPORT_HTML = "report.html"
 REPORT_MD = "report.md"
 
@@ -43,6 +45,8 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
     from reports.figures import load_rollouts, write_corruption_figure, write_rollout_strips  # matplotlib: lazy
 
     run_dir = Path(run_dir)
+    if (run_dir / PLATFORMS).exists():
+        return build_platforms_report(run_dir, out_dir)
     result = RunResult.load(run_dir)
     out = Path(out_dir) if out_dir is not None else run_dir / REPORT_DIR
     tables = tables_for(result)
@@ -69,3 +73,41 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
     results_link = Path(os.path.relpath(run_dir / "results.json", out)).as_posix()
     page = report_page(result, tables, figures, [f.name for f in files], results_link)
     return _write(out / REPORT_HTML, page)
+
+
+def platform_runs(run_dir: str | Path) -> list[Path]:
+    """The per-platform run directories of a run over several platforms (``platforms.json``), in its order."""
+    from reports.errors import ReportError
+
+    run_dir = Path(run_dir)
+    try:
+        doc = json.loads((run_dir / PLATFORMS).read_text())
+        names = [str(n) for n in doc["platforms"]]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ReportError(f"{run_dir / PLATFORMS}: expected {{\"suite\": ..., \"platforms\": [env, ...]}} ({e})") from None
+    return [run_dir / n for n in names]
+
+
+def build_platforms_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path:
+    """Table 4 over every platform of a multi-platform fidelity run: one row group per platform.
+
+    Each platform's own run directory keeps its full report (rollout strips included); this one links to them.
+    """
+    from reports.html import report_page
+    from reports.tables import fidelity_tables_over
+
+    run_dir = Path(run_dir)
+    dirs = platform_runs(run_dir)
+    results = [RunResult.load(d) for d in dirs]
+    tables = fidelity_tables_over(results)
+    out = Path(out_dir) if out_dir is not None else run_dir / REPORT_DIR
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    for t in tables:
+        files += [_write(out / f"{t.name}.md", to_markdown(t)), _write(out / f"{t.name}.tex", to_latex(t)),
+                  _write(out / f"{t.name}.csv", to_csv(t))]
+    files.append(_write(out / REPORT_MD, report_markdown(results[0], tables, [])))
+    names = [f.name for f in files] + [Path(os.path.relpath(d / REPORT_DIR / REPORT_HTML, out)).as_posix()
+                                       for d in dirs if (d / REPORT_DIR / REPORT_HTML).exists()]
+    results_link = Path(os.path.relpath(dirs[0] / "results.json", out)).as_posix()
+    return _write(out / REPORT_HTML, report_page(results[0], tables, [], names, results_link))

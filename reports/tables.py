@@ -14,6 +14,7 @@ differently; the \\label in paper_reference.toml is the unambiguous name). Entri
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import tomllib
 from dataclasses import dataclass
@@ -326,31 +327,58 @@ def views_of(result: RunResult) -> list[str]:
     return order + sorted(found - set(order))
 
 
-def per_view_table(result: RunResult, name: str, title: str, metrics: list[tuple[str, str]], notes: list[str]) -> Table:
-    """Rows grouped by platform, then view (a \\cmidrule between views, bold within a view), one row per model."""
-    env = result.dataset.get("env", "?")
-    third = result.dataset.get("third_person_view")
-    columns = [ValueColumn(metric, f"{header} ({arrow(result, metric)})") for metric, header in metrics]
-    blocks = []
-    for view in views_of(result):
-        shown = f"{view} (third-person)" if view == third else view
-        fillers = [Filler(c, c.key, {"view": view}) for c in columns]
-        rows = [r for k in ordered_keys(result)
-                if (r := measured_row(result, k, (env, shown, method_label(result.models[k])), fillers))]
-        if rows:
-            blocks.append(rows)
-    groups = [RowGroup(blocks=blocks)] if blocks else []
-    return make_table(result, name, title, [LabelColumn("dataset", "Dataset"), LabelColumn("viewpoint", "Viewpoint"),
+def per_view_table(results: list[RunResult], name: str, title: str, metrics: list[tuple[str, str]],
+                   notes: list[str]) -> Table:
+    """One row group per platform (a \\midrule between platforms, as the paper's Table 4), one block per view
+    inside it (a \\cmidrule between views, bold within a view), one row per model."""
+    first = results[0]
+    columns = [ValueColumn(metric, f"{header} ({arrow(first, metric)})") for metric, header in metrics]
+    groups = []
+    for result in results:
+        env = result.dataset.get("env", "?")
+        third = result.dataset.get("third_person_view")
+        blocks = []
+        for view in views_of(result):
+            shown = f"{view} (third-person)" if view == third else view
+            fillers = [Filler(c, c.key, {"view": view}) for c in columns]
+            rows = [r for k in ordered_keys(result)
+                    if (r := measured_row(result, k, (env, shown, method_label(result.models[k])), fillers))]
+            if rows:
+                blocks.append(rows)
+        if blocks:
+            groups.append(RowGroup(blocks=blocks))
+    table = make_table(first, name, title, [LabelColumn("dataset", "Dataset"), LabelColumn("viewpoint", "Viewpoint"),
                                             METHOD], columns, groups, "within each viewpoint", notes)
+    if len(results) > 1:  # each platform's own dataset and platform lines; the run lines are shared
+        backbones = {r.metric_backbone for r in results}
+        if len(backbones) > 1:
+            raise ReportError(f"{name}: the platforms' runs used different metric backbones {sorted(backbones)}; "
+                              "their LPIPS columns cannot share a table")
+        lines = list(table.provenance)
+        for r in results[1:]:
+            lines += [ln for ln in provenance(r) if ln.startswith(("Platform:", "Dataset:"))]
+        table = dataclasses.replace(table, provenance=lines)
+    return table
+
+
+def fidelity_tables_over(results: list[RunResult]) -> list[Table]:
+    """Table 4 over one or several platforms' fidelity runs (``harness run --suite fidelity``)."""
+    if not results:
+        raise ReportError("fidelity: no platform runs to tabulate")
+    for r in results:
+        if r.suite != "fidelity":
+            raise ReportError(f"fidelity tables: a run of suite {r.suite!r} is not a fidelity run")
+    note = ("Open-loop rollouts on the ground-truth chunks of all test episodes (D_succ and D_fail), every view "
+            "scored. One block of model rows per viewpoint, so models compare within a view"
+            + ("; one group per platform." if len(results) > 1 else "."))
+    return [per_view_table(results, "fidelity_per_view", "Multi-view fidelity (paper Table 4 layout)",
+                           [("lpips", "LPIPS"), ("delta_lpips", "ΔLPIPS")], [note]),
+            per_view_table(results, "fidelity_psnr_ssim", "Multi-view fidelity: PSNR and SSIM (supplementary)",
+                           [("psnr", "PSNR"), ("ssim", "SSIM")], ["PSNR in dB."])]
 
 
 def fidelity_tables(result: RunResult) -> list[Table]:
-    note = ("Open-loop rollouts on the ground-truth chunks of all test episodes (D_succ and D_fail), every view "
-            "scored. One block of model rows per viewpoint, so models compare within a view.")
-    return [per_view_table(result, "fidelity_per_view", "Multi-view fidelity (paper Table 4 layout)",
-                           [("lpips", "LPIPS"), ("delta_lpips", "ΔLPIPS")], [note]),
-            per_view_table(result, "fidelity_psnr_ssim", "Multi-view fidelity: PSNR and SSIM (supplementary)",
-                           [("psnr", "PSNR"), ("ssim", "SSIM")], ["PSNR in dB."])]
+    return fidelity_tables_over([result])
 
 
 SUITE_TABLES: dict[str, Callable[[RunResult], list[Table]]] = {

@@ -90,6 +90,28 @@ def test_replay_and_state_restore_are_exact(libero):
     assert np.array_equal(libero.render()["robot0_eye_in_hand"], frames[-1]["robot0_eye_in_hand"])
 
 
+def test_interleaved_sessions_match_continuous_runs(libero):
+    """The oracle's pattern: several episodes advanced chunk by chunk through get_state/set_state. Steps with a
+    zero rotation delta (a stalled policy) make robosuite keep its previous orientation goal, so the
+    controller's goals must travel with the snapshot."""
+    runs = {}
+    for seed in (0, 1):
+        acts = _actions(16, seed=seed)
+        acts[8:, 3:6] = 0.0
+        runs[seed] = (acts, _run(libero, SOUP, seed, acts)[0])
+    sessions = {}
+    for seed in runs:
+        libero.reset(SOUP, seed)
+        sessions[seed] = libero.get_state()
+    for k in range(0, 16, 4):
+        for seed, (acts, states) in runs.items():
+            libero.set_state(sessions[seed])
+            for j in range(k, k + 4):
+                libero.step(acts[j])
+                assert np.array_equal(libero.get_state().physics, states[j]), f"seed {seed} diverged at step {j}"
+            sessions[seed] = libero.get_state()
+
+
 def test_render_shapes(libero):
     libero.reset(SOUP, 0)
     frames = libero.render(["agentview", "robot0_eye_in_hand", "frontview"])
@@ -134,7 +156,7 @@ def test_expert_coverage_is_checked_before_generation(tmp_path):
     from harness.config import data_config_for, load_profile
     from harness.data.generate import generate_dataset
 
-    cfg = data_config_for(load_profile("smoke").data, env="libero", tasks=("libero_goal.turn_on_the_stove",))
+    cfg = data_config_for(load_profile("smoke"), env="libero", tasks=("libero_goal.turn_on_the_stove",))
     with pytest.raises(ConfigError, match="does not cover"):
         generate_dataset(cfg, tmp_path / "ds", show_progress=False)
 
@@ -142,11 +164,11 @@ def test_expert_coverage_is_checked_before_generation(tmp_path):
 def test_platform_defaults_and_suite_expansion():
     from harness.config import data_config_for, load_profile
 
-    base = load_profile("quick").data
-    cfg = data_config_for(base, env="libero")
-    assert cfg.env == "libero" and cfg.views == VIEWS and len(cfg.tasks) == 10
-    assert data_config_for(base, env="libero", tasks=tuple(cfg.tasks)).content_hash() == cfg.content_hash()
-    assert data_config_for(base) == base  # the profile's own platform is untouched
+    quick = load_profile("quick")
+    cfg = data_config_for(quick, env="libero")
+    assert cfg.env == "libero" and cfg.views == VIEWS and len(cfg.tasks) == 10  # [platforms.libero]: LIBERO-Object
+    assert data_config_for(quick, env="libero", tasks=tuple(cfg.tasks)).content_hash() == cfg.content_hash()
+    assert data_config_for(quick) == quick.data  # the profile's own platform is untouched
 
 
 def test_generated_dataset_is_read_by_the_common_reader(tmp_path):
@@ -155,7 +177,7 @@ def test_generated_dataset_is_read_by_the_common_reader(tmp_path):
     from harness.data.generate import generate_dataset
     from harness.data.reader import DatasetReader
 
-    cfg = data_config_for(load_profile("smoke").data, env="libero", tasks=(BUTTER,), episodes_per_task=2,
+    cfg = data_config_for(load_profile("smoke"), env="libero", tasks=(BUTTER,), episodes_per_task=2,
                           resolution=32, workers=1, failure_share=0.5, failure_policies=("stall",), max_steps=60)
     manifest = generate_dataset(cfg, tmp_path / "ds", show_progress=False)
     assert manifest["episodes"] == 2
@@ -164,3 +186,26 @@ def test_generated_dataset_is_read_by_the_common_reader(tmp_path):
     ep = reader.load_episode(reader.episodes()[0])
     assert ep.frames["agentview"].shape[1:] == (32, 32, 3) and ep.actions.shape[1] == 7
     assert ep.frames["agentview"].shape[0] == ep.actions.shape[0] + 1
+
+
+def test_fidelity_runs_over_metaworld_and_libero(tmp_path):
+    """`harness run --suite fidelity` over the platforms present: every suite input comes from the common
+    dataset reader, the oracle is the floor on both platforms, one Table 4 groups the platforms."""
+    from harness.results import RunResult
+    from harness.runner import run_over_platforms
+    from reports.build import platform_runs
+    from reports.tables import fidelity_tables_over
+
+    run = run_over_platforms("fidelity", ["metaworld", "libero"], profile="smoke", models=["oracle", "copy-last"],
+                             out=tmp_path / "fid", show_progress=False, say=lambda *_: None)
+    results = [RunResult.load(d) for d in platform_runs(run)]
+    assert [r.dataset["env"] for r in results] == ["metaworld", "libero"]
+    lib = results[1]
+    for view in VIEWS:
+        assert lib.models["oracle"].metrics[f"lpips_{view}"].value == 0.0
+        assert lib.models["copy-last"].metrics[f"lpips_{view}"].value > 0.0
+    table = fidelity_tables_over(results)[0]
+    assert len(table.groups) == 2
+    assert (run / "report" / "report.html").exists() and (run / "libero" / "report" / "report.html").exists()
+    with pytest.raises(ConfigError, match="only the fidelity suite"):
+        run_over_platforms("controllability", ["metaworld", "libero"], profile="smoke", out=tmp_path / "c")

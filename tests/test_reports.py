@@ -316,3 +316,28 @@ def test_module_entry_point(tmp_path, capsys):
     assert capsys.readouterr().out.strip().endswith("report.html")
     assert main([str(tmp_path / "nowhere")]) == 2
     assert "no results.json" in capsys.readouterr().err
+
+
+def test_fidelity_over_platforms_groups_rows_by_platform(tmp_path):
+    """Table 4 over two platforms' runs: one row group per platform, each platform's own views and provenance."""
+    import dataclasses
+    import json
+
+    from reports.build import PLATFORMS, build_report
+    from reports.tables import fidelity_tables_over
+
+    mw = write_run(tmp_path / "run" / "metaworld", "fidelity")
+    lib = dataclasses.replace(make_result("fidelity"), platform={**mw.platform, "env": "libero"},
+                              dataset={**mw.dataset, "env": "libero", "dataset_hash": "cafe0001"})
+    (tmp_path / "run" / "libero").mkdir()
+    lib.save(tmp_path / "run" / "libero" / "results.json")
+    table = fidelity_tables_over([mw, lib])[0]
+    assert [{r.labels[0] for r in g.rows} for g in table.groups] == [{"metaworld"}, {"libero"}]
+    assert any("cafe0001" in line for line in table.provenance) and any("feedbeef" in line for line in table.provenance)
+    (tmp_path / "run" / PLATFORMS).write_text(json.dumps({"suite": "fidelity", "platforms": ["metaworld", "libero"]}))
+    html = build_report(tmp_path / "run")
+    csv_rows = read_csv(html.parent / "fidelity_per_view.csv")
+    assert {r["dataset"] for r in csv_rows if r["dataset"]} >= {"metaworld", "libero"}
+    other = dataclasses.replace(lib, metric_backbone="lpips[alex-random]")
+    with pytest.raises(ReportError, match="metric backbones"):
+        fidelity_tables_over([mw, other])

@@ -26,5 +26,21 @@ def make_env(name: str, **kwargs) -> EnvBackend:
     return env_backend_class(name)(**kwargs)
 
 
+def usable_platforms() -> list[str]:
+    """The registered platforms whose simulator is installed in this environment (``harness doctor`` goes
+    further and exercises each one)."""
+    from harness.errors import PlatformUnavailable
+
+    usable = []
+    for name in ENV_BACKENDS.names():
+        try:
+            with make_env(name) as env:
+                env.task_names()
+        except PlatformUnavailable:
+            continue
+        usable.append(name)
+    return usable
+
+
 __all__ = ["ENV_BACKENDS", "MILESTONES", "EnvBackend", "SimState", "StepResult", "TaskSpec",
-           "env_backend_class", "make_env"]
+           "env_backend_class", "make_env", "usable_platforms"]
