@@ -14,7 +14,8 @@ from harness.registry import Registry
 ENV_BACKENDS: Registry[EnvBackend] = Registry(
     "environment", base_cls=EnvBackend, entry_point_group="harness.envs",
     builtins={"metaworld": "harness.envs.metaworld_backend:MetaWorldBackend",
-              "libero": "harness.envs.libero_backend:LiberoBackend"},
+              "libero": "harness.envs.libero_backend:LiberoBackend",
+              "maniskill": "harness.envs.maniskill_backend:ManiSkillBackend"},
 )
 
 
