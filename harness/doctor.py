@@ -37,8 +37,13 @@ def _versions(distributions) -> str:
 
 
 def check_platform(name: str) -> Check:
-    """Import the backend, reset its first task and render every default view at 32²."""
+    """Import the backend, reset its first task and render every default view at 32².
+
+    A platform whose optional extra is not installed is a warning with its enabling command; one that is
+    installed but cannot reset or render is a failure (exit status 1).
+    """
     from harness.envs import ENV_BACKENDS
+    from harness.errors import PlatformUnavailable
 
     hint = ""
     t0 = time.perf_counter()
@@ -53,6 +58,11 @@ def check_platform(name: str) -> Check:
             if any(s != (32, 32, 3) for s in shapes.values()):
                 raise RuntimeError(f"rendered {shapes}, expected (32, 32, 3) per view")
             n_tasks, views = len(env.task_names()), ", ".join(env.view_names())
+    except PlatformUnavailable as e:  # an optional platform not installed here: not an error of this install
+        cause = e.__cause__
+        why = f"{type(cause).__name__}: {cause}" if cause is not None else str(e)
+        return Check("platform", name, "warn", f"not installed in this environment ({why.splitlines()[0][:200]})",
+                     hint)
     except Exception as e:  # noqa: BLE001 — any failure means the platform is not usable here; say which
         return Check("platform", name, "fail", f"{type(e).__name__}: {e}".splitlines()[0][:300], hint)
     return Check("platform", name, "ok", f"{n_tasks} tasks; views {views}; reset + render "

@@ -10,6 +10,11 @@ from harness.config import load_profile
 def isolated_cache(tmp_path_factory):
     """Tests never read or write the user's cache (datasets, checkpoints) in $HARNESS_CACHE."""
     old = os.environ.get("HARNESS_CACHE")
+    # The CPU Vulkan driver (downloaded once, ~11 MB) is a system-like dependency, not test data: keep using
+    # the user's copy instead of fetching it again into every test cache.
+    from harness.envs.vulkan import driver_dir
+
+    os.environ.setdefault("HARNESS_VULKAN_DIR", str(driver_dir().parent))
     os.environ["HARNESS_CACHE"] = str(tmp_path_factory.mktemp("harness_cache"))
     yield
     if old is None:

@@ -53,3 +53,19 @@ def test_doctor_says_which_lpips_backbone_the_tables_will_name(tmp_path, monkeyp
 def test_doctor_unknown_platform_suggests_names(capsys):
     assert main(["doctor", "metaworl"]) == 1
     assert "Did you mean: metaworld" in capsys.readouterr().out
+
+
+def test_an_uninstalled_optional_platform_is_a_warning_with_its_command(monkeypatch):
+    """Not installed is not broken: a warning naming the enabling command, and exit status 0."""
+    from harness.doctor import check_platform
+    from harness.envs import ENV_BACKENDS
+    from harness.envs.maniskill_backend import ManiSkillBackend
+    from harness.errors import PlatformUnavailable
+
+    def not_installed():
+        raise PlatformUnavailable("maniskill: ManiSkill 3 is not installed in this environment")
+
+    monkeypatch.setattr("harness.envs.maniskill_backend._import_maniskill", not_installed)
+    check = check_platform("maniskill")
+    assert ENV_BACKENDS.get("maniskill") is ManiSkillBackend
+    assert check.status == "warn" and "not installed" in check.detail and check.fix == ManiSkillBackend.enable_command

@@ -1,7 +1,6 @@
 """ManiSkill backend (optional extra ``.[maniskill]``, its own venv): determinism, replay, restore, expert, labels.
 
-Skipped with the enabling command as the reason when ManiSkill is not installed (CI's main venv has numpy 2,
-which ManiSkill's motion planner does not run under).
+Skipped with the enabling command as the reason when ManiSkill is not installed.
 """
 
 import importlib.util
@@ -14,7 +13,7 @@ from harness.errors import UnknownNameError
 
 pytestmark = pytest.mark.skipif(
     importlib.util.find_spec("mani_skill") is None,
-    reason="ManiSkill is not installed: HARNESS_VENV=.venv-maniskill bash scripts/setup.sh --test --with maniskill")
+    reason='ManiSkill is not installed: pip install -e ".[maniskill]"')
 
 VIEWS = ("base_camera", "hand_camera")
 
@@ -101,3 +100,29 @@ def test_expert_succeeds_and_labels_are_exact(ms):
     assert np.array_equal(rec.progress == 1.0, rec.sim_success)
     stalled = record_episode(ms, make_policy("stall", ms), "PickCube-v1", 0, (), 60, success_hold=5)
     assert not stalled.success and stalled.progress.max() < 1.0
+
+
+def test_smoke_dataset_and_fidelity_suite_on_maniskill(tmp_path):
+    """Generated through the common writer and read by the common reader; the oracle replays it exactly."""
+    from harness.results import RunResult
+    from harness.runner import run_suite
+
+    run = run_suite("fidelity", models=["oracle", "copy-last"], profile="smoke", env="maniskill",
+                    out=tmp_path / "fid", show_progress=False, report=False, say=lambda *_: None)
+    result = RunResult.load(run)
+    assert result.dataset["env"] == "maniskill" and result.dataset["views"] == list(VIEWS)
+    for view in VIEWS:
+        assert result.models["oracle"].metrics[f"lpips_{view}"].value == 0.0
+        assert result.models["copy-last"].metrics[f"lpips_{view}"].value > 0.0
+
+
+def test_expert_episode_is_a_function_of_task_and_seed(ms):
+    """The planner's env is rebuilt per plan: what ran before in this process does not change an episode."""
+    from harness.data.episode import record_episode
+    from harness.policies import make_policy
+
+    record_episode(ms, make_policy("expert", ms), "StackCube-v1", 2, (), 40, success_hold=0)
+    after = record_episode(ms, make_policy("expert", ms), "PickCube-v1", 1, (), 40, success_hold=0)
+    with make_env("maniskill", resolution=32, views=VIEWS) as fresh:
+        first = record_episode(fresh, make_policy("expert", fresh), "PickCube-v1", 1, (), 40, success_hold=0)
+    assert np.array_equal(after.actions, first.actions) and np.array_equal(after.states, first.states)

@@ -50,6 +50,7 @@ DEFAULT_VIEWS = ("agentview", "robot0_eye_in_hand")
 VIEWS = ("agentview", "robot0_eye_in_hand", "frontview", "birdview", "sideview")
 ACTION_DIM = 7  # OSC_POSE deltas (x, y, z, ax, ay, az) + gripper (-1 open, +1 close)
 SETTLE_STEPS = 10
+MAX_OPEN_TASKS = 4  # simulators kept open at once (least recently used closed first)
 _NOOP = np.array([0, 0, 0, 0, 0, 0, -1.0])
 
 
@@ -166,7 +167,11 @@ class LiberoBackend(EnvBackend):
     # ---- episode -----------------------------------------------------------------------------------------
     def _raw(self, task: str):
         self.task_spec(task)
-        if task not in self._envs:
+        if task in self._envs:
+            self._envs[task] = self._envs.pop(task)  # most recently used last
+        else:
+            while len(self._envs) >= MAX_OPEN_TASKS:  # 40 open tasks held 9 GB (measured)
+                self._close_task(next(iter(self._envs)))
             _, _, ControlEnv = _quiet_import()
             bddl, _ = _task_source(task)
             with warnings.catch_warnings():
@@ -321,14 +326,19 @@ class LiberoBackend(EnvBackend):
 
         return LiberoPickPlaceExpert(self)
 
+    def _close_task(self, task: str) -> None:
+        renderer = self._renderers.pop(task, None)
+        if renderer is not None:
+            renderer.close()
+        env = self._envs.pop(task)
+        if env is self._env:
+            self._env, self._task, self._seed = None, None, None
+        try:
+            env.close()
+        except Exception:  # robosuite may already have torn its sim down
+            pass
+
     def close(self) -> None:
-        for r in self._renderers.values():
-            r.close()
-        for env in self._envs.values():
-            try:
-                env.close()
-            except Exception:  # robosuite may already have torn its sim down
-                pass
-        self._renderers.clear()
-        self._envs.clear()
+        for task in list(self._envs):
+            self._close_task(task)
         self._env = None

@@ -1,8 +1,9 @@
 """ManiSkill 3 (SAPIEN) backend: the RoboTwin-like platform of the paper's Table 4, as an optional extra.
 
-Install into an environment of its own (``HARNESS_VENV=.venv-maniskill bash scripts/setup.sh --test --with
-maniskill``): ManiSkill's motion planner (mplib 0.1.1) segfaults under numpy 2, so the extra pins numpy < 2;
-see README "Platforms".
+Install: ``bash scripts/setup.sh --with maniskill`` (``pip install -e ".[maniskill]"``). ManiSkill's motion
+planner (mplib 0.1.1) segfaults under numpy 2, so the extra pins numpy < 2 for the whole environment; Meta-World,
+LIBERO and the harness run on numpy 1.26 too (the full test suite passes there, measured), so one environment
+holds all three platforms; see README "Platforms".
 
 Facts this file relies on (PLATFORMS.md, checked against mani-skill 3.0.1 / sapien 3.0.3):
 - CPU simulation and CPU rendering: ``sim_backend="cpu"``, ``render_backend="cpu"``; SAPIEN renders through
@@ -63,7 +64,7 @@ class ManiSkillBackend(EnvBackend):
     name = "maniskill"
     third_person_view = "base_camera"
     requirements = ("mani-skill", "sapien", "mplib", "numpy")
-    enable_command = 'HARNESS_VENV=.venv-maniskill bash scripts/setup.sh --with maniskill  (numpy < 2: its own venv)'
+    enable_command = 'bash scripts/setup.sh --with maniskill  (pip install -e ".[maniskill]"; pins numpy < 2)'
     data_defaults = {"tasks": ("PickCube-v1", "StackCube-v1", "PushCube-v1", "PegInsertionSide-v1"),
                      "views": VIEWS}
 
@@ -148,7 +149,9 @@ class ManiSkillBackend(EnvBackend):
         env = self._raw(task)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            _, info = env.reset(seed=int(seed))
+            # A rebuilt scene: PhysX keeps contact caches across plain resets, so an episode replayed after
+            # another one drifts (measured); reconfiguring makes every reset start from the same PhysX state.
+            _, info = env.reset(seed=int(seed), options={"reconfigure": True})
         self._task, self._seed, self._actions = task, int(seed), []
         self._info = info
         self._start = self._quantities()

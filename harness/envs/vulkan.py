@@ -6,7 +6,7 @@ bookworm-backports works (PLATFORMS.md). SAPIEN bundles its own Vulkan loader, s
 shared library and its JSON manifest) is needed. ``ensure_cpu_vulkan()`` finds one, in this order:
 
 1. ``VK_ICD_FILENAMES`` already set by the user (left alone);
-2. a driver this function installed before, in ``<HARNESS_CACHE>/vulkan/mesa-<version>/``;
+2. a driver this function installed before, in ``driver_dir()`` (``<HARNESS_CACHE>/vulkan/mesa-<version>/``);
 3. otherwise it downloads ``mesa-vulkan-drivers`` from bookworm-backports with apt's own tools, as the
    current user and without touching the system (private apt lists, ``apt-get download``, ``dpkg-deb -x``),
    writes the ICD manifest pointing at the unpacked library, and says so.
@@ -34,7 +34,9 @@ _LIB = "usr/lib/x86_64-linux-gnu/libvulkan_lvp.so"
 
 
 def driver_dir() -> Path:
-    return default_cache() / "vulkan" / f"mesa-{MESA_VERSION.split('-')[0]}"
+    """``$HARNESS_VULKAN_DIR``, else ``<HARNESS_CACHE>/vulkan``, then ``mesa-<version>``."""
+    base = Path(os.environ["HARNESS_VULKAN_DIR"]) if os.environ.get("HARNESS_VULKAN_DIR") else default_cache() / "vulkan"
+    return base / f"mesa-{MESA_VERSION.split('-')[0]}"
 
 
 def icd_manifest(root: Path) -> Path:

@@ -57,6 +57,9 @@ class ManiSkillMotionPlanningExpert(Policy):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
+                # Rebuild the scene first (PhysX keeps contact caches across resets), so that the plan is a
+                # function of (task, seed) alone, whichever episodes this worker planned before.
+                env.reset(seed=self._seed, options={"reconfigure": True})
                 _solutions()[self._task](env, seed=self._seed)
         finally:
             del env.step  # back to the class's method
