@@ -190,20 +190,23 @@ def test_generated_dataset_is_read_by_the_common_reader(tmp_path):
 
 def test_fidelity_runs_over_metaworld_and_libero(tmp_path):
     """`harness run --suite fidelity` over the platforms present: every suite input comes from the common
-    dataset reader, the oracle is the floor on both platforms, one Table 4 groups the platforms."""
+    dataset reader, the trainable model trains on LIBERO's 7-dim actions and views unchanged, the oracle is the
+    floor on both platforms, one Table 4 groups the platforms."""
     from harness.results import RunResult
     from harness.runner import run_over_platforms
     from reports.build import platform_runs
     from reports.tables import fidelity_tables_over
 
-    run = run_over_platforms("fidelity", ["metaworld", "libero"], profile="smoke", models=["oracle", "copy-last"],
-                             out=tmp_path / "fid", show_progress=False, say=lambda *_: None)
+    run = run_over_platforms("fidelity", ["metaworld", "libero"], profile="smoke",
+                             models=["oracle", "copy-last", "dworldeval"], out=tmp_path / "fid", show_progress=False,
+                             say=lambda *_: None)
     results = [RunResult.load(d) for d in platform_runs(run)]
     assert [r.dataset["env"] for r in results] == ["metaworld", "libero"]
     lib = results[1]
     for view in VIEWS:
         assert lib.models["oracle"].metrics[f"lpips_{view}"].value == 0.0
         assert lib.models["copy-last"].metrics[f"lpips_{view}"].value > 0.0
+        assert np.isfinite(lib.models["dworldeval"].metrics[f"lpips_{view}"].value)
     table = fidelity_tables_over(results)[0]
     assert len(table.groups) == 2
     assert (run / "report" / "report.html").exists() and (run / "libero" / "report" / "report.html").exists()

@@ -248,8 +248,17 @@ class ManiSkillBackend(EnvBackend):
 
     def render(self, views=None) -> dict[str, np.ndarray]:
         views = self.views if views is None else self.check_views(views)
-        data = self.unwrapped._get_obs_sensor_data()
-        return {v: np.ascontiguousarray(data[v]["rgb"][0].cpu().numpy()) for v in views}
+        u = self.unwrapped
+        # ManiSkill's own sensor read-out captures every camera with depth; only the asked views' colour is
+        # needed (rendering is nearly all of a step's cost on the CPU).
+        for obj in u._hidden_objects:
+            obj.hide_visual()
+        u.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        sensors = u.scene.sensors
+        for v in views:
+            sensors[v].capture()
+        return {v: np.ascontiguousarray(sensors[v].get_obs(rgb=True, depth=False, position=False, segmentation=False)
+                                        ["rgb"][0].cpu().numpy()) for v in views}
 
     def get_state(self) -> SimState:
         physics = self.unwrapped.get_state()[0].cpu().numpy().astype(np.float64)
