@@ -1,6 +1,9 @@
 """A platform's measured facts: scripted-expert success per task, failure-policy success, speed per view count.
 
     .venv/bin/python benchmarks/bench_platform.py --env libero --seeds 10
+    .venv/bin/python benchmarks/bench_platform.py --env maniskill --tasks PickCube-v1,StackCube-v1,PushCube-v1,\
+        PegInsertionSide-v1 --failure-tasks PickCube-v1,StackCube-v1,PushCube-v1,PegInsertionSide-v1 --failure-seeds 3
+    ... --sections speed      # re-measure one part; the others are kept from the existing file
 
 Writes ``benchmarks/results/platform_<env>.json``:
 - ``expert``: per task the expert's success rate over seeds 0..N-1 (the simulator's verdict, the episode rules
@@ -110,7 +113,12 @@ def main() -> None:
     ap.add_argument("--failure-seeds", type=int, default=3)
     ap.add_argument("--speed-steps", type=int, default=100)
     ap.add_argument("--out")
+    ap.add_argument("--sections", default="expert,failures,speed",
+                    help="which parts to measure; the others are kept from the existing output file")
     args = ap.parse_args()
+    sections = set(args.sections.split(","))
+    out = Path(args.out) if args.out else Path(__file__).parent / "results" / f"platform_{args.env}.json"
+    old = json.loads(out.read_text()) if out.exists() else {}
     profile = load_profile("quick")
     backend = env_backend_class(args.env)
     views = tuple(backend.data_defaults.get("views", ()))
@@ -119,9 +127,11 @@ def main() -> None:
         tasks = env.expand_task_names(args.tasks.split(","))
         failure_tasks = env.expand_task_names(args.failure_tasks.split(","))
         speed_task = failure_tasks[0]
-        expert = expert_success(env, tasks, args.seeds, profile.data.success_hold)
-        failures = failure_success(env, failure_tasks, profile.data.failure_policies, args.failure_seeds,
-                                   profile.data.success_hold)
+        expert = (expert_success(env, tasks, args.seeds, profile.data.success_hold) if "expert" in sections
+                  else old["expert"])
+        failures = (failure_success(env, failure_tasks, profile.data.failure_policies, args.failure_seeds,
+                                    profile.data.success_hold) if "failures" in sections
+                    else old["failure_policies"]["rates"])
     covered = [t for t, r in expert.items() if r["covered"]]
     doc = {
         "env": args.env, "versions": _versions(args.env), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -129,13 +139,16 @@ def main() -> None:
         "expert_summary": {"tasks": len(tasks), "covered": len(covered),
                            "mean_success_covered": float(np.mean([expert[t]["success_rate"] for t in covered])) if covered else None},
         "expert": expert,
-        "failure_policies": {"tasks": args.failure_tasks, "seeds_per_task": args.failure_seeds, "rates": failures},
-        "speed": {"task": speed_task, "views": list(views), "rows": speed(args.env, speed_task, (64, 128), views,
-                                                                           args.speed_steps)},
-        "total_seconds": None,
+        "failure_policies": {"tasks": args.failure_tasks if "failures" in sections else old["failure_policies"]["tasks"],
+                             "seeds_per_task": args.failure_seeds if "failures" in sections
+                             else old["failure_policies"]["seeds_per_task"], "rates": failures},
+        "speed": ({"task": speed_task, "views": list(views),
+                   "rows": speed(args.env, speed_task, (64, 128), views, args.speed_steps)}
+                  if "speed" in sections else old["speed"]),
+        "sections_measured_this_call": sorted(sections),
+        "total_seconds_this_call": None,
     }
-    doc["total_seconds"] = round(time.perf_counter() - t_start, 1)
-    out = Path(args.out) if args.out else Path(__file__).parent / "results" / f"platform_{args.env}.json"
+    doc["total_seconds_this_call"] = round(time.perf_counter() - t_start, 1)
     out.write_text(json.dumps(doc, indent=1))
     print(f"wrote {out}")
 
