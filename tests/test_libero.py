@@ -214,12 +214,13 @@ def test_fidelity_runs_over_metaworld_and_libero(tmp_path):
         run_over_platforms("controllability", ["metaworld", "libero"], profile="smoke", out=tmp_path / "c")
 
 
-def test_open_simulators_are_bounded_and_reopen_identically(libero):
-    from harness.envs.libero_backend import MAX_OPEN_TASKS
+def test_open_simulators_are_bounded_and_reopen_identically(libero, monkeypatch):
+    import harness.envs.libero_backend as lb
 
-    tasks = libero.expand_task_names(["libero_object"])[: MAX_OPEN_TASKS + 1]
+    monkeypatch.setattr(lb, "MAX_OPEN_TASKS", 3)
+    tasks = libero.expand_task_names(["libero_object"])[:4]
     first = libero.reset(tasks[0], 2).state
     for t in tasks[1:]:
         libero.reset(t, 0)
-    assert len(libero._envs) <= MAX_OPEN_TASKS and tasks[0] not in libero._envs
+    assert len(libero._envs) <= 3 and tasks[0] not in libero._envs
     assert np.array_equal(libero.reset(tasks[0], 2).state, first)

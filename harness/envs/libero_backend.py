@@ -50,7 +50,8 @@ DEFAULT_VIEWS = ("agentview", "robot0_eye_in_hand")
 VIEWS = ("agentview", "robot0_eye_in_hand", "frontview", "birdview", "sideview")
 ACTION_DIM = 7  # OSC_POSE deltas (x, y, z, ax, ay, az) + gripper (-1 open, +1 close)
 SETTLE_STEPS = 10
-MAX_OPEN_TASKS = 4  # simulators kept open at once (least recently used closed first)
+MAX_OPEN_TASKS = 16  # simulators kept open at once (least recently used closed first): a suite batch of
+#                      sessions from up to 16 tasks (the paper profile's batch size) must not reopen one per chunk
 _NOOP = np.array([0, 0, 0, 0, 0, 0, -1.0])
 
 
