@@ -36,6 +36,15 @@ def report_markdown(result: RunResult, tables: list[Table], figures: list[tuple[
     return "\n".join(out).rstrip("\n") + "\n"
 
 
+def _write_tables(out: Path, tables: list[Table]) -> list[Path]:
+    """Every table as ``<name>.md`` / ``.tex`` / ``.csv`` in ``out``."""
+    files: list[Path] = []
+    for t in tables:
+        files += [_write(out / f"{t.name}.md", to_markdown(t)), _write(out / f"{t.name}.tex", to_latex(t)),
+                  _write(out / f"{t.name}.csv", to_csv(t))]
+    return files
+
+
 def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path:
     """Write every table as ``<name>.md/.tex/.csv``, report.md, the PNGs and report.html; return report.html.
 
@@ -53,10 +62,7 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
     rollouts = load_rollouts(result, run_dir)
     out.mkdir(parents=True, exist_ok=True)
 
-    files: list[Path] = []
-    for t in tables:
-        files += [_write(out / f"{t.name}.md", to_markdown(t)), _write(out / f"{t.name}.tex", to_latex(t)),
-                  _write(out / f"{t.name}.csv", to_csv(t))]
+    files = _write_tables(out, tables)
     figures: list[tuple[str, str]] = []
     corruption = write_corruption_figure(result, out) if result.suite == "shuffle" else None
     if corruption:
@@ -102,10 +108,7 @@ def build_platforms_report(run_dir: str | Path, out_dir: str | Path | None = Non
     tables = fidelity_tables_over(results)
     out = Path(out_dir) if out_dir is not None else run_dir / REPORT_DIR
     out.mkdir(parents=True, exist_ok=True)
-    files: list[Path] = []
-    for t in tables:
-        files += [_write(out / f"{t.name}.md", to_markdown(t)), _write(out / f"{t.name}.tex", to_latex(t)),
-                  _write(out / f"{t.name}.csv", to_csv(t))]
+    files = _write_tables(out, tables)
     files.append(_write(out / REPORT_MD, report_markdown(results[0], tables, [])))
     names = [f.name for f in files] + [Path(os.path.relpath(d / REPORT_DIR / REPORT_HTML, out)).as_posix()
                                        for d in dirs if (d / REPORT_DIR / REPORT_HTML).exists()]

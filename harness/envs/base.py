@@ -18,8 +18,20 @@ from typing import Any
 
 import numpy as np
 
+from harness.errors import ConfigError, did_you_mean
+
 # App. C of the paper: 0 idle, .2 approach/contact, .4 lifted/grasped, .6 in transit, .8 aligned, 1 success.
 MILESTONES: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
+
+
+def highest_milestone(levels) -> float:
+    """The label of a frame that is not a success: the highest of .2 / .4 / .6 / .8 whose predicate holds
+    (``levels``: four booleans in that order), else 0. Read per frame, so a label can fall back (App. C)."""
+    label = 0.0
+    for value, holds in zip(MILESTONES[1:5], levels):
+        if holds:
+            label = value
+    return label
 
 
 @dataclass(frozen=True)
@@ -94,6 +106,18 @@ class EnvBackend(abc.ABC):
     def view_names(self) -> list[str]:
         """All camera views this backend can render."""
 
+    def check_views(self, views) -> tuple[str, ...]:
+        """``views`` as a tuple; ``ConfigError`` when empty, ``UnknownNameError`` (with suggestions) for an
+        unknown view."""
+        views = tuple(views)
+        if not views:
+            raise ConfigError(f"{self.name}: at least one view is needed")
+        known = self.view_names()
+        for v in views:
+            if v not in known:
+                raise did_you_mean(v, known, f"{self.name} view")
+        return views
+
     # ---- episode -----------------------------------------------------------------------------------------
     @abc.abstractmethod
     def reset(self, task: str, seed: int) -> StepResult:
@@ -120,9 +144,12 @@ class EnvBackend(abc.ABC):
     def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """``(low, high)`` of the action space, float32 ``(A,)`` each."""
 
-    @abc.abstractmethod
     def inverse_action(self, action: np.ndarray) -> np.ndarray:
-        """The action that undoes ``action`` as far as the controller allows (translation negated...)."""
+        """The action that undoes ``action`` as far as the controller allows: every motion delta negated, the
+        gripper command (the last dimension on every platform) kept — ``inverse_chunk`` mirrors it in time.
+        A backend whose actions are not deltas overrides this."""
+        action = np.asarray(action, dtype=np.float32)
+        return np.concatenate([-action[:-1], action[-1:]]).astype(np.float32)
 
     def inverse_chunk(self, chunk: np.ndarray) -> np.ndarray:
         """Inverse of a chunk ``(Δ, A)`` (Sec. 4.2.2): reverse time order and invert each action.

@@ -156,15 +156,6 @@ class LiberoBackend(EnvBackend):
     def view_names(self) -> list[str]:
         return list(VIEWS)
 
-    def check_views(self, views) -> tuple[str, ...]:
-        views = tuple(views)
-        if not views:
-            raise ConfigError("libero: at least one view is needed")
-        for v in views:
-            if v not in VIEWS:
-                raise did_you_mean(v, VIEWS, "libero view")
-        return views
-
     # ---- episode -----------------------------------------------------------------------------------------
     def _raw(self, task: str):
         self.task_spec(task)
@@ -244,7 +235,7 @@ class LiberoBackend(EnvBackend):
                 env.step(_NOOP)
         inner.timestep, inner.cur_time = 0, 0.0
         self._env, self._task, self._seed = env, task, int(seed)
-        self._labeller = LiberoProgressLabeller(inner, task)
+        self._labeller = LiberoProgressLabeller(inner)
         return self._result()
 
     def step(self, action: np.ndarray) -> StepResult:
@@ -268,8 +259,8 @@ class LiberoBackend(EnvBackend):
     def _result(self) -> StepResult:
         env = self.raw_env
         success = bool(env.check_success())
-        state = self._labeller.state_vector()
-        return StepResult(state=state, success=success, progress=self._labeller.label(success),
+        state, label = self._labeller.observe(success)
+        return StepResult(state=state, success=success, progress=label,
                           info={"success": success})
 
     def render(self, views=None) -> dict[str, np.ndarray]:
@@ -316,11 +307,6 @@ class LiberoBackend(EnvBackend):
     # ---- actions -----------------------------------------------------------------------------------------
     def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return -np.ones(ACTION_DIM, dtype=np.float32), np.ones(ACTION_DIM, dtype=np.float32)
-
-    def inverse_action(self, action: np.ndarray) -> np.ndarray:
-        """Translation and rotation deltas negated; the gripper command is kept (``inverse_chunk`` mirrors it)."""
-        action = np.asarray(action, dtype=np.float32)
-        return np.concatenate([-action[:6], action[6:]]).astype(np.float32)
 
     def expert_policy(self):
         from harness.policies.libero_expert import LiberoPickPlaceExpert

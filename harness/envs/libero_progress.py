@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from harness.envs.base import highest_milestone
+
 NEAR = 0.05  # m, as Meta-World's labeller: the gripper is "positioned near the target object"
 LIFT = 0.02  # m
 ON_RADIUS = 0.03  # m: LIBERO's check_ontop horizontal tolerance
@@ -88,7 +90,6 @@ class GoalGeometry:
         goal = [[str(t) for t in g] for g in inner_env.parsed_problem["goal_state"]]
         if family_of(goal) != "pick_place":
             raise ValueError(f"libero: goal {goal} is not a single In/On predicate")
-        self.env = inner_env
         self.predicate, self.object, self.target = goal[0][0].lower(), goal[0][1], goal[0][2]
         m = inner_env.sim.model._model
         self.model, self.data = m, inner_env.sim.data._data
@@ -129,7 +130,7 @@ class GoalGeometry:
 class LiberoProgressLabeller:
     """Labels one episode; built at reset."""
 
-    def __init__(self, inner_env, task: str) -> None:
+    def __init__(self, inner_env) -> None:
         self.env = inner_env
         goal = [[str(t) for t in g] for g in inner_env.parsed_problem["goal_state"]]
         self.family = family_of(goal)
@@ -145,33 +146,31 @@ class LiberoProgressLabeller:
         centre = 0.5 * (pts.min(0) + pts.max(0))
         return float(np.linalg.norm(centre[:2] - self.geometry.target_position()[:2]))
 
-    def state_vector(self) -> np.ndarray:
+    def observe(self, success: bool) -> tuple[np.ndarray, float]:
+        """``(state vector, label)`` of the current frame, reading the object's geometry once."""
+        pts = None if self.geometry is None else self.geometry.object_points()
+        return self.state_vector(pts), self.label(success, pts)
+
+    def state_vector(self, pts: np.ndarray | None) -> np.ndarray:
         """Proprio + privileged goal state: grip site (3), eef quat (4), finger joints (2)[, object centre (3),
-        target (3)] — what datasets store as ``proprio``."""
+        target (3)] — what datasets store as ``proprio``. ``pts``: the object's geometry points now."""
         inner = self.env
         d = inner.sim.data._data
         robot = inner.robots[0]
         parts = [d.site_xpos[self._grip_site], inner.sim.data.get_body_xquat(robot.robot_model.eef_name),
                  d.qpos[robot._ref_gripper_joint_pos_indexes]]
         if self.geometry is not None:
-            pts = self.geometry.object_points()
             parts += [0.5 * (pts.min(0) + pts.max(0)), self.geometry.target_position()]
         return np.concatenate([np.asarray(p, dtype=np.float64).ravel() for p in parts])
 
-    def label(self, success: bool) -> float:
+    def label(self, success: bool, pts: np.ndarray | None) -> float:
         if success:
             return 1.0
         if self.geometry is None:
             return 0.0
-        pts = self.geometry.object_points()
-        centre = 0.5 * (pts.min(0) + pts.max(0))
         near = float(np.min(np.linalg.norm(pts - self.geometry.grip_site(), axis=1))) <= NEAR
         lifted = float(pts[:, 2].min()) > self.bottom0 + LIFT
         d = self._distance(pts)
         f = 1.0 - d / self.d0
         levels = (near, lifted and near, lifted and f >= 0.3, d <= 2.0 * self.geometry.radius)
-        label = 0.0
-        for value, holds in zip((0.2, 0.4, 0.6, 0.8), levels):
-            if holds:
-                label = value
-        return label
+        return highest_milestone(levels)

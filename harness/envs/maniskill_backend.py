@@ -29,7 +29,7 @@ from importlib import resources
 
 import numpy as np
 
-from harness.envs.base import EnvBackend, SimState, StepResult, TaskSpec
+from harness.envs.base import EnvBackend, SimState, StepResult, TaskSpec, highest_milestone
 from harness.errors import ConfigError, PlatformUnavailable, did_you_mean
 
 VIEWS = ("base_camera", "hand_camera")
@@ -96,15 +96,6 @@ class ManiSkillBackend(EnvBackend):
 
     def view_names(self) -> list[str]:
         return list(VIEWS)
-
-    def check_views(self, views) -> tuple[str, ...]:
-        views = tuple(views)
-        if not views:
-            raise ConfigError("maniskill: at least one view is needed")
-        for v in views:
-            if v not in VIEWS:
-                raise did_you_mean(v, VIEWS, "maniskill view")
-        return views
 
     # ---- simulators ------------------------------------------------------------------------------------
     def _make(self, task: str, control_mode: str, render: bool):
@@ -197,7 +188,7 @@ class ManiSkillBackend(EnvBackend):
             return float(np.linalg.norm(q["obj"][:2] - q["goal"][:2]))
         return float(np.linalg.norm(q["obj"] - q["goal"] - np.asarray(t.get("goal_offset", [0.0, 0.0, 0.0]))))
 
-    def _label(self, success: bool) -> float:
+    def _label(self, success: bool, q: dict) -> float:
         """Milestones (App. C), per frame from simulator state; 1.0 exactly when ManiSkill reports success.
 
         ========== ===================== ====================== ======================= ========================
@@ -213,7 +204,7 @@ class ManiSkillBackend(EnvBackend):
         if success:
             return 1.0
         t = load_task_table()[self._task]
-        q, q0 = self._quantities(), self._start
+        q0 = self._start
         u = self.unwrapped
         near = float(np.linalg.norm(q["tcp"] - q["obj"])) <= NEAR
         d = self._goal_distance(q)
@@ -231,11 +222,7 @@ class ManiSkillBackend(EnvBackend):
             else:
                 aligned = d <= 2.0 * t["success_radius"]
             levels = (near, grasped, grasped and f >= 0.3, aligned)
-        label = 0.0
-        for value, holds in zip((0.2, 0.4, 0.6, 0.8), levels):
-            if holds:
-                label = value
-        return label
+        return highest_milestone(levels)
 
     def _result(self) -> StepResult:
         success = bool(np.asarray(self._info.get("success", False)).reshape(-1)[0])
@@ -243,7 +230,7 @@ class ManiSkillBackend(EnvBackend):
         q = self._quantities()
         state = np.concatenate([u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64), q["tcp"], q["obj"],
                                 q.get("goal", np.zeros(3))])
-        return StepResult(state=state, success=success, progress=self._label(success),
+        return StepResult(state=state, success=success, progress=self._label(success, q),
                           info={"success": success})
 
     def render(self, views=None) -> dict[str, np.ndarray]:
@@ -279,11 +266,6 @@ class ManiSkillBackend(EnvBackend):
     # ---- actions -----------------------------------------------------------------------------------------
     def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return -np.ones(ACTION_DIM, dtype=np.float32), np.ones(ACTION_DIM, dtype=np.float32)
-
-    def inverse_action(self, action: np.ndarray) -> np.ndarray:
-        """Joint deltas negated; the gripper target is kept (``inverse_chunk`` mirrors it in time)."""
-        action = np.asarray(action, dtype=np.float32)
-        return np.concatenate([-action[:7], action[7:]]).astype(np.float32)
 
     def expert_policy(self):
         from harness.policies.maniskill_expert import ManiSkillMotionPlanningExpert

@@ -97,15 +97,6 @@ class MetaWorldBackend(EnvBackend):
     def view_names(self) -> list[str]:
         return ["topview", "corner", "corner2", "corner3", "corner4", "behindGripper", "gripperPOV"]
 
-    def check_views(self, views) -> tuple[str, ...]:
-        views = tuple(views)
-        if not views:
-            raise ConfigError("metaworld: at least one view is needed")
-        for v in views:
-            if v not in self.view_names():
-                raise did_you_mean(v, self.view_names(), "metaworld view")
-        return views
-
     # ---- episode -----------------------------------------------------------------------------------------
     def _raw(self, task: str):
         self.task_spec(task)
@@ -195,11 +186,6 @@ class MetaWorldBackend(EnvBackend):
     # ---- actions -----------------------------------------------------------------------------------------
     def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return -np.ones(4, dtype=np.float32), np.ones(4, dtype=np.float32)
-
-    def inverse_action(self, action: np.ndarray) -> np.ndarray:
-        """Translation deltas negated; the gripper command is kept (``inverse_chunk`` mirrors it in time)."""
-        action = np.asarray(action, dtype=np.float32)
-        return np.concatenate([-action[:3], action[3:]]).astype(np.float32)
 
     def expert_policy(self):
         from harness.policies.experts import MetaWorldExpert

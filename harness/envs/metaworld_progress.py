@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from harness.envs.base import highest_milestone
+
 NEAR = 0.05  # m: the gripper is "positioned near the target object" (App. C, 0.2)
 TOUCH = 0.03  # m: Meta-World's own near_object radius, taken as contact with a handle/button
 LIFT = 0.02  # m: Meta-World's own lift threshold in grasp_success (obj z above its reset z)
@@ -77,8 +79,4 @@ class ProgressLabeller:
             levels = (near, engaged, f >= 0.4, f >= 0.75 or aligned)
         else:  # reach
             levels = (f >= 0.2, f >= 0.4, f >= 0.6, f >= 0.8 or aligned)
-        label = 0.0
-        for value, holds in zip((0.2, 0.4, 0.6, 0.8), levels):
-            if holds:
-                label = value
-        return label
+        return highest_milestone(levels)

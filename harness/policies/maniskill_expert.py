@@ -15,6 +15,7 @@ import warnings
 
 import numpy as np
 
+from harness.envs.maniskill_backend import DELTA_LIMIT
 from harness.errors import ConfigError
 from harness.policies.base import Observation, Policy
 
@@ -75,8 +76,6 @@ class ManiSkillMotionPlanningExpert(Policy):
         target = self._plan[min(self._k, len(self._plan) - 1)]
         self._k += 1
         qpos = np.asarray(obs.state[:7], dtype=np.float64)  # the backend's state starts with the robot's qpos
-        from harness.envs.maniskill_backend import DELTA_LIMIT
-
         action = np.empty(8, dtype=np.float32)
         if self._k > len(self._plan):  # plan used up: hold
             action[:7] = 0.0
