@@ -89,7 +89,7 @@ def record_episode(env: EnvBackend, policy: Policy, task: str, seed: int, views,
     return EpisodeRecord(
         task=task, instruction=spec.instruction, policy=policy.name, noise=float(noise), seed=int(seed),
         frames={v: np.stack(f) for v, f in frames.items() if f},
-        actions=np.stack(actions).astype(np.float32) if actions else np.zeros((0, len(env.action_bounds()[0])), np.float32),
+        actions=np.stack(actions).astype(np.float32) if actions else np.zeros((0, len(env.action_bounds(task)[0])), np.float32),
         states=np.stack(states), proprio=np.stack(proprio),
         progress=np.asarray(progress, dtype=np.float32), sim_success=np.asarray(flags, dtype=bool),
         attrs={"first_success_step": -1 if first_success is None else int(first_success)},

@@ -106,6 +106,11 @@ class EnvBackend(abc.ABC):
     def view_names(self) -> list[str]:
         """All camera views this backend can render."""
 
+    def task_view_names(self, task: str) -> list[str]:
+        """The views ``task`` can render; default: every view of the platform. A platform whose tasks differ in
+        cameras (ManiSkill's bimanual task has a second wrist camera) overrides this."""
+        return self.view_names()
+
     def check_views(self, views) -> tuple[str, ...]:
         """``views`` as a tuple; ``ConfigError`` when empty, ``UnknownNameError`` (with suggestions) for an
         unknown view."""
@@ -141,15 +146,25 @@ class EnvBackend(abc.ABC):
 
     # ---- actions -----------------------------------------------------------------------------------------
     @abc.abstractmethod
-    def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(low, high)`` of the action space, float32 ``(A,)`` each."""
+    def action_bounds(self, task: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(low, high)`` of ``task``'s action space, float32 ``(A,)`` each. Tasks of one platform share it
+        unless the platform says otherwise (ManiSkill's bimanual task: two arms, ``A = 16``); ``None``: the
+        current episode's task, else the platform's single-arm space. A dataset holds one action width."""
+
+    def gripper_dims(self, action_dim: int) -> tuple[int, ...]:
+        """Which dimensions of an action of width ``action_dim`` are gripper commands (positive closes); every
+        other dimension is a motion delta. Default: the last one (one arm). Multi-arm platforms override it."""
+        return (int(action_dim) - 1,)
 
     def inverse_action(self, action: np.ndarray) -> np.ndarray:
         """The action that undoes ``action`` as far as the controller allows: every motion delta negated, the
-        gripper command (the last dimension on every platform) kept — ``inverse_chunk`` mirrors it in time.
-        A backend whose actions are not deltas overrides this."""
+        gripper commands (``gripper_dims``) kept — ``inverse_chunk`` mirrors them in time. A backend whose
+        actions are not deltas overrides this."""
         action = np.asarray(action, dtype=np.float32)
-        return np.concatenate([-action[:-1], action[-1:]]).astype(np.float32)
+        out = -action
+        grippers = list(self.gripper_dims(action.shape[-1]))
+        out[grippers] = action[grippers]
+        return out.astype(np.float32)
 
     def inverse_chunk(self, chunk: np.ndarray) -> np.ndarray:
         """Inverse of a chunk ``(Δ, A)`` (Sec. 4.2.2): reverse time order and invert each action.

@@ -305,7 +305,7 @@ class LiberoBackend(EnvBackend):
             robot.controller.goal_pos, robot.controller.goal_ori = np.array(pos, copy=True), np.array(ori, copy=True)
 
     # ---- actions -----------------------------------------------------------------------------------------
-    def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def action_bounds(self, task: str | None = None) -> tuple[np.ndarray, np.ndarray]:
         return -np.ones(ACTION_DIM, dtype=np.float32), np.ones(ACTION_DIM, dtype=np.float32)
 
     def expert_policy(self):

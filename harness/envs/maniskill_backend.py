@@ -9,10 +9,13 @@ Facts this file relies on (PLATFORMS.md, checked against mani-skill 3.0.1 / sapi
 - CPU simulation and CPU rendering: ``sim_backend="cpu"``, ``render_backend="cpu"``; SAPIEN renders through
   Vulkan, on this kind of machine Mesa >= 25's lavapipe (``harness.envs.vulkan`` finds or installs it).
 - Views: ``base_camera`` (third-person) and ``hand_camera`` (wrist) of the ``panda_wristcam`` robot, captured
-  on demand (the env itself observes state only, so stepping does not render).
-- Actions: ``pd_joint_delta_pos`` — 7 joint-position deltas (normalised: 1 = 0.1 rad) and the gripper. The
-  harness's convention is "last dimension = gripper, positive closes"; ManiSkill's is the opposite (1 open,
-  -1 closed), so the backend negates it.
+  on demand (the env itself observes state only, so stepping does not render). The bimanual
+  ``TwoRobotStackCube-v1`` has two robots: ``hand_camera`` is the left one's (ManiSkill's agent 0) and
+  ``right_hand_camera`` the right one's (agent 1); only that task has it.
+- Actions: ``pd_joint_delta_pos`` — per robot, 7 joint-position deltas (normalised: 1 = 0.1 rad) and the gripper:
+  8 dimensions, 16 on the bimanual task (left robot first, as ManiSkill orders its agents). The harness's
+  convention is "gripper dimension positive closes" (``gripper_dims``: 7, and 15 on the bimanual task);
+  ManiSkill's is the opposite (1 open, -1 closed), so the backend negates it.
 - Replay from ``reset(seed)`` + actions is byte-identical; ManiSkill's own ``set_state`` restores poses and
   velocities but not PhysX's contact caches (measured: 2e-3 off after 5 steps). So a ``SimState`` carries the
   episode's action history and ``set_state`` replays it from the reset (no rendering: hundreds of steps/s).
@@ -29,15 +32,26 @@ from importlib import resources
 
 import numpy as np
 
+# MuJoCo's GL stack (Mesa 22's EGL) must be loaded before SAPIEN loads Mesa 25's lavapipe: the other way round a
+# later MuJoCo render in the same process fails with "gladLoadGL error" (measured: a ManiSkill frame, then a
+# Meta-World one, in one process; found when the test files ran in another order).
+from harness.envs import rendering  # noqa: F401
 from harness.envs.base import EnvBackend, SimState, StepResult, TaskSpec, highest_milestone
 from harness.errors import ConfigError, PlatformUnavailable, did_you_mean
 
 VIEWS = ("base_camera", "hand_camera")
-ACTION_DIM = 8
+#: views of the bimanual task only: the second robot's wrist camera
+BIMANUAL_VIEWS = ("right_hand_camera",)
+ARM_DIM = 8  # one robot's action: 7 joint deltas + gripper
 CONTROL_MODE = "pd_joint_delta_pos"
 DELTA_LIMIT = 0.1  # rad per step at action 1 (ManiSkill's Panda pd_joint_delta_pos config)
 NEAR = 0.05  # m, as the other platforms' labellers
 DISPLACED = 0.02  # m: a sliding object has been moved
+
+
+def _position(entity) -> np.ndarray:
+    """World position (metres, float64) of a ManiSkill actor or link of the single (CPU) scene."""
+    return entity.pose.p[0].cpu().numpy().astype(np.float64)
 
 
 @functools.cache
@@ -73,6 +87,7 @@ class ManiSkillBackend(EnvBackend):
             raise ConfigError(f"maniskill: resolution must be >= 8 pixels, got {resolution}")
         self.resolution = int(resolution)
         self.views = self.check_views(views)
+        self._task_table = load_task_table()
         self._envs: dict[str, object] = {}
         self._planning_envs: dict[str, object] = {}
         self._task: str | None = None
@@ -95,7 +110,28 @@ class ManiSkillBackend(EnvBackend):
                         success_radius=float(t.get("success_radius", 0.0)))
 
     def view_names(self) -> list[str]:
-        return list(VIEWS)
+        return list(VIEWS + BIMANUAL_VIEWS)
+
+    def robots(self, task: str) -> int:
+        """How many robots ``task`` has (``robots`` in maniskill_tasks.toml; 1 unless it says otherwise)."""
+        self.task_spec(task)
+        return int(self._task_table[task].get("robots", 1))
+
+    def task_view_names(self, task: str) -> list[str]:
+        return list(VIEWS + BIMANUAL_VIEWS) if self.robots(task) == 2 else list(VIEWS)
+
+    def _sensor_uid(self, view: str) -> str:
+        """ManiSkill's camera name of a harness view: with two robots, their cameras are prefixed by agent."""
+        if self.robots(self._task) == 1:
+            return view
+        return {"hand_camera": "panda_wristcam-0-hand_camera",
+                "right_hand_camera": "panda_wristcam-1-hand_camera"}.get(view, view)
+
+    def _check_task_views(self, task: str, views) -> None:
+        missing = [v for v in views if v not in self.task_view_names(task)]
+        if missing:
+            raise ConfigError(f"maniskill: view(s) {', '.join(missing)} do not exist on {task} (its views: "
+                              f"{', '.join(self.task_view_names(task))})")
 
     # ---- simulators ------------------------------------------------------------------------------------
     def _make(self, task: str, control_mode: str, render: bool):
@@ -107,7 +143,8 @@ class ManiSkillBackend(EnvBackend):
         # are never captured (smallest size).
         size = self.resolution if render else 8
         kwargs = dict(obs_mode="state_dict", sim_backend="cpu", render_backend="cpu", control_mode=control_mode,
-                      robot_uids="panda_wristcam", sensor_configs=dict(width=size, height=size),
+                      robot_uids=("panda_wristcam",) * self.robots(task) if self.robots(task) > 1 else "panda_wristcam",
+                      sensor_configs=dict(width=size, height=size),
                       max_episode_steps=100_000)  # the harness's own max_steps ends episodes
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -137,6 +174,7 @@ class ManiSkillBackend(EnvBackend):
 
     # ---- episode -----------------------------------------------------------------------------------------
     def reset(self, task: str, seed: int) -> StepResult:
+        self._check_task_views(task, self.views)
         env = self._raw(task)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -151,7 +189,10 @@ class ManiSkillBackend(EnvBackend):
 
     def _step_raw(self, action: np.ndarray):
         native = np.array(action, dtype=np.float32)
-        native[-1] = -native[-1]  # harness: +1 closes; ManiSkill: +1 opens
+        grippers = list(self.gripper_dims(len(native)))
+        native[grippers] = -native[grippers]  # harness: +1 closes; ManiSkill: +1 opens
+        if len(native) > ARM_DIM:  # several robots: ManiSkill takes one action per agent, keyed by its uid
+            native = {uid: native[i * ARM_DIM:(i + 1) * ARM_DIM] for i, uid in enumerate(self.unwrapped.agent.agents_dict)}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             _, _, _, _, info = self.raw_env.step(native)
@@ -160,28 +201,41 @@ class ManiSkillBackend(EnvBackend):
 
     def step(self, action: np.ndarray) -> StepResult:
         action = np.asarray(action, dtype=np.float32)
-        if action.shape != (ACTION_DIM,):
-            raise ValueError(f"maniskill: an action has shape (8,) [7 joint deltas, gripper], got {action.shape}")
+        width = ARM_DIM * self.robots(self._task)
+        if action.shape != (width,):
+            raise ValueError(f"maniskill: an action of {self._task} has shape ({width},) [per robot: 7 joint deltas, "
+                             f"gripper], got {action.shape}")
         if not np.all(np.isfinite(action)):
             raise ValueError(f"maniskill: action has non-finite values: {action}")
         self._step_raw(action)
         return self._result()
 
+    def agents(self) -> list:
+        """The current task's robots (ManiSkill agents), left first."""
+        agent = self.unwrapped.agent
+        return list(agent.agents) if hasattr(agent, "agents") else [agent]
+
     def _quantities(self) -> dict:
-        """The task's object points the labeller reads: tcp, object, goal (world frame, metres)."""
+        """The task's object points the labeller reads: tcp, object, goal (world frame, metres); on the bimanual
+        task also the right robot's tcp ``tcp_right`` and the goal region ``region``."""
         u = self.unwrapped
-        t = load_task_table()[self._task]
-        q = {"tcp": u.agent.tcp.pose.p[0].cpu().numpy().astype(np.float64)}
-        q["obj"] = getattr(u, t["object"]).pose.p[0].cpu().numpy().astype(np.float64)
-        goal = t.get("goal")
-        if goal:
-            q["goal"] = getattr(u, goal).pose.p[0].cpu().numpy().astype(np.float64)
+        t = self._task_table[self._task]
+        agents = self.agents()
+        q = {"tcp": _position(agents[0].tcp)}
+        if len(agents) > 1:
+            q["tcp_right"] = _position(agents[1].tcp)
+        q["obj"] = _position(getattr(u, t["object"]))
+        for key in ("goal", "region"):
+            if t.get(key):
+                q[key] = _position(getattr(u, t[key]))
         return q
 
     def _goal_distance(self, q: dict) -> float:
         """The task's distance to done: object -> goal (3-D for pick-and-place, horizontal for sliding), or the
         peg head's offset from the hole (ManiSkill's own ``peg_head_pos_at_hole``)."""
-        t = load_task_table()[self._task]
+        t = self._task_table[self._task]
+        if t["family"] == "bimanual_stack":  # the bottom cube's horizontal distance to the goal region
+            return float(np.linalg.norm(q["goal"][:2] - q["region"][:2]))
         if t["family"] == "insert":
             return float(np.linalg.norm(np.asarray(self._info["peg_head_pos_at_hole"]).reshape(-1)[:3]))
         if t["family"] == "slide":
@@ -198,12 +252,24 @@ class ManiSkillBackend(EnvBackend):
         slide      |tcp - obj| <= NEAR   displaced > DISPLACED  displaced, f >= .3      displaced, d <= 2 r
         insert     |tcp - peg| <= NEAR   grasped                grasped, f >= .3        grasped, head within 1 cm
                                                                                         of the hole axis
+        bimanual   either tcp <= NEAR    top cube grasped       grasped, bottom cube    top cube on the bottom
+                   of its cube           (left robot)           in the goal region      one, in the region
         ========== ===================== ====================== ======================= ========================
-        ``f = 1 - d / d0`` with ``d`` the goal distance (``_goal_distance``) and ``d0`` its value at reset.
+        ``f = 1 - d / d0`` with ``d`` the goal distance (``_goal_distance``) and ``d0`` its value at reset. The
+        bimanual stages are ManiSkill's own (its dense reward's stages and ``info`` flags); success is the stack
+        in the region with both grippers released.
         """
         if success:
             return 1.0
-        t = load_task_table()[self._task]
+        t = self._task_table[self._task]
+        if t["family"] == "bimanual_stack":
+            info = {k: bool(np.asarray(self._info[k]).reshape(-1)[0])
+                    for k in ("is_cubeA_grasped", "cubeB_placed", "is_cubeA_on_cubeB")}
+            near = min(float(np.linalg.norm(q["tcp"] - q["obj"])),
+                       float(np.linalg.norm(q["tcp_right"] - q["goal"]))) <= NEAR
+            grasped = info["is_cubeA_grasped"]
+            return highest_milestone((near, grasped, grasped and info["cubeB_placed"],
+                                      info["is_cubeA_on_cubeB"] and info["cubeB_placed"]))
         q0 = self._start
         u = self.unwrapped
         near = float(np.linalg.norm(q["tcp"] - q["obj"])) <= NEAR
@@ -226,15 +292,17 @@ class ManiSkillBackend(EnvBackend):
 
     def _result(self) -> StepResult:
         success = bool(np.asarray(self._info.get("success", False)).reshape(-1)[0])
-        u = self.unwrapped
         q = self._quantities()
-        state = np.concatenate([u.agent.robot.get_qpos()[0].cpu().numpy().astype(np.float64), q["tcp"], q["obj"],
-                                q.get("goal", np.zeros(3))])
+        # [qpos of each robot (9 each), tcp, object, goal] (+ the right tcp and goal region with two robots)
+        state = np.concatenate([a.robot.get_qpos()[0].cpu().numpy().astype(np.float64) for a in self.agents()]
+                               + [q["tcp"], q["obj"], q.get("goal", np.zeros(3))]
+                               + [q[k] for k in ("tcp_right", "region") if k in q])
         return StepResult(state=state, success=success, progress=self._label(success, q),
                           info={"success": success})
 
     def render(self, views=None) -> dict[str, np.ndarray]:
         views = self.views if views is None else self.check_views(views)
+        self._check_task_views(self._task, views)
         u = self.unwrapped
         # ManiSkill's own sensor read-out captures every camera with depth; only the asked views' colour is
         # needed (rendering is nearly all of a step's cost on the CPU).
@@ -242,10 +310,12 @@ class ManiSkillBackend(EnvBackend):
             obj.hide_visual()
         u.scene.update_render(update_sensors=True, update_human_render_cameras=False)
         sensors = u.scene.sensors
-        for v in views:
-            sensors[v].capture()
-        return {v: np.ascontiguousarray(sensors[v].get_obs(rgb=True, depth=False, position=False, segmentation=False)
-                                        ["rgb"][0].cpu().numpy()) for v in views}
+        uids = {v: self._sensor_uid(v) for v in views}
+        for uid in uids.values():
+            sensors[uid].capture()
+        return {v: np.ascontiguousarray(sensors[uid].get_obs(rgb=True, depth=False, position=False,
+                                                             segmentation=False)["rgb"][0].cpu().numpy())
+                for v, uid in uids.items()}
 
     def get_state(self) -> SimState:
         physics = self.unwrapped.get_state()[0].cpu().numpy().astype(np.float64)
@@ -264,13 +334,20 @@ class ManiSkillBackend(EnvBackend):
             self._step_raw(a)
 
     # ---- actions -----------------------------------------------------------------------------------------
-    def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        return -np.ones(ACTION_DIM, dtype=np.float32), np.ones(ACTION_DIM, dtype=np.float32)
+    def action_bounds(self, task: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        task = task or self._task
+        width = ARM_DIM * (self.robots(task) if task else 1)
+        return -np.ones(width, dtype=np.float32), np.ones(width, dtype=np.float32)
+
+    def gripper_dims(self, action_dim: int) -> tuple[int, ...]:
+        if action_dim % ARM_DIM:
+            raise ValueError(f"maniskill: an action has {ARM_DIM} dimensions per robot, got width {action_dim}")
+        return tuple(range(ARM_DIM - 1, action_dim, ARM_DIM))
 
     def expert_policy(self):
-        from harness.policies.maniskill_expert import ManiSkillMotionPlanningExpert
+        from harness.policies.maniskill_expert import ManiSkillExpert
 
-        return ManiSkillMotionPlanningExpert(self)
+        return ManiSkillExpert(self)
 
     def close(self) -> None:
         for env in list(self._envs.values()) + list(self._planning_envs.values()):

@@ -184,7 +184,7 @@ class MetaWorldBackend(EnvBackend):
         env._did_see_sim_exception = state.extra["did_see_sim_exception"]
 
     # ---- actions -----------------------------------------------------------------------------------------
-    def action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+    def action_bounds(self, task: str | None = None) -> tuple[np.ndarray, np.ndarray]:
         return -np.ones(4, dtype=np.float32), np.ones(4, dtype=np.float32)
 
     def expert_policy(self):

@@ -45,8 +45,7 @@ def make_policy(spec: str, env) -> Policy:
     wrapper, takes_value = POLICY_KINDS[kind]
     if wrapper is None:
         return expert
-    low, high = env.action_bounds()
-    policy = wrapper(expert, low, high, value) if takes_value else wrapper(expert, low, high)
+    policy = wrapper(expert, env, value) if takes_value else wrapper(expert, env)
     policy.name = spec  # the id datasets record is the spec as written (and seeds the wrapper's noise)
     return policy
 

@@ -1,4 +1,5 @@
-"""ManiSkill's own motion-planning solutions as the scripted expert (``mani_skill.examples.motionplanning``).
+"""ManiSkill's scripted experts: its own motion-planning solutions (``mani_skill.examples.motionplanning``) for
+the single-arm tasks, and the harness's two-arm expert for the bimanual task, chosen per task (``ManiSkillExpert``).
 
 A solution plans with mplib on privileged state and drives its env itself, in ``pd_joint_pos`` (absolute joint
 targets). Here it runs on the backend's planning env — a second simulator of the same task reset with the same
@@ -18,6 +19,7 @@ import numpy as np
 from harness.envs.maniskill_backend import DELTA_LIMIT
 from harness.errors import ConfigError
 from harness.policies.base import Observation, Policy
+from harness.policies.maniskill_bimanual_expert import ManiSkillBimanualStackExpert
 
 
 def _solutions() -> dict:
@@ -83,3 +85,30 @@ class ManiSkillMotionPlanningExpert(Policy):
             action[:7] = np.clip((target[:7] - qpos) / DELTA_LIMIT, -1.0, 1.0)
         action[7] = -np.clip(target[7], -1.0, 1.0)  # ManiSkill +1 open -> harness +1 close
         return action
+
+
+class ManiSkillExpert(Policy):
+    """The expert of each ManiSkill task: the motion-planning solution where ManiSkill has one, else the
+    harness's bimanual expert (``TwoRobotStackCube-v1``)."""
+
+    name = "expert"
+
+    def __init__(self, backend) -> None:
+        self.backend = backend
+        self.experts = (ManiSkillMotionPlanningExpert(backend), ManiSkillBimanualStackExpert(backend))
+        self.current: Policy | None = None
+
+    def supports(self, spec) -> bool:
+        return any(e.supports(spec) for e in self.experts)
+
+    def reset(self, task: str, seed: int) -> None:
+        spec = self.backend.task_spec(task)
+        self.current = next((e for e in self.experts if e.supports(spec)), None)
+        if self.current is None:
+            raise ConfigError(f"maniskill expert: no scripted expert covers {task}")
+        self.current.reset(task, seed)
+
+    def act(self, obs: Observation, instruction: str) -> np.ndarray:
+        if self.current is None:
+            raise RuntimeError("ManiSkillExpert: call reset(task, seed) first")
+        return self.current.act(obs, instruction)

@@ -3,8 +3,10 @@
 Each wrapper is seeded from the episode seed and its own name, so an episode is a function of
 ``(task, seed, policy name)``. Whether an episode fails is decided by the simulator, never by the wrapper.
 
-Action convention shared by the platforms (Meta-World ``[dx, dy, dz, g]``, LIBERO ``[dx, dy, dz, ax, ay, az, g]``):
-the **last** dimension is the gripper command, positive closes; the others are motion deltas.
+Action convention shared by the platforms (Meta-World ``[dx, dy, dz, g]``, LIBERO ``[dx, dy, dz, ax, ay, az, g]``,
+ManiSkill ``[7 joint deltas, g]`` per arm): the dimensions ``env.gripper_dims(A)`` are gripper commands, positive
+closes (the last one on a single arm; one per arm on ManiSkill's bimanual task); the others are motion deltas.
+The bounds are the episode's task's (``env.action_bounds(task)``), read at reset.
 """
 
 from __future__ import annotations
@@ -21,8 +23,8 @@ def _rng(seed: int, name: str) -> np.random.Generator:
 
 
 class _Wrapper(Policy):
-    def __init__(self, base: Policy, low: np.ndarray, high: np.ndarray) -> None:
-        self.base, self.low, self.high = base, np.asarray(low, np.float32), np.asarray(high, np.float32)
+    def __init__(self, base: Policy, env) -> None:
+        self.base, self.env = base, env
         self.rng = np.random.default_rng(0)
 
     def supports(self, spec) -> bool:
@@ -30,6 +32,9 @@ class _Wrapper(Policy):
 
     def reset(self, task: str, seed: int) -> None:
         self.base.reset(task, seed)
+        low, high = self.env.action_bounds(task)
+        self.low, self.high = np.asarray(low, np.float32), np.asarray(high, np.float32)
+        self.grippers = list(self.env.gripper_dims(len(self.low)))
         self.rng = _rng(seed, self.name)
         self.t = 0
 
@@ -46,8 +51,8 @@ class _Wrapper(Policy):
 class GaussianNoise(_Wrapper):
     """``a + N(0, σ² I)`` on every dimension, clipped to the bounds."""
 
-    def __init__(self, base: Policy, low, high, sigma: float) -> None:
-        super().__init__(base, low, high)
+    def __init__(self, base: Policy, env, sigma: float) -> None:
+        super().__init__(base, env)
         self.sigma = float(sigma)
         self.name = f"noise-{self.sigma:g}"
 
@@ -58,8 +63,8 @@ class GaussianNoise(_Wrapper):
 class RandomActions(_Wrapper):
     """With probability ``p`` per step, a uniform random action instead of the base policy's."""
 
-    def __init__(self, base: Policy, low, high, p: float) -> None:
-        super().__init__(base, low, high)
+    def __init__(self, base: Policy, env, p: float) -> None:
+        super().__init__(base, env)
         self.p = float(p)
         self.name = f"random-{self.p:g}"
 
@@ -70,7 +75,7 @@ class RandomActions(_Wrapper):
 
 
 class Stall(_Wrapper):
-    """Follows the base policy, then stops moving (zero translation, gripper held) from a random step on.
+    """Follows the base policy, then stops moving (zero motion, grippers held) from a random step on.
 
     The onset is drawn uniformly in ``[onset_low, onset_high)`` steps: early enough to fall before the v3
     experts finish (40-90 steps on most tasks), so most stalls are real failures.
@@ -78,8 +83,8 @@ class Stall(_Wrapper):
 
     name = "stall"
 
-    def __init__(self, base: Policy, low, high, onset_low: int = 10, onset_high: int = 45) -> None:
-        super().__init__(base, low, high)
+    def __init__(self, base: Policy, env, onset_low: int = 10, onset_high: int = 45) -> None:
+        super().__init__(base, env)
         self.onset_range = (int(onset_low), int(onset_high))
 
     def reset(self, task, seed):
@@ -92,33 +97,35 @@ class Stall(_Wrapper):
             self.held = action
             return action
         out = np.zeros_like(action)  # no motion ...
-        out[-1] = self.held[-1] if self.held is not None else action[-1]  # ... and the gripper as it was
+        g = self.grippers  # ... and the grippers as they were
+        out[g] = self.held[g] if self.held is not None else action[g]
         return out
 
 
 class EarlyRelease(_Wrapper):
-    """Follows the base policy but opens the gripper for good a few steps after it first closes.
+    """Follows the base policy but opens each gripper for good a few steps after it first closes.
 
-    The delay is drawn in ``[delay_low, delay_high)`` steps after the first closing command, i.e. while the
-    object is being lifted or carried. On tasks without a grasp the episode is the expert's (the simulator
-    then judges it a success, as it should).
+    The delay is drawn in ``[delay_low, delay_high)`` steps after a gripper's first closing command, i.e. while
+    its object is being lifted or carried (one delay for every gripper of a multi-arm task). On tasks without a
+    grasp the episode is the expert's (the simulator then judges it a success, as it should).
     """
 
     name = "early-release"
 
-    def __init__(self, base: Policy, low, high, delay_low: int = 3, delay_high: int = 20) -> None:
-        super().__init__(base, low, high)
+    def __init__(self, base: Policy, env, delay_low: int = 3, delay_high: int = 20) -> None:
+        super().__init__(base, env)
         self.delay_range = (int(delay_low), int(delay_high))
 
     def reset(self, task, seed):
         super().reset(task, seed)
         self.delay = int(self.rng.integers(*self.delay_range))
-        self.closed_at = None
+        self.closed_at = {g: None for g in self.grippers}
 
     def perturb(self, action):
-        if self.closed_at is None and action[-1] > 0:
-            self.closed_at = self.t
-        if self.closed_at is not None and self.t >= self.closed_at + self.delay:
-            action = action.copy()
-            action[-1] = self.low[-1]
+        action = action.copy()
+        for g, at in self.closed_at.items():
+            if at is None and action[g] > 0:
+                self.closed_at[g] = at = self.t
+            if at is not None and self.t >= at + self.delay:
+                action[g] = self.low[g]
         return action
