@@ -172,10 +172,15 @@ def cmd_envs(args) -> int:
                     raise
                 print(f"{name}: not usable here ({e})")
                 continue
-            print(f"{name}: views {', '.join(env.view_names())}")
+            common = [v for v in env.view_names() if all(v in env.task_view_names(t) for t in tasks)]
+            print(f"{name}: views {', '.join(common)}")
             for t in tasks:
                 spec = env.task_spec(t)
-                print(f"  {t:26s} {spec.max_steps:4d} steps  [{spec.family}] {spec.instruction}")
+                width = len(env.action_bounds(t)[0])  # A: the action width
+                print(f"  {t:26s} {spec.max_steps:4d} steps  A={width:<2d} [{spec.family}] {spec.instruction}")
+                extra = [v for v in env.task_view_names(t) if v not in common]
+                if extra:
+                    print(f"  {'':26s} + view {', '.join(extra)}")
     return 0
 
 

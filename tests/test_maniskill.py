@@ -126,3 +126,110 @@ def test_expert_episode_is_a_function_of_task_and_seed(ms):
     with make_env("maniskill", resolution=32, views=VIEWS) as fresh:
         first = record_episode(fresh, make_policy("expert", fresh), "PickCube-v1", 1, (), 40, success_hold=0)
     assert np.array_equal(after.actions, first.actions) and np.array_equal(after.states, first.states)
+
+
+# ---- the bimanual task: two arms, 16-dimensional actions, a wrist camera per arm -------------------------------
+BIMANUAL = "TwoRobotStackCube-v1"
+BIMANUAL_VIEWS = ("base_camera", "hand_camera", "right_hand_camera")
+
+
+@pytest.fixture(scope="module")
+def ms2():
+    e = make_env("maniskill", resolution=32, views=BIMANUAL_VIEWS)
+    yield e
+    e.close()
+
+
+def test_bimanual_task_has_two_arms_and_a_wrist_camera_each(ms, ms2):
+    from harness.errors import ConfigError
+
+    assert len(ms2.action_bounds(BIMANUAL)[0]) == 16 and len(ms2.action_bounds("PickCube-v1")[0]) == 8
+    assert ms2.gripper_dims(16) == (7, 15) and ms2.gripper_dims(8) == (7,)
+    assert "right_hand_camera" in ms2.task_view_names(BIMANUAL)
+    assert "right_hand_camera" not in ms2.task_view_names("PickCube-v1")
+    with pytest.raises(ConfigError, match="right_hand_camera"):
+        ms2.reset("PickCube-v1", 0)  # a single-arm task has no second wrist camera
+    r = ms2.reset(BIMANUAL, 0)
+    with pytest.raises(ValueError, match=r"\(16,\)"):
+        ms2.step(np.zeros(8, np.float32))
+    frames = ms2.render()
+    assert all(frames[v].shape == (32, 32, 3) and frames[v].std() > 0 for v in BIMANUAL_VIEWS)
+    assert not np.array_equal(frames["hand_camera"], frames["right_hand_camera"])
+    # each arm's gripper dimension drives that arm's fingers only (state: left qpos 0..8, right qpos 9..17)
+    left0, right0 = r.state[7] + r.state[8], r.state[16] + r.state[17]
+    close_left = np.zeros(16, np.float32)
+    close_left[7], close_left[15] = 1.0, -1.0  # ManiSkill's gripper targets are absolute: -1 (open) holds it open
+    for _ in range(10):
+        r = ms2.step(close_left)
+    assert r.state[7] + r.state[8] < left0 - 0.02 and abs(r.state[16] + r.state[17] - right0) < 1e-3
+    # the round-trip inverse keeps both gripper commands and negates every joint delta
+    a = np.linspace(-0.8, 0.8, 16).astype(np.float32)
+    inv = ms2.inverse_action(a)
+    assert inv[7] == a[7] and inv[15] == a[15] and np.allclose(np.delete(inv, [7, 15]), -np.delete(a, [7, 15]))
+
+
+def test_bimanual_replay_and_restore_are_exact(ms2):
+    acts = np.random.default_rng(3).uniform(-1, 1, (10, 16)).astype(np.float32)
+    states, frames = _run(ms2, BIMANUAL, 2, acts)
+    ms2.reset(BIMANUAL, 2)
+    for x in acts[:4]:
+        ms2.step(x)
+    snap = ms2.get_state()
+    ms2.reset(BIMANUAL, 7)
+    ms2.set_state(snap)
+    assert np.array_equal(ms2.render()["right_hand_camera"], frames[3]["right_hand_camera"])
+    for k, x in enumerate(acts[4:], start=4):
+        ms2.step(x)
+        assert np.array_equal(ms2.get_state().physics, states[k]), f"diverged at step {k}"
+
+
+def test_bimanual_expert_succeeds_through_the_milestones_in_order(ms2):
+    from harness.data.episode import record_episode
+    from harness.policies import make_policy
+
+    spec = ms2.task_spec(BIMANUAL)
+    rec = record_episode(ms2, make_policy("expert", ms2), BIMANUAL, 0, (), spec.max_steps, success_hold=3)
+    assert rec.success and rec.actions.shape[1] == 16
+    first = [int(np.argmax(rec.progress == m)) for m in MILESTONES[1:]]
+    assert all(np.any(rec.progress == m) for m in MILESTONES[1:]) and first == sorted(first), first
+    assert np.array_equal(rec.progress == 1.0, rec.sim_success)
+    stalled = record_episode(ms2, make_policy("stall", ms2), BIMANUAL, 0, (), 120, success_hold=3)
+    assert not stalled.success and stalled.progress.max() < 1.0
+    released = record_episode(ms2, make_policy("early-release", ms2), BIMANUAL, 0, (), 120, success_hold=3)
+    assert not released.success
+    # both arms' grippers close, and each opens for good a few steps later
+    for g in (7, 15):
+        closed_at = int(np.argmax(released.actions[:, g] > 0))
+        assert released.actions[closed_at, g] > 0 and np.all(released.actions[closed_at + 20:, g] == -1.0)
+
+
+def test_a_dataset_holds_one_action_width_and_only_views_its_tasks_have(tmp_path):
+    from harness.config import data_config_for, load_profile
+    from harness.data.generate import validate_config
+    from harness.errors import ConfigError
+
+    smoke = load_profile("smoke")
+    with pytest.raises(ConfigError, match="one action width"):
+        validate_config(data_config_for(smoke, env="maniskill", tasks=("PickCube-v1", BIMANUAL)))
+    with pytest.raises(ConfigError, match="right_hand_camera"):
+        validate_config(data_config_for(smoke, env="maniskill", views=BIMANUAL_VIEWS))
+    validate_config(data_config_for(smoke, env="maniskill", tasks=(BIMANUAL,), views=BIMANUAL_VIEWS))
+
+
+def test_bimanual_dataset_through_the_fidelity_suite(tmp_path):
+    """A 16-dimensional, three-view dataset is consumed by the common reader, suites and models unchanged."""
+    from harness.config import data_config_for, load_profile
+    from harness.data.generate import generate_dataset
+    from harness.results import RunResult
+    from harness.runner import run_suite
+
+    cfg = data_config_for(load_profile("smoke"), env="maniskill", tasks=(BIMANUAL,), views=BIMANUAL_VIEWS,
+                          max_steps=60)
+    generate_dataset(cfg, tmp_path / "ds", show_progress=False)
+    run = run_suite("fidelity", models=["oracle", "copy-last"], profile="smoke", dataset=tmp_path / "ds",
+                    out=tmp_path / "fid", show_progress=False, report=False, say=lambda *_: None)
+    result = RunResult.load(run)
+    assert result.dataset["views"] == list(BIMANUAL_VIEWS)
+    for view in BIMANUAL_VIEWS:
+        assert result.models["oracle"].metrics[f"lpips_{view}"].value == 0.0
+        assert result.models["copy-last"].metrics[f"lpips_{view}"].value > 0.0

@@ -71,10 +71,24 @@ def versions() -> dict:
 
 
 def validate_config(cfg: DataConfig) -> None:
-    """Fail before any work on an unknown environment, task or view (a backend makes no simulator until reset)."""
+    """Fail before any work on an unknown environment, task or view (a backend makes no simulator until reset), a
+    view that one of the tasks lacks, or tasks of different action widths (world models read one width per
+    dataset: ManiSkill's bimanual task, 16 dimensions, is a dataset of its own)."""
     from harness.envs import make_env
 
     with make_env(cfg.env, resolution=cfg.resolution, views=cfg.views) as env:
+        for task in cfg.tasks:
+            missing = [v for v in cfg.views if v not in env.task_view_names(task)]
+            if missing:
+                raise ConfigError(f"{cfg.env}: task {task} has no view(s) {', '.join(missing)} (its views: "
+                                  f"{', '.join(env.task_view_names(task))}); choose --views it has")
+        widths: dict[int, list[str]] = {}
+        for task in cfg.tasks:
+            widths.setdefault(len(env.action_bounds(task)[0]), []).append(task)
+        if len(widths) > 1:
+            groups = "; ".join(f"{w}: {', '.join(ts)}" for w, ts in sorted(widths.items()))
+            raise ConfigError(f"{cfg.env}: a dataset holds one action width, but these tasks differ ({groups}); "
+                              "generate them as separate datasets")
         expert = env.expert_policy()
         uncovered = [task for task in cfg.tasks if not expert.supports(env.task_spec(task))]
         if uncovered:
