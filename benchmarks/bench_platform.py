@@ -4,14 +4,17 @@
     .venv/bin/python benchmarks/bench_platform.py --env maniskill --tasks PickCube-v1,StackCube-v1,PushCube-v1,\
         PegInsertionSide-v1 --failure-tasks PickCube-v1,StackCube-v1,PushCube-v1,PegInsertionSide-v1 --failure-seeds 3
     ... --sections speed      # re-measure one part; the others are kept from the existing file
+    .venv/bin/python benchmarks/bench_platform.py --env maniskill --tasks TwoRobotStackCube-v1 --seeds 20 \
+        --failure-tasks TwoRobotStackCube-v1 --failure-seeds 10 --views base_camera,hand_camera,right_hand_camera \
+        --out benchmarks/results/platform_maniskill_bimanual.json
 
 Writes ``benchmarks/results/platform_<env>.json``:
 - ``expert``: per task the expert's success rate over seeds 0..N-1 (the simulator's verdict, the episode rules
   of ``harness.data.episode``), mean episode length, and which milestones the labels reached;
   tasks the expert does not cover are listed with their family;
 - ``failure_policies``: success rate of each suboptimal policy of the quick profile on ``--failure-tasks``;
-- ``speed``: env creation and reset seconds, and steps/s with 0, 1 and 2 rendered views at each resolution
-  (expert actions, one process).
+- ``speed``: env creation and reset seconds, and steps/s with 0, 1, ... all ``--views`` rendered at each
+  resolution (expert actions, one process).
 """
 
 from __future__ import annotations
@@ -85,7 +88,7 @@ def speed(env_name: str, task: str, resolutions, views_all, steps: int) -> dict:
         env.reset(task, 1)
         reset_s = time.perf_counter() - t0
         row = {"create_and_first_reset_s": round(created, 2), "reset_s": round(reset_s, 3)}
-        for n_views in (0, 1, 2):
+        for n_views in range(len(views_all) + 1):
             views = views_all[:n_views]
             pol = make_policy("expert", env)
             pol.reset(task, 0)
@@ -112,6 +115,7 @@ def main() -> None:
     ap.add_argument("--failure-tasks", default="libero_object")
     ap.add_argument("--failure-seeds", type=int, default=3)
     ap.add_argument("--speed-steps", type=int, default=100)
+    ap.add_argument("--views", help="comma-separated views (default: the platform's data_defaults views)")
     ap.add_argument("--out")
     ap.add_argument("--sections", default="expert,failures,speed",
                     help="which parts to measure; the others are kept from the existing output file")
@@ -121,7 +125,7 @@ def main() -> None:
     old = json.loads(out.read_text()) if out.exists() else {}
     profile = load_profile("quick")
     backend = env_backend_class(args.env)
-    views = tuple(backend.data_defaults.get("views", ()))
+    views = tuple(args.views.split(",")) if args.views else tuple(backend.data_defaults.get("views", ()))
     t_start = time.perf_counter()
     with make_env(args.env, resolution=64, views=views) as env:
         tasks = env.expand_task_names(args.tasks.split(","))
