@@ -96,7 +96,8 @@ def cmd_run(args) -> int:
     if args.suite == "fidelity" and not envs and args.dataset is None:
         from harness.envs import usable_platforms
 
-        envs = usable_platforms()  # Table 4 over every platform present in this environment
+        # Table 4 over every platform present in this environment, and the profile's own datasets on them
+        envs = common["profile"].platform_datasets(usable_platforms())
         _say(f"fidelity over the platforms present: {', '.join(envs)} (choose with --env A,B)")
     if len(envs) > 1:
         if args.dataset is not None:
@@ -194,11 +195,13 @@ def _add_data_args(group, several_envs: bool = False) -> None:
     group.add_argument("--profile", default="quick", metavar="NAME", help="smoke | quick | paper (default quick)")
     group.add_argument("--profile-file", metavar="TOML", help="a profile file of your own with the same tables")
     if several_envs:
-        group.add_argument("--env", metavar="A,B", help="environment backend (default: the profile's, metaworld); "
-                           "the fidelity suite takes several, comma-separated, and defaults to every platform "
-                           "present (Table 4 over platforms)")
+        group.add_argument("--env", metavar="A,B", help="environment backend (default: the profile's, metaworld), "
+                           "or a profile's dataset on one (maniskill-bimanual); the fidelity suite takes several, "
+                           "comma-separated, and defaults to every platform present and the profile's datasets on "
+                           "them (Table 4 over platforms)")
     else:
-        group.add_argument("--env", metavar="NAME", help="environment backend (default: the profile's, metaworld)")
+        group.add_argument("--env", metavar="NAME", help="environment backend (default: the profile's, metaworld), "
+                           "or a profile's dataset on one (maniskill-bimanual)")
     group.add_argument("--dataset", metavar="DIR", help="use this dataset instead of the profile's (generated "
                        "into the cache when missing)")
 
@@ -216,7 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     src = g.add_argument_group("what to generate (defaults from the profile)")
     src.add_argument("--profile", default="quick", metavar="NAME", help="smoke | quick | paper (default quick)")
     src.add_argument("--profile-file", metavar="TOML", help="a profile file of your own with the same tables")
-    src.add_argument("--env", metavar="NAME", help="environment backend (default metaworld)")
+    src.add_argument("--env", metavar="NAME", help="environment backend (default metaworld), or a profile's "
+                     "dataset on one (maniskill-bimanual: its [platforms.<name>] table)")
     src.add_argument("--tasks", metavar="A,B", help="comma-separated task names")
     src.add_argument("--episodes", type=int, metavar="N", help="episodes per task")
     src.add_argument("--resolution", type=int, metavar="PX", help="square frame size")

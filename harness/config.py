@@ -117,9 +117,20 @@ class Profile:
     eval: EvalConfig
     #: ``[models.<name>]`` tables, read by the trainable adapter of that name (its own config class)
     models: dict = dataclasses.field(default_factory=dict)
-    #: ``[platforms.<env>]`` tables: ``[data]`` values used when this profile generates data on platform ``env``
-    #: (its tasks, views, episode count...), checked against DataConfig's keys and types
+    #: ``[platforms.<name>]`` tables: ``[data]`` values used when this profile generates data on platform
+    #: ``name`` (its tasks, views, episode count...), checked against DataConfig's keys and types. A table
+    #: with an ``env`` key is a dataset of its own on that platform (``maniskill-bimanual``: the bimanual task,
+    #: whose 16-dim actions cannot share a dataset with the single-arm tasks): a row group of its own in Table 4.
     platforms: dict = dataclasses.field(default_factory=dict)
+
+    def platform_datasets(self, envs) -> list[str]:
+        """The names a run over platforms ``envs`` covers, in order: each platform, then this profile's own
+        datasets on it (``[platforms.<name>]`` tables with ``env``)."""
+        out = []
+        for env in envs:
+            out.append(env)
+            out += [name for name, t in self.platforms.items() if t.get("env") == env and name != env]
+        return out
 
 
 def _coerce(cls, table: dict, where: str):
@@ -174,11 +185,14 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
         raise ConfigError(f"{where}: unknown table(s) {sorted(unknown)}; known: data, eval, {', '.join(_EXTRA_TABLES)}")
     data = _coerce(DataConfig, raw["data"], f"{where} [data]")
     platforms = {}
-    for env, table in dict(raw.get("platforms", {})).items():
-        if not isinstance(table, dict) or "env" in table:
-            raise ConfigError(f"{where} [platforms.{env}]: expected a table of [data] keys (without env)")
-        _coerce(DataConfig, {**data.to_json(), **table, "env": env}, f"{where} [platforms.{env}]")  # check keys
-        platforms[str(env)] = dict(table)
+    for name, table in dict(raw.get("platforms", {})).items():
+        if not isinstance(table, dict) or not isinstance(table.get("env", name), str):
+            raise ConfigError(f"{where} [platforms.{name}]: expected a table of [data] keys (env, if given, names "
+                              "the platform of a dataset of its own)")
+        keys = {k: v for k, v in table.items() if k != "env"}
+        _coerce(DataConfig, {**data.to_json(), **keys, "env": table.get("env", name)},
+                f"{where} [platforms.{name}]")  # check keys
+        platforms[str(name)] = dict(table)
     return Profile(name=name, data=data, eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]"),
                    models=dict(raw.get("models", {})), platforms=platforms)
 
@@ -195,7 +209,8 @@ def override(cfg, **changes):
 
 
 def data_config_for(profile: Profile, env: str | None = None, **changes) -> DataConfig:
-    """The data config of a run or a generation on platform ``env`` (default: the profile's own).
+    """The data config of a run or a generation on platform ``env`` (default: the profile's own), or of one of
+    the profile's own datasets on a platform (``env`` names a ``[platforms.<name>]`` table with an ``env`` key).
 
     A profile's ``[data]`` table names one platform's tasks and views; on another platform its
     ``[platforms.<env>]`` table (or, without one, that backend's ``data_defaults``) replaces them first. Then
@@ -205,14 +220,16 @@ def data_config_for(profile: Profile, env: str | None = None, **changes) -> Data
     from harness.envs import env_backend_class
 
     base = profile.data
-    env = env or base.env
+    name = env or base.env
+    table = profile.platforms.get(name)
+    env = (table or {}).get("env", name)
     backend = env_backend_class(env)
-    if env == base.env:
+    if name == base.env:
         cfg = base
     else:
-        table = profile.platforms.get(env, backend.data_defaults)
+        table = {k: v for k, v in (table if table is not None else backend.data_defaults).items() if k != "env"}
         cfg = _coerce(DataConfig, {**base.to_json(), **table, "env": env},
-                      f"profile {profile.name!r} [platforms.{env}]")
+                      f"profile {profile.name!r} [platforms.{name}]")
     cfg = override(cfg, **changes)
     with backend(resolution=cfg.resolution, views=cfg.views) as b:
         tasks = tuple(b.expand_task_names(cfg.tasks))

@@ -207,8 +207,9 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     data_dir = ensure_dataset(prof, env, dataset, show_progress, say)
     reader = DatasetReader(data_dir, verify=True)
     env_name = reader.config["env"]
-    if env is not None and env != env_name:
+    if env is not None and data_config_for(prof, env=env).env != env_name:
         raise ConfigError(f"--env {env!r} but the dataset {data_dir} is from {env_name!r}")
+    label = env or env_name  # the platform, or the profile's dataset of that name on it (Table 4's row group)
     from harness.envs import env_backend_class
 
     third = env_backend_class(env_name).third_person_view or reader.views[0]
@@ -219,7 +220,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     net = metrics.lpips_net(require_pretrained=require_pretrained)
     planned, skipped = _load_models(models, suite_obj, prof, reader, views, env_name, show_progress, say)
 
-    run_dir = Path(out) if out is not None else default_run_dir(suite, env_name, prof.name)
+    run_dir = Path(out) if out is not None else default_run_dir(suite, label, prof.name)
     # what changes the numbers (not the batch size or how many strips are saved), JSON-normalised
     scoring = {k: v for k, v in prof.eval.to_json().items() if k not in ("batch_size", "rollout_strips")}
     fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "eval": scoring,
@@ -241,6 +242,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                        profile=prof.name, config=prof.eval.to_json(), seed=prof.eval.seed,
                        metric_backbone=net.name,
                        dataset={"path": str(data_dir), "dataset_hash": reader.dataset_hash, "env": env_name,
+                                "name": label,
                                 "resolution": reader.resolution, "views": list(reader.views),
                                 "third_person_view": third},
                        skipped_models=skipped)

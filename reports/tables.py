@@ -335,7 +335,7 @@ def per_view_table(results: list[RunResult], name: str, title: str, metrics: lis
     columns = [ValueColumn(metric, f"{header} ({arrow(first, metric)})") for metric, header in metrics]
     groups = []
     for result in results:
-        env = result.dataset.get("env", "?")
+        env = result.dataset.get("name", result.dataset.get("env", "?"))  # a platform or a named dataset on one
         third = result.dataset.get("third_person_view")
         blocks = []
         for view in views_of(result):

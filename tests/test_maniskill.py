@@ -16,6 +16,8 @@ pytestmark = pytest.mark.skipif(
     reason='ManiSkill is not installed: pip install -e ".[maniskill]"')
 
 VIEWS = ("base_camera", "hand_camera")
+BIMANUAL = "TwoRobotStackCube-v1"  # two arms, 16-dimensional actions, a wrist camera per arm
+BIMANUAL_VIEWS = ("base_camera", "hand_camera", "right_hand_camera")
 
 
 @pytest.fixture(scope="module")
@@ -102,18 +104,27 @@ def test_expert_succeeds_and_labels_are_exact(ms):
     assert not stalled.success and stalled.progress.max() < 1.0
 
 
-def test_smoke_dataset_and_fidelity_suite_on_maniskill(tmp_path):
-    """Generated through the common writer and read by the common reader; the oracle replays it exactly."""
+def test_smoke_datasets_and_table_4_over_maniskill_and_its_bimanual_dataset(tmp_path):
+    """Both datasets (8- and 16-dim actions, two and three views) go through the common writer, reader, suite
+    and report; the bimanual one is the smoke profile's ``[platforms.maniskill-bimanual]``, its own row group."""
     from harness.results import RunResult
-    from harness.runner import run_suite
+    from harness.runner import run_over_platforms
+    from reports import to_markdown
+    from reports.build import platform_runs
+    from reports.tables import fidelity_tables_over
 
-    run = run_suite("fidelity", models=["oracle", "copy-last"], profile="smoke", env="maniskill",
-                    out=tmp_path / "fid", show_progress=False, report=False, say=lambda *_: None)
-    result = RunResult.load(run)
-    assert result.dataset["env"] == "maniskill" and result.dataset["views"] == list(VIEWS)
-    for view in VIEWS:
-        assert result.models["oracle"].metrics[f"lpips_{view}"].value == 0.0
-        assert result.models["copy-last"].metrics[f"lpips_{view}"].value > 0.0
+    run = run_over_platforms("fidelity", ["maniskill", "maniskill-bimanual"], profile="smoke", out=tmp_path / "fid",
+                             models=["oracle", "copy-last"], show_progress=False, report=True, say=lambda *_: None)
+    single, bimanual = (RunResult.load(d) for d in platform_runs(run))
+    assert single.dataset["env"] == bimanual.dataset["env"] == "maniskill"
+    assert single.dataset["views"] == list(VIEWS) and bimanual.dataset["views"] == list(BIMANUAL_VIEWS)
+    for result, views in ((single, VIEWS), (bimanual, BIMANUAL_VIEWS)):
+        for view in views:
+            assert result.models["oracle"].metrics[f"lpips_{view}"].value == 0.0
+            assert result.models["copy-last"].metrics[f"lpips_{view}"].value > 0.0
+    table = to_markdown(fidelity_tables_over([single, bimanual])[0])
+    assert "| maniskill " in table and "| maniskill-bimanual " in table and "right_hand_camera" in table
+    assert (run / "report" / "report.html").exists()
 
 
 def test_expert_episode_is_a_function_of_task_and_seed(ms):
@@ -129,8 +140,6 @@ def test_expert_episode_is_a_function_of_task_and_seed(ms):
 
 
 # ---- the bimanual task: two arms, 16-dimensional actions, a wrist camera per arm -------------------------------
-BIMANUAL = "TwoRobotStackCube-v1"
-BIMANUAL_VIEWS = ("base_camera", "hand_camera", "right_hand_camera")
 
 
 @pytest.fixture(scope="module")
@@ -214,22 +223,3 @@ def test_a_dataset_holds_one_action_width_and_only_views_its_tasks_have(tmp_path
     with pytest.raises(ConfigError, match="right_hand_camera"):
         validate_config(data_config_for(smoke, env="maniskill", views=BIMANUAL_VIEWS))
     validate_config(data_config_for(smoke, env="maniskill", tasks=(BIMANUAL,), views=BIMANUAL_VIEWS))
-
-
-def test_bimanual_dataset_through_the_fidelity_suite(tmp_path):
-    """A 16-dimensional, three-view dataset is consumed by the common reader, suites and models unchanged."""
-    from harness.config import data_config_for, load_profile
-    from harness.data.generate import generate_dataset
-    from harness.results import RunResult
-    from harness.runner import run_suite
-
-    cfg = data_config_for(load_profile("smoke"), env="maniskill", tasks=(BIMANUAL,), views=BIMANUAL_VIEWS,
-                          max_steps=60)
-    generate_dataset(cfg, tmp_path / "ds", show_progress=False)
-    run = run_suite("fidelity", models=["oracle", "copy-last"], profile="smoke", dataset=tmp_path / "ds",
-                    out=tmp_path / "fid", show_progress=False, report=False, say=lambda *_: None)
-    result = RunResult.load(run)
-    assert result.dataset["views"] == list(BIMANUAL_VIEWS)
-    for view in BIMANUAL_VIEWS:
-        assert result.models["oracle"].metrics[f"lpips_{view}"].value == 0.0
-        assert result.models["copy-last"].metrics[f"lpips_{view}"].value > 0.0

@@ -192,7 +192,8 @@ class ManiSkillBackend(EnvBackend):
         grippers = list(self.gripper_dims(len(native)))
         native[grippers] = -native[grippers]  # harness: +1 closes; ManiSkill: +1 opens
         if len(native) > ARM_DIM:  # several robots: ManiSkill takes one action per agent, keyed by its uid
-            native = {uid: native[i * ARM_DIM:(i + 1) * ARM_DIM] for i, uid in enumerate(self.unwrapped.agent.agents_dict)}
+            uids = self.unwrapped.agent.agents_dict  # left robot first
+            native = {uid: native[i * ARM_DIM:(i + 1) * ARM_DIM] for i, uid in enumerate(uids)}
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             _, _, _, _, info = self.raw_env.step(native)
