@@ -185,14 +185,14 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
         raise ConfigError(f"{where}: unknown table(s) {sorted(unknown)}; known: data, eval, {', '.join(_EXTRA_TABLES)}")
     data = _coerce(DataConfig, raw["data"], f"{where} [data]")
     platforms = {}
-    for name, table in dict(raw.get("platforms", {})).items():
-        if not isinstance(table, dict) or not isinstance(table.get("env", name), str):
-            raise ConfigError(f"{where} [platforms.{name}]: expected a table of [data] keys (env, if given, names "
+    for key, table in dict(raw.get("platforms", {})).items():
+        if not isinstance(table, dict) or not isinstance(table.get("env", key), str):
+            raise ConfigError(f"{where} [platforms.{key}]: expected a table of [data] keys (env, if given, names "
                               "the platform of a dataset of its own)")
         keys = {k: v for k, v in table.items() if k != "env"}
-        _coerce(DataConfig, {**data.to_json(), **keys, "env": table.get("env", name)},
-                f"{where} [platforms.{name}]")  # check keys
-        platforms[str(name)] = dict(table)
+        _coerce(DataConfig, {**data.to_json(), **keys, "env": table.get("env", key)},
+                f"{where} [platforms.{key}]")  # check keys
+        platforms[str(key)] = dict(table)
     return Profile(name=name, data=data, eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]"),
                    models=dict(raw.get("models", {})), platforms=platforms)
 

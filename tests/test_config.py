@@ -7,7 +7,7 @@ from harness.errors import ConfigError, UnknownNameError
 def test_builtin_profiles_load():
     for name in PROFILE_NAMES:
         p = load_profile(name)
-        assert p.data.env == "metaworld" and p.data.tasks
+        assert p.name == name and p.data.env == "metaworld" and p.data.tasks
     assert load_profile("quick").data.resolution == 64 and load_profile("paper").data.resolution == 256
 
 

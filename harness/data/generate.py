@@ -59,9 +59,13 @@ def _generate_shard(cfg_json: dict, out: str, shard: str, plans_json: list[dict]
     return record
 
 
-def versions() -> dict:
+def versions(env: str | None = None) -> dict:
+    """The versions a dataset was generated with: the harness's stack and platform ``env``'s own packages."""
+    from harness.envs import env_backend_class
+
     out = {"python": platform.python_version(), "platform": platform.platform()}
-    for pkg in ("dworldeval-harness", "metaworld", "mujoco", "numpy", "h5py", "torch"):
+    extra = env_backend_class(env).requirements if env else ()
+    for pkg in dict.fromkeys(("dworldeval-harness", "metaworld", "mujoco", "numpy", "h5py", "torch") + extra):
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
@@ -172,7 +176,7 @@ def build_manifest(cfg: DataConfig, config_hash: str, shard_records: list[dict],
         "dataset_hash": digest[:16],
         "config": cfg.to_json(),
         "config_hash": config_hash,
-        "versions": versions(),
+        "versions": versions(cfg.env),
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "generation_seconds_this_call": round(generation_s, 2),
         "resumed_shards": resumed_shards,
