@@ -272,3 +272,20 @@ def test_profile_table_typos_are_named():
         DWorldEvalConfig.from_table({"layers": "four"})
     with pytest.raises(ConfigError, match='precision must be one of "auto"'):
         DWorldEvalConfig.from_table({"precision": "fp16"})
+
+
+def test_a_dataset_without_train_episodes_is_refused_by_name(tmp_path, smoke_profile):
+    from adapters.dworldeval.adapter import DWorldEvalAdapter
+    from harness.data.generate import generate_dataset
+    from harness.data.reader import DatasetReader
+    from harness.errors import ConfigError
+    from harness.world_model import LoadContext
+
+    cfg = dataclasses.replace(smoke_profile.data, tasks=("reach-v3",), episodes_per_task=2, test_fraction=1.0,
+                              max_steps=8)
+    generate_dataset(cfg, tmp_path / "ds", show_progress=False)
+    reader = DatasetReader(tmp_path / "ds")
+    ctx = LoadContext(profile=smoke_profile, dataset_dir=tmp_path / "ds", dataset_hash=reader.dataset_hash,
+                      resolution=reader.resolution, views=reader.views, checkpoint_dir=tmp_path / "ckpt")
+    with pytest.raises(ConfigError, match="no train episodes.*--episodes"):
+        DWorldEvalAdapter.train(ctx, show_progress=False)

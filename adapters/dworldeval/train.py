@@ -132,6 +132,12 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     check_resumable_config(cfg, out, resume)
     reader = DatasetReader(dataset_dir, verify=False)
     train_refs = reader.episodes(split="train")
+    if not train_refs:
+        from harness.errors import ConfigError
+
+        raise ConfigError(f"dworldeval: dataset {dataset_dir} has no train episodes (its "
+                          f"{len(reader.episodes())} episodes are all val/test); generate more episodes a task "
+                          "(--episodes) or a smaller test_fraction to train on it")
     val_refs = reader.episodes(split="val") or reader.episodes(split="test")
     views, summary, t_all = reader.views, {}, time.time()
 
