@@ -281,8 +281,9 @@ def test_a_dataset_without_train_episodes_is_refused_by_name(tmp_path, smoke_pro
     from harness.errors import ConfigError
     from harness.world_model import LoadContext
 
-    cfg = dataclasses.replace(smoke_profile.data, tasks=("reach-v3",), episodes_per_task=2, test_fraction=1.0,
-                              max_steps=8)
+    # one expert and one failure episode: each group's single member goes to the test split (harness/data/plan.py)
+    cfg = dataclasses.replace(smoke_profile.data, tasks=("reach-v3",), episodes_per_task=2, failure_share=0.5,
+                              test_fraction=0.5, max_steps=8)
     generate_dataset(cfg, tmp_path / "ds", show_progress=False)
     reader = DatasetReader(tmp_path / "ds")
     ctx = LoadContext(profile=smoke_profile, dataset_dir=tmp_path / "ds", dataset_hash=reader.dataset_hash,
