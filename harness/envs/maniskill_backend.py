@@ -68,7 +68,11 @@ def _import_maniskill():
     except ImportError as e:
         raise PlatformUnavailable(f"maniskill: ManiSkill 3 is not installed in this environment ({e}); enable it "
                                   f"with: {ManiSkillBackend.enable_command}") from e
-    logging.getLogger("mani_skill").setLevel(logging.ERROR)
+    # ManiSkill's logger is named "mani_skill " (trailing space, mani_skill/utils/logging_utils.py). It warns that
+    # panda_wristcam is not among PickCube's and PushCube's supported robots: it is the same Panda with a wrist
+    # camera, and their experts succeed with it (benchmarks/results/platform_maniskill.json).
+    for name in ("mani_skill", "mani_skill "):
+        logging.getLogger(name).setLevel(logging.ERROR)
     return gym
 
 
