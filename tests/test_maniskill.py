@@ -223,3 +223,24 @@ def test_a_dataset_holds_one_action_width_and_only_views_its_tasks_have(tmp_path
     with pytest.raises(ConfigError, match="right_hand_camera"):
         validate_config(data_config_for(smoke, env="maniskill", views=BIMANUAL_VIEWS))
     validate_config(data_config_for(smoke, env="maniskill", tasks=(BIMANUAL,), views=BIMANUAL_VIEWS))
+
+
+def test_the_oracle_keeps_one_simulator_per_session_where_restores_replay(ms):
+    """ManiSkill restores by replaying from the reset, so interleaved sessions on one simulator would replay
+    their whole history at every chunk; the oracle gives each session its own and matches a continuous run."""
+    from adapters.oracle import OracleAdapter
+    from harness.world_model import EpisodeContext, RolloutStart
+
+    acts = _actions(8, 5).reshape(2, 4, 8)
+    seeds = (1, 2)
+    oracle = OracleAdapter()
+    first = {v: np.zeros((2, 32, 32, 3), np.uint8) for v in VIEWS}
+    oracle.start(RolloutStart(session_ids=["a", "b"], frames=first, instructions=["", ""], chunk=4,
+                              context=[EpisodeContext(f"e{s}", "maniskill", "PickCube-v1", s) for s in seeds]))
+    assert len({id(e) for e in oracle._slots}) == 2
+    out = [oracle.step(np.stack([acts[k], acts[k]])) for k in range(2)]
+    oracle.close()
+    for i, seed in enumerate(seeds):
+        _, frames = _run(ms, "PickCube-v1", seed, acts.reshape(8, 8))
+        for k in range(2):
+            assert np.array_equal(out[k].frames["base_camera"][i], frames[4 * k + 3]["base_camera"])

@@ -5,13 +5,18 @@ on ground-truth actions it reproduces the dataset's frames exactly and every err
 the floor that makes the other rows readable). On shuffled or inverse actions it shows what the physics
 really does, which is the round-trip suite's physical floor (Sec. 4.2.2). Its progress output is the exact
 simulator label (App. C milestones), so imagined success equals real success on the same actions.
+
+Sessions of a batch are interleaved on one simulator, restored from snapshots, except on a platform whose
+restore replays the episode from its reset (``EnvBackend.restore_replays``, ManiSkill): there each session has
+a simulator of its own, so a session costs its own steps, not a replay of its history at every chunk (which
+grows with the square of the episode's length).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from harness.envs import SimState, make_env
+from harness.envs import SimState, env_backend_class, make_env
 from harness.world_model import Capabilities, CapabilityError, Prediction, RolloutStart, WorldModel
 
 
@@ -19,10 +24,11 @@ class OracleAdapter(WorldModel):
     name = "oracle"
 
     def __init__(self) -> None:
-        self._envs: dict[tuple, object] = {}  # (env, resolution, views) -> backend, reused across batches
+        # (env, resolution, views, slot) -> backend, reused across batches; slot 0 only, unless restores replay
+        self._envs: dict[tuple, object] = {}
         self._sessions: list[SimState] = []
         self._ids: list[str] = []
-        self._env = None
+        self._slots: list = []  # the backend of each session of the batch
         self._views: tuple[str, ...] = ()
 
     def capabilities(self) -> Capabilities:
@@ -37,33 +43,38 @@ class OracleAdapter(WorldModel):
             raise CapabilityError(f"oracle: one batch must come from one platform, got {sorted(envs)}")
         views = tuple(batch.frames)
         resolution = next(iter(batch.frames.values())).shape[1]
-        key = (envs.pop(), resolution, views)
-        if key not in self._envs:
-            self._envs[key] = make_env(key[0], resolution=resolution, views=views)
-        self._env, self._views = self._envs[key], views
+        env_name = envs.pop()
+        per_session = env_backend_class(env_name).restore_replays
+        self._slots = []
+        for i in range(batch.batch_size):
+            key = (env_name, resolution, views, i if per_session else 0)
+            if key not in self._envs:
+                self._envs[key] = make_env(env_name, resolution=resolution, views=views)
+            self._slots.append(self._envs[key])
+        self._views = views
         self._ids = list(batch.session_ids)
         self._sessions = []
-        for c in batch.context:
-            self._env.reset(c.task, c.seed)
-            self._sessions.append(self._env.get_state())
+        for env, c in zip(self._slots, batch.context):
+            env.reset(c.task, c.seed)
+            self._sessions.append(env.get_state())
 
     def step(self, actions: np.ndarray) -> Prediction:
         frames = {v: [] for v in self._views}
         progress = np.zeros(len(self._sessions))
-        for i, state in enumerate(self._sessions):
-            self._env.set_state(state)
+        for i, (env, state) in enumerate(zip(self._slots, self._sessions)):
+            env.set_state(state)  # a no-op replay on a session's own simulator (ManiSkill's fast path)
             for a in actions[i]:
-                result = self._env.step(a)
-            rendered = self._env.render(self._views)
+                result = env.step(a)
+            rendered = env.render(self._views)
             for v in self._views:
                 frames[v].append(rendered[v])
             progress[i] = result.progress
-            self._sessions[i] = self._env.get_state()
+            self._sessions[i] = env.get_state()
         return Prediction(session_ids=list(self._ids), frames={v: np.stack(f) for v, f in frames.items()},
                           progress=progress)
 
     def end(self) -> None:
-        self._sessions, self._ids = [], []
+        self._sessions, self._ids, self._slots = [], [], []
 
     def close(self) -> None:
         for env in self._envs.values():

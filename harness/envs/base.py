@@ -88,6 +88,10 @@ class EnvBackend(abc.ABC):
     #: data-config values (tasks, views, episodes_per_task) used when a profile written for another platform
     #: generates data on this one (``harness data generate --env NAME``)
     data_defaults: dict = {}
+    #: whether ``set_state`` replays the episode's actions from its reset (ManiSkill: PhysX's contact caches
+    #: cannot be restored) instead of writing the state; a caller that interleaves sessions (the oracle) then
+    #: keeps one simulator per session, or every restore costs a replay
+    restore_replays: bool = False
 
     # ---- tasks and views -------------------------------------------------------------------------------
     @abc.abstractmethod

@@ -85,6 +85,7 @@ class ManiSkillBackend(EnvBackend):
     enable_command = 'bash scripts/setup.sh --with maniskill  (pip install -e ".[maniskill]"; pins numpy < 2)'
     data_defaults = {"tasks": ("PickCube-v1", "StackCube-v1", "PushCube-v1", "PegInsertionSide-v1"),
                      "views": VIEWS}
+    restore_replays = True  # set_state replays from the reset: exact, where ManiSkill's own set_state is not
 
     def __init__(self, resolution: int = 64, views=VIEWS, fast_render: bool = True) -> None:
         if int(resolution) < 8:
