@@ -12,7 +12,8 @@ cube. The stages, as ManiSkill's reward orders them:
   from the right base (0.85 m): a top-down hand reaches 0.80 m at that height, so the hand is tilted 0.3 rad away
   from the base while carrying and placing (measured: with the tilt every place point is reachable, without it
   the far third of the region is not). ManiSkill's reward suggests pushing B instead; pushing a cube of random
-  yaw with the closed fingers drifts sideways (65 % success in a first version), the pick-and-place does not.
+  yaw with the closed fingers drifts sideways (first versions, 40 seeds: 85-92 % along a fixed direction, 65 %
+  steering toward the goal); the pick-and-place does not.
 
 Control is closed loop, per step and per arm: the Cartesian error to the phase's target (at most 2 cm and
 0.15 rad a step) is mapped to joint deltas by damped least squares on the arm's Jacobian (numerical, from
