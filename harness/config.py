@@ -164,6 +164,11 @@ def _check_type(value, hint, where: str):
     raise ConfigError(f"{where} must be {hint.__name__}, got {value!r}")
 
 
+def _platform_table(name: str, table: dict) -> tuple[str, dict]:
+    """A ``[platforms.<name>]`` table as (its platform, its [data] keys): ``env`` if given, else ``name``."""
+    return table.get("env", name), {k: v for k, v in table.items() if k != "env"}
+
+
 def load_profile(name: str, path: Path | None = None) -> Profile:
     """Load a built-in profile by name, or a user's TOML file with the same tables from ``path``."""
     if path is None:
@@ -189,9 +194,8 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
         if not isinstance(table, dict) or not isinstance(table.get("env", key), str):
             raise ConfigError(f"{where} [platforms.{key}]: expected a table of [data] keys (env, if given, names "
                               "the platform of a dataset of its own)")
-        keys = {k: v for k, v in table.items() if k != "env"}
-        _coerce(DataConfig, {**data.to_json(), **keys, "env": table.get("env", key)},
-                f"{where} [platforms.{key}]")  # check keys
+        env, keys = _platform_table(key, table)
+        _coerce(DataConfig, {**data.to_json(), **keys, "env": env}, f"{where} [platforms.{key}]")  # check keys
         platforms[str(key)] = dict(table)
     return Profile(name=name, data=data, eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]"),
                    models=dict(raw.get("models", {})), platforms=platforms)
@@ -221,13 +225,12 @@ def data_config_for(profile: Profile, env: str | None = None, **changes) -> Data
 
     base = profile.data
     name = env or base.env
-    table = profile.platforms.get(name)
-    env = (table or {}).get("env", name)
+    env, table = _platform_table(name, profile.platforms.get(name, {}))
     backend = env_backend_class(env)
     if name == base.env:
         cfg = base
     else:
-        table = {k: v for k, v in (table if table is not None else backend.data_defaults).items() if k != "env"}
+        table = table if name in profile.platforms else dict(backend.data_defaults)
         cfg = _coerce(DataConfig, {**base.to_json(), **table, "env": env},
                       f"profile {profile.name!r} [platforms.{name}]")
     cfg = override(cfg, **changes)

@@ -207,7 +207,8 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     data_dir = ensure_dataset(prof, env, dataset, show_progress, say)
     reader = DatasetReader(data_dir, verify=True)
     env_name = reader.config["env"]
-    if env is not None and data_config_for(prof, env=env).env != env_name:
+    # a dataset the profile names is from the right platform by construction; a given one is checked
+    if env is not None and dataset is not None and data_config_for(prof, env=env).env != env_name:
         raise ConfigError(f"--env {env!r} but the dataset {data_dir} is from {env_name!r}")
     label = env or env_name  # the platform, or the profile's dataset of that name on it (Table 4's row group)
     from harness.envs import env_backend_class

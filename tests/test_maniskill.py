@@ -63,19 +63,24 @@ def test_replay_is_exact_and_seeds_differ(ms):
     assert not np.array_equal(ms.reset("PickCube-v1", 4).state, ms.reset("PickCube-v1", 5).state)
 
 
+def _check_restore(env, task, seed, acts, split, other, view):
+    """Snapshot after ``split`` steps, reset elsewhere (``other``: task, seed), restore: the frame and every
+    later state equal a continuous run's."""
+    states, frames = _run(env, task, seed, acts)
+    env.reset(task, seed)
+    for x in acts[:split]:
+        env.step(x)
+    snap = env.get_state()
+    env.reset(*other)
+    env.set_state(snap)
+    assert np.array_equal(env.render()[view], frames[split - 1][view])
+    for k, x in enumerate(acts[split:], start=split):
+        env.step(x)
+        assert np.array_equal(env.get_state().physics, states[k]), f"diverged at step {k}"
+
+
 def test_state_restore_is_exact(ms):
-    acts = _actions(16, 2)
-    states, frames = _run(ms, "StackCube-v1", 1, acts)
-    ms.reset("StackCube-v1", 1)
-    for x in acts[:6]:
-        ms.step(x)
-    snap = ms.get_state()
-    ms.reset("PickCube-v1", 3)
-    ms.set_state(snap)
-    assert np.array_equal(ms.render()["base_camera"], frames[5]["base_camera"])
-    for k, x in enumerate(acts[6:], start=6):
-        ms.step(x)
-        assert np.array_equal(ms.get_state().physics, states[k]), f"diverged at step {k}"
+    _check_restore(ms, "StackCube-v1", 1, _actions(16, 2), 6, ("PickCube-v1", 3), "base_camera")
 
 
 def test_gripper_convention_positive_closes(ms):
@@ -179,17 +184,7 @@ def test_bimanual_task_has_two_arms_and_a_wrist_camera_each(ms, ms2):
 
 def test_bimanual_replay_and_restore_are_exact(ms2):
     acts = np.random.default_rng(3).uniform(-1, 1, (10, 16)).astype(np.float32)
-    states, frames = _run(ms2, BIMANUAL, 2, acts)
-    ms2.reset(BIMANUAL, 2)
-    for x in acts[:4]:
-        ms2.step(x)
-    snap = ms2.get_state()
-    ms2.reset(BIMANUAL, 7)
-    ms2.set_state(snap)
-    assert np.array_equal(ms2.render()["right_hand_camera"], frames[3]["right_hand_camera"])
-    for k, x in enumerate(acts[4:], start=4):
-        ms2.step(x)
-        assert np.array_equal(ms2.get_state().physics, states[k]), f"diverged at step {k}"
+    _check_restore(ms2, BIMANUAL, 2, acts, 4, (BIMANUAL, 7), "right_hand_camera")
 
 
 def test_bimanual_expert_succeeds_through_the_milestones_in_order(ms2):

@@ -82,10 +82,7 @@ def validate_config(cfg: DataConfig) -> None:
 
     with make_env(cfg.env, resolution=cfg.resolution, views=cfg.views) as env:
         for task in cfg.tasks:
-            missing = [v for v in cfg.views if v not in env.task_view_names(task)]
-            if missing:
-                raise ConfigError(f"{cfg.env}: task {task} has no view(s) {', '.join(missing)} (its views: "
-                                  f"{', '.join(env.task_view_names(task))}); choose --views it has")
+            env.check_task_views(task, cfg.views)
         widths: dict[int, list[str]] = {}
         for task in cfg.tasks:
             widths.setdefault(len(env.action_bounds(task)[0]), []).append(task)

@@ -115,6 +115,13 @@ class EnvBackend(abc.ABC):
         cameras (ManiSkill's bimanual task has a second wrist camera) overrides this."""
         return self.view_names()
 
+    def check_task_views(self, task: str, views) -> None:
+        """``ConfigError`` naming the views of ``views`` that ``task`` lacks, and the views it has."""
+        missing = [v for v in views if v not in self.task_view_names(task)]
+        if missing:
+            raise ConfigError(f"{self.name}: task {task} has no view(s) {', '.join(missing)} (its views: "
+                              f"{', '.join(self.task_view_names(task))})")
+
     def check_views(self, views) -> tuple[str, ...]:
         """``views`` as a tuple; ``ConfigError`` when empty, ``UnknownNameError`` (with suggestions) for an
         unknown view."""

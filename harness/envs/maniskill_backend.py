@@ -49,7 +49,7 @@ NEAR = 0.05  # m, as the other platforms' labellers
 DISPLACED = 0.02  # m: a sliding object has been moved
 
 
-def _position(entity) -> np.ndarray:
+def world_position(entity) -> np.ndarray:
     """World position (metres, float64) of a ManiSkill actor or link of the single (CPU) scene."""
     return entity.pose.p[0].cpu().numpy().astype(np.float64)
 
@@ -132,12 +132,6 @@ class ManiSkillBackend(EnvBackend):
         return {"hand_camera": "panda_wristcam-0-hand_camera",
                 "right_hand_camera": "panda_wristcam-1-hand_camera"}.get(view, view)
 
-    def _check_task_views(self, task: str, views) -> None:
-        missing = [v for v in views if v not in self.task_view_names(task)]
-        if missing:
-            raise ConfigError(f"maniskill: view(s) {', '.join(missing)} do not exist on {task} (its views: "
-                              f"{', '.join(self.task_view_names(task))})")
-
     # ---- simulators ------------------------------------------------------------------------------------
     def _make(self, task: str, control_mode: str, render: bool):
         gym = _import_maniskill()
@@ -147,8 +141,9 @@ class ManiSkillBackend(EnvBackend):
         # The env observes state only; frames are captured on demand in render(). The planning env's sensors
         # are never captured (smallest size).
         size = self.resolution if render else 8
+        robots = self.robots(task)
         kwargs = dict(obs_mode="state_dict", sim_backend="cpu", render_backend="cpu", control_mode=control_mode,
-                      robot_uids=("panda_wristcam",) * self.robots(task) if self.robots(task) > 1 else "panda_wristcam",
+                      robot_uids=("panda_wristcam",) * robots if robots > 1 else "panda_wristcam",
                       sensor_configs=dict(width=size, height=size),
                       max_episode_steps=100_000)  # the harness's own max_steps ends episodes
         with warnings.catch_warnings():
@@ -179,7 +174,7 @@ class ManiSkillBackend(EnvBackend):
 
     # ---- episode -----------------------------------------------------------------------------------------
     def reset(self, task: str, seed: int) -> StepResult:
-        self._check_task_views(task, self.views)
+        self.check_task_views(task, self.views)
         env = self._raw(task)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -227,13 +222,13 @@ class ManiSkillBackend(EnvBackend):
         u = self.unwrapped
         t = self._task_table[self._task]
         agents = self.agents()
-        q = {"tcp": _position(agents[0].tcp)}
+        q = {"tcp": world_position(agents[0].tcp)}
         if len(agents) > 1:
-            q["tcp_right"] = _position(agents[1].tcp)
-        q["obj"] = _position(getattr(u, t["object"]))
+            q["tcp_right"] = world_position(agents[1].tcp)
+        q["obj"] = world_position(getattr(u, t["object"]))
         for key in ("goal", "region"):
             if t.get(key):
-                q[key] = _position(getattr(u, t[key]))
+                q[key] = world_position(getattr(u, t[key]))
         return q
 
     def _goal_distance(self, q: dict) -> float:
@@ -308,7 +303,7 @@ class ManiSkillBackend(EnvBackend):
 
     def render(self, views=None) -> dict[str, np.ndarray]:
         views = self.views if views is None else self.check_views(views)
-        self._check_task_views(self._task, views)
+        self.check_task_views(self._task, views)
         u = self.unwrapped
         # ManiSkill's own sensor read-out captures every camera with depth; only the asked views' colour is
         # needed (rendering is nearly all of a step's cost on the CPU).

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.envs.maniskill_backend import ARM_DIM, DELTA_LIMIT
+from harness.envs.maniskill_backend import ARM_DIM, DELTA_LIMIT, world_position
 from harness.policies.base import Observation, Policy
 
 TASK = "TwoRobotStackCube-v1"
@@ -162,6 +162,19 @@ class _Phases:
 
 
 OPEN, CLOSE = -1.0, 1.0  # harness convention: positive closes
+GRASP_PHASES = 3  # both arms start with: above the cube, down to its centre, close
+RIGHT_HOME = 8  # the right arm's last phase (back to its start joints): the left arm waits for it
+
+
+def _grasp(ph: _Phases, arm: ArmController, grip, cube: np.ndarray) -> np.ndarray:
+    """The first ``GRASP_PHASES`` phases of either arm: a top-down grasp of ``cube`` at its centre."""
+    if ph.index == 0:  # above the cube
+        act, d = arm.toward(cube + [0, 0, 0.08], grip, OPEN); ph.advance_if(d < 0.01)
+    elif ph.index == 1:  # down to its centre
+        act, d = arm.toward(cube, grip, OPEN); ph.advance_if(d < 0.005)
+    else:  # close
+        act, _ = arm.toward(cube, grip, CLOSE); ph.advance_if(True, min_steps=8)
+    return act
 
 
 class ManiSkillBimanualStackExpert(Policy):
@@ -176,7 +189,7 @@ class ManiSkillBimanualStackExpert(Policy):
 
     def reset(self, task: str, seed: int) -> None:
         self._task, self._seed = task, int(seed)
-        self._arms = None  # built on the first act, once the backend has reset the episode
+        self.left = None  # the arms are built on the first act, once the backend has reset the episode
 
     def _start(self) -> None:
         u = self.backend.unwrapped
@@ -188,28 +201,23 @@ class ManiSkillBimanualStackExpert(Policy):
         cube_a, cube_b = u.cubeA.pose, u.cubeB.pose
         self.grip_left = top_down(grasp_yaw(_yaw(cube_a.q[0].cpu().numpy()), _yaw(q_left)))
         self.grip_right = top_down(grasp_yaw(_yaw(cube_b.q[0].cpu().numpy()), _yaw(q_right)))
-        region = u.goal_region.pose.p[0].cpu().numpy().astype(np.float64)
+        region = world_position(u.goal_region)
         to_base = self.right.base_p[:2] - region[:2]
         to_base /= np.linalg.norm(to_base)
         self.place = region[:2] + PLACE_INSET * to_base
         away = -to_base  # tilt the hand's pointing direction away from the base: axis = (away_y, -away_x, 0)
         self.carry_right = _quat_mul(_axis_angle_quat([away[1], -away[0], 0.0], TILT), self.grip_right)
         self.wait_left = np.r_[cube_a.p[0, 0].item(), self.left.base_p[1] + 0.55, 0.15]
-        self._arms = True
 
     def _left(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         ph, arm, grip = self.left_phase, self.left, self.grip_left
         i = ph.index
-        if i == 0:  # above A
-            act, d = arm.toward(a + [0, 0, 0.08], grip, OPEN); ph.advance_if(d < 0.01)
-        elif i == 1:  # down to A's centre
-            act, d = arm.toward(a, grip, OPEN); ph.advance_if(d < 0.005)
-        elif i == 2:  # close
-            act, _ = arm.toward(a, grip, CLOSE); ph.advance_if(True, min_steps=8)
+        if i < GRASP_PHASES:  # grasp A
+            act = _grasp(ph, arm, grip, a)
         elif i == 3:  # lift and wait clear of the middle until the right arm is on its way home
             act, d = arm.toward(self.wait_left, grip, CLOSE)
-            ph.advance_if(d < 0.01 and self.right_phase.index >= 8)
-            if self.right_phase.index < 8:
+            ph.advance_if(d < 0.01 and self.right_phase.index >= RIGHT_HOME)
+            if self.right_phase.index < RIGHT_HOME:
                 ph.steps = 0  # waiting for the other arm is not this phase's own time
         elif i == 4:  # over B
             act, d = arm.toward(b + [0, 0, 0.10], grip, CLOSE); ph.advance_if(d < 0.01)
@@ -224,12 +232,8 @@ class ManiSkillBimanualStackExpert(Policy):
     def _right(self, b: np.ndarray) -> np.ndarray:
         ph, arm, grip, carry = self.right_phase, self.right, self.grip_right, self.carry_right
         i = ph.index
-        if i == 0:  # above B
-            act, d = arm.toward(b + [0, 0, 0.08], grip, OPEN); ph.advance_if(d < 0.01)
-        elif i == 1:  # down to B's centre
-            act, d = arm.toward(b, grip, OPEN); ph.advance_if(d < 0.005)
-        elif i == 2:  # close
-            act, _ = arm.toward(b, grip, CLOSE); ph.advance_if(True, min_steps=8)
+        if i < GRASP_PHASES:  # grasp B
+            act = _grasp(ph, arm, grip, b)
         elif i == 3:  # lift
             act, d = arm.toward(np.r_[b[:2], 0.08], grip, CLOSE); ph.advance_if(d < 0.01)
         elif i == 4:  # carry over the place point, tilting
@@ -240,16 +244,15 @@ class ManiSkillBimanualStackExpert(Policy):
             act, _ = arm.toward(np.r_[self.place, CUBE_HALF + 0.01], carry, OPEN); ph.advance_if(True, min_steps=8)
         elif i == 7:  # lift off
             act, d = arm.toward(np.r_[self.place, 0.09], carry, OPEN); ph.advance_if(d < 0.01)
-        else:  # home
+        else:  # RIGHT_HOME: back to the start joints
             act, _ = arm.home_action(OPEN)
         return act
 
     def act(self, obs: Observation, instruction: str) -> np.ndarray:
         if self._task is None:
             raise RuntimeError("ManiSkillBimanualStackExpert: call reset(task, seed) first")
-        if self._arms is None:
+        if self.left is None:
             self._start()
         u = self.backend.unwrapped
-        a = u.cubeA.pose.p[0].cpu().numpy().astype(np.float64)
-        b = u.cubeB.pose.p[0].cpu().numpy().astype(np.float64)
+        a, b = world_position(u.cubeA), world_position(u.cubeB)
         return np.concatenate([self._left(a, b), self._right(b)]).astype(np.float32)
