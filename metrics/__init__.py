@@ -11,10 +11,12 @@ Definitions are fixed by ``../shared/DESIGN.md`` ("Metric definitions"):
 - ``Aggregate``, ``bootstrap_ci``, ``bootstrap_paired``: every reported number with ``n`` and a 95% interval.
 - ``derangement``, ``shuffle_chunks``, ``corrupt_chunks``: action corruption (App. B).
 - ``LPIPS``, ``DeltaLPIPS``, ``PSNR``, ``SSIM``: stateful accumulators (``update``/``compute``/``reset``).
+- ``HIGHER_IS_BETTER``, ``higher_is_better``: which way each reported metric improves (the one place it is held).
 """
 
 from metrics.aggregate import Aggregate, bootstrap_ci, bootstrap_paired
 from metrics.classes import LPIPS, PSNR, SSIM, DeltaLPIPS
+from metrics.directions import HIGHER_IS_BETTER, higher_is_better
 from metrics.lpips_model import (
     RANDOM_BACKBONE_SEED,
     LpipsNet,
@@ -42,6 +44,7 @@ __all__ = [
     "Aggregate",
     "DeltaLPIPS",
     "DeltaLpipsResult",
+    "HIGHER_IS_BETTER",
     "LPIPS",
     "LpipsNet",
     "LpipsRandomBackboneWarning",
@@ -59,6 +62,7 @@ __all__ = [
     "delta_lpips",
     "delta_lpips_many",
     "derangement",
+    "higher_is_better",
     "lpips_distance",
     "lpips_many",
     "lpips_net",

@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from metrics.aggregate import Aggregate, bootstrap_ci
+from metrics.directions import HIGHER_IS_BETTER
 from metrics.lpips_model import LpipsNet, lpips_net
 from metrics.perceptual import (
     MOTION_RMS_THRESHOLD,
@@ -49,7 +50,7 @@ class _Metric:
 class PSNR(_Metric):
     """PSNR per image pair (:func:`metrics.psnr`, capped at ``PSNR_CAP_DB``); an item is one pair."""
 
-    higher_is_better = True
+    higher_is_better = HIGHER_IS_BETTER["psnr"]
     name = "psnr"
 
     def update(self, pred: np.ndarray, target: np.ndarray) -> None:
@@ -60,7 +61,7 @@ class PSNR(_Metric):
 class SSIM(_Metric):
     """SSIM per image pair (:func:`metrics.ssim`); an item is one pair."""
 
-    higher_is_better = True
+    higher_is_better = HIGHER_IS_BETTER["ssim"]
     name = "ssim"
 
     def update(self, pred: np.ndarray, target: np.ndarray) -> None:
@@ -74,7 +75,7 @@ class LPIPS(_Metric):
     ``name`` is the backbone's (``lpips[alex]`` or ``lpips[alex-random]``) so that results say which it was.
     """
 
-    higher_is_better = False
+    higher_is_better = HIGHER_IS_BETTER["lpips"]
 
     def __init__(self, net: LpipsNet | None = None, batch_size: int = 64, **kwargs):
         super().__init__(**kwargs)
@@ -95,7 +96,7 @@ class DeltaLPIPS(_Metric):
     over all rollouts and ``n_used`` the scored ones. ``name`` is ``"delta_" + backbone name``.
     """
 
-    higher_is_better = False
+    higher_is_better = HIGHER_IS_BETTER["delta_lpips"]
 
     def __init__(
         self,

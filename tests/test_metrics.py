@@ -119,6 +119,27 @@ def test_pixel_classes_accumulate_like_all_at_once(cls):
     assert parts.compute().n == 0 and math.isnan(parts.compute().value)
 
 
+def test_metric_directions_are_one_table():
+    """The metric classes and the suites' aggregates read the metrics package's directions."""
+    from metrics import HIGHER_IS_BETTER, LPIPS, DeltaLPIPS, higher_is_better
+
+    assert (PSNR.higher_is_better, SSIM.higher_is_better) == (HIGHER_IS_BETTER["psnr"], HIGHER_IS_BETTER["ssim"])
+    assert (LPIPS.higher_is_better, DeltaLPIPS.higher_is_better) == (HIGHER_IS_BETTER["lpips"],
+                                                                     HIGHER_IS_BETTER["delta_lpips"])
+    assert higher_is_better("pearson_r") and not higher_is_better("mmrv") and not higher_is_better("round_trip")
+    with pytest.raises(KeyError, match="'fvd' has no declared direction"):
+        higher_is_better("fvd")
+
+    from harness.suites import scoring
+
+    assert not hasattr(scoring, "HIGHER_IS_BETTER")
+    values = np.array([1.0, 2.0, 3.0])
+    assert scoring.mean_metric("psnr", values, {}, 10, 0).higher_is_better is True
+    assert scoring.mean_metric("fvd", values, {}, 10, 0, higher_is_better=False).higher_is_better is False
+    with pytest.raises(KeyError, match="fvd"):
+        scoring.mean_metric("fvd", values, {}, 10, 0)
+
+
 # ---------------------------------------------------------------- Pearson r / MMRV
 
 

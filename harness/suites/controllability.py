@@ -9,7 +9,7 @@ whether a model follows actions it rarely saw succeed.
 from __future__ import annotations
 
 from harness.suites.base import RolloutRequest, Suite, SuiteContext, capped, ground_truth_chunks, ground_truth_frames
-from harness.suites.scoring import base_record, score_videos, view_metric
+from harness.suites.scoring import VIDEO_METRICS, base_record, score_videos, view_metric
 
 SUBSETS = {"expert": "test_success", "failure": "test_failure"}  # D_succ, D_fail by the simulator's verdict
 
@@ -56,6 +56,6 @@ class ControllabilitySuite(Suite):
         for subset in SUBSETS:
             recs = [r for r in records if r["subset"] == subset]
             labels = {"subset": subset, "view": v}
-            for metric in ("lpips", "delta_lpips", "psnr", "ssim"):
+            for metric in VIDEO_METRICS:
                 out[f"{metric}_{subset}"] = view_metric(metric, recs, v, labels, ev)
         return out

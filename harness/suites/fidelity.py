@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from harness.suites.base import Suite
 from harness.suites.controllability import open_loop_requests, score_open_loop
-from harness.suites.scoring import view_metric
+from harness.suites.scoring import VIDEO_METRICS, view_metric
 
 
 class FidelitySuite(Suite):
@@ -29,6 +29,6 @@ class FidelitySuite(Suite):
         ev = ctx.eval
         out = {}
         for v in ctx.views:
-            for metric in ("lpips", "delta_lpips", "psnr", "ssim"):
+            for metric in VIDEO_METRICS:
                 out[f"{metric}_{v}"] = view_metric(metric, records, v, {"view": v}, ev)
         return out

@@ -7,8 +7,8 @@ import numpy as np
 import metrics
 from harness.results import MetricValue
 
-HIGHER_IS_BETTER = {"lpips": False, "delta_lpips": False, "psnr": True, "ssim": True, "round_trip": False,
-                    "round_trip_gap": False, "pearson_r": True, "mmrv": False}
+#: what ``score_videos`` gives per rollout and view, the metrics of the open-loop suites' aggregates
+VIDEO_METRICS = ("lpips", "delta_lpips", "psnr", "ssim")
 
 
 def score_videos(net, preds: list[np.ndarray], gts: list[np.ndarray]) -> list[dict]:
@@ -57,11 +57,16 @@ def values_of(records: list[dict], path: tuple[str, ...]) -> np.ndarray:
 
 
 def mean_metric(metric: str, values: np.ndarray, labels: dict, resamples: int, seed: int,
-                excluded: int = 0) -> MetricValue:
-    """Mean over items with a bootstrap 95% interval and n; NaN with n = 0 when empty (never 0)."""
+                excluded: int = 0, higher_is_better: bool | None = None) -> MetricValue:
+    """Mean over items with a bootstrap 95% interval and n; NaN with n = 0 when empty (never 0).
+
+    ``higher_is_better``: the metric's direction, by default the metrics package's (``metrics.directions``);
+    a suite of its own with a metric of its own passes it.
+    """
     agg = metrics.bootstrap_ci(values, n_resamples=resamples, seed=seed)
+    hib = metrics.higher_is_better(metric) if higher_is_better is None else bool(higher_is_better)
     return MetricValue(metric=metric, value=agg.value, ci_low=agg.ci_low, ci_high=agg.ci_high, n=agg.n,
-                       higher_is_better=HIGHER_IS_BETTER[metric], labels=labels, excluded=int(excluded))
+                       higher_is_better=hib, labels=labels, excluded=int(excluded))
 
 
 def view_metric(metric: str, records: list[dict], view: str, labels: dict, ev) -> MetricValue:
@@ -87,7 +92,7 @@ def ranking_metrics(records: list[dict], label: dict, resamples: int, seed: int)
         value = fn(real, imagined) if len(policies) else float("nan")
         agg = metrics.bootstrap_paired(fn, real, imagined, n_resamples=resamples, seed=seed)
         out[name] = MetricValue(metric=name, value=float(value), ci_low=agg.ci_low, ci_high=agg.ci_high,
-                                n=len(policies), higher_is_better=HIGHER_IS_BETTER[name], labels=dict(label))
+                                n=len(policies), higher_is_better=metrics.higher_is_better(name), labels=dict(label))
     return out
 
 

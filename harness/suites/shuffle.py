@@ -15,7 +15,7 @@ import numpy as np
 import metrics
 from harness.suites.base import RolloutRequest, Suite
 from harness.suites.controllability import open_loop_requests, score_open_loop
-from harness.suites.scoring import ranking_metrics, view_metric
+from harness.suites.scoring import VIDEO_METRICS, ranking_metrics, view_metric
 
 
 def p_label(p: float) -> str:
@@ -64,7 +64,7 @@ class ShuffleSuite(Suite):
 
         for cond in ("aligned", "shuffled"):
             recs = [r for r in records if r["condition"] == cond]
-            for metric in ("lpips", "delta_lpips", "psnr", "ssim"):
+            for metric in VIDEO_METRICS:
                 add(f"{metric}_{cond}", metric, recs, {"condition": cond})
         for p in ev.corruption_p:
             recs = [r for r in records if r.get("p") == float(p) and r["condition"] in ("aligned", "corrupted")]

@@ -1,0 +1,28 @@
+"""Which way each reported metric improves: the one table that the metric classes, the suites' aggregates
+(``higher_is_better`` in results.json) and the reports' arrows read.
+
+Keys are metric names as results.json writes them (``MetricValue.metric``), independent of the LPIPS backbone.
+"""
+
+from __future__ import annotations
+
+HIGHER_IS_BETTER: dict[str, bool] = {
+    "lpips": False,
+    "delta_lpips": False,
+    "psnr": True,
+    "ssim": True,
+    "round_trip": False,
+    "round_trip_gap": False,
+    "pearson_r": True,
+    "mmrv": False,
+}
+
+
+def higher_is_better(metric: str) -> bool:
+    """Whether a larger ``metric`` is better; a name without a declared direction is a ``KeyError`` naming it."""
+    try:
+        return HIGHER_IS_BETTER[metric]
+    except KeyError:
+        raise KeyError(f"metric {metric!r} has no declared direction (metrics.directions.HIGHER_IS_BETTER knows "
+                       f"{', '.join(HIGHER_IS_BETTER)}); pass higher_is_better explicitly for a metric of your "
+                       "own") from None
