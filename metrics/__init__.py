@@ -1,9 +1,10 @@
 """Metric modules (LPIPS, ΔLPIPS, round-trip, action shuffle, Pearson r, MMRV): pure functions + thin classes.
 
-Definitions are fixed by ``../shared/DESIGN.md`` ("Metric definitions"):
+Definitions: ``docs/metrics.md``.
 
-- ``lpips_net`` / ``LpipsNet`` / ``backbone_name``: ``d(x, y)``, LPIPS AlexNet v0.1 (``lpips[alex]``), or the
-  seeded random trunk with a loud warning where the ImageNet weights cannot be had (``lpips[alex-random]``).
+- ``lpips_net`` / ``LpipsNet`` / ``backbone_name``: ``d(x, y)``, LPIPS AlexNet v0.1 (``lpips[alex]``; where the
+  trunk came from is ``LpipsNet.provenance``, :mod:`metrics.lpips_trunk`), or the seeded random trunk with a
+  loud warning where no pretrained trunk can be had (``lpips[alex-random]``).
 - ``lpips_distance``, ``lpips_many``, ``delta_lpips``, ``delta_lpips_many`` (Sec. 4.2.1), ``round_trip``
   (Sec. 4.2.2): perceptual distances on uint8 (N, H, W, 3) frames.
 - ``psnr``, ``ssim``: pixel metrics per image pair.

@@ -8,14 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-import metrics
 from metrics import (
     LPIPS,
     DeltaLPIPS,
-    LpipsRandomBackboneWarning,
-    LpipsUnavailableError,
-    backbone_name,
-    clear_cache,
     delta_lpips,
     delta_lpips_many,
     lpips_distance,
@@ -23,20 +18,19 @@ from metrics import (
     lpips_net,
     round_trip,
 )
-from metrics.lpips_model import ALEXNET_FILE, ALEXNET_URL, REQUIRE_ENV
 
-# The session's default net falls back to the random trunk on an offline machine; that warning is tested below.
-pytestmark = pytest.mark.filterwarnings("ignore::metrics.LpipsRandomBackboneWarning")
-
-
+# The trunk's sources, its check and the random fallback are tested in test_lpips_trunk.py; here d(x, y) is
+# compared with the lpips package itself on the pretrained trunk the harness uses.
 @pytest.fixture(scope="module")
 def net():
-    return lpips_net()
+    n = lpips_net(require_pretrained=True)
+    assert n.name == "lpips[alex]"
+    return n
 
 
 @pytest.fixture(scope="module")
 def ref(net):
-    """The package's own LPIPS, given our net's trunk so both have the same weights whatever is available."""
+    """The package's own ``lpips.LPIPS.forward``, given the converted pretrained trunk our net loaded."""
     with torch.random.fork_rng(devices=[]), warnings.catch_warnings():
         warnings.simplefilter("ignore")
         r = lpips.LPIPS(net="alex", version="0.1", pnet_rand=True, verbose=False)
@@ -66,23 +60,6 @@ def _square_video(positions, size=32, seed=0):
     for t, (r, c) in enumerate(positions):
         out[t, r : r + 8, c : c + 8] = (230, 200, 40)
     return out
-
-
-@pytest.fixture
-def offline_hub(tmp_path, monkeypatch):
-    """An empty hub dir and a download that fails; the per-process net cache cleared around the test."""
-    calls = []
-
-    def no_download(url, dst, *args, **kwargs):
-        calls.append(url)
-        raise OSError("network blocked by the test")
-
-    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))
-    monkeypatch.setattr(torch.hub, "download_url_to_file", no_download)
-    monkeypatch.delenv(REQUIRE_ENV, raising=False)
-    clear_cache()
-    yield tmp_path / "hub" / "checkpoints" / ALEXNET_FILE, calls
-    clear_cache()
 
 
 # ---------------------------------------------------------------- d(x, y) against the package
@@ -130,87 +107,6 @@ def test_lpips_many_equals_per_episode(net):
         np.testing.assert_allclose(m, lpips_distance(p, g, net), atol=1e-6)
     with pytest.raises(ValueError, match=r"preds\[1\] and gts\[1\]"):
         lpips_many(preds[:2], [gts[0], gts[0]], net)
-
-
-# ---------------------------------------------------------------- pretrained vs random trunk
-
-
-def test_offline_falls_back_to_random_trunk_loudly(offline_hub, capsys):
-    path, calls = offline_hub
-    with pytest.warns(LpipsRandomBackboneWarning, match="lpips\\[alex-random\\]"):
-        n = lpips_net()
-    assert n.name == "lpips[alex-random]" and not n.pretrained
-    assert backbone_name() == "lpips[alex-random]"
-    err = capsys.readouterr().err
-    assert "RANDOM AlexNet trunk" in err and str(path) in err and ALEXNET_URL in err
-    with pytest.raises(LpipsUnavailableError) as exc:
-        lpips_net(require_pretrained=True)
-    assert str(path) in str(exc.value) and ALEXNET_URL in str(exc.value)
-    assert isinstance(exc.value, metrics.lpips_model.HarnessError)
-    assert len(calls) == 1  # one download attempt per process, not one per construction
-
-
-def test_require_pretrained_env_var(offline_hub, monkeypatch):
-    monkeypatch.setenv(REQUIRE_ENV, "1")
-    with pytest.raises(LpipsUnavailableError, match="alexnet-owt-7be5be79.pth"):
-        lpips_net()
-
-
-def test_random_trunk_is_seeded_and_leaves_global_rng_alone(offline_hub):
-    torch.manual_seed(1234)
-    before = torch.random.get_rng_state()
-    a = lpips_net()
-    clear_cache()
-    b = lpips_net()
-    assert a is not b
-    assert torch.equal(torch.random.get_rng_state(), before)
-    sa, sb = a.model.state_dict(), b.model.state_dict()
-    assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
-    assert lpips_net() is b  # cached per process
-
-
-def test_hub_file_is_loaded_as_pretrained(offline_hub):
-    import torchvision
-
-    path, calls = offline_hub
-    with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(7)  # any weights different from the seeded random trunk
-        state = torchvision.models.alexnet(weights=None).state_dict()
-    path.parent.mkdir(parents=True)
-    torch.save(state, path)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", LpipsRandomBackboneWarning)
-        n = lpips_net()
-    assert n.name == "lpips[alex]" and n.pretrained and backbone_name() == "lpips[alex]"
-    assert lpips_net(require_pretrained=True).name == "lpips[alex]"
-    own = dict(n.model.net.named_parameters())
-    assert len(own) == 10
-    for key, p in own.items():
-        assert torch.equal(p, state["features." + key.split(".", 1)[1]]), key
-    lin = torch.load(lpips.__path__[0] + "/weights/v0.1/alex.pth", map_location="cpu", weights_only=True)
-    for i in range(5):
-        assert torch.equal(n.model.lins[i].model[1].weight, lin[f"lin{i}.model.1.weight"])
-    assert calls == []  # no download when the file is there
-
-
-class _NotATensor:
-    pass
-
-
-@pytest.mark.parametrize("content", ["garbage", "pickle", "wrong_keys"])
-def test_unusable_hub_file_falls_back_or_raises(offline_hub, content):
-    path, _ = offline_hub
-    path.parent.mkdir(parents=True)
-    if content == "garbage":
-        path.write_bytes(b"not a checkpoint")
-    elif content == "pickle":  # weights_only=True refuses arbitrary objects: never unpickled
-        torch.save({"features.0.weight": _NotATensor()}, path)
-    else:
-        torch.save({"features.0.weight": torch.zeros(2, 2)}, path)
-    with pytest.warns(LpipsRandomBackboneWarning, match=str(path.name)):
-        assert lpips_net().name == "lpips[alex-random]"
-    with pytest.raises(LpipsUnavailableError):
-        lpips_net(require_pretrained=True)
 
 
 # ---------------------------------------------------------------- ΔLPIPS (Sec. 4.2.1)
