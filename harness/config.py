@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from harness.errors import ConfigError, did_you_mean
+from harness.errors import ConfigError, close_matches, did_you_mean
 
 PROFILE_NAMES = ("smoke", "quick", "paper")
 
@@ -34,7 +34,10 @@ class DataConfig:
     max_steps: int  # cap on episode length; 0 = each task's own horizon
     success_hold: int  # steps recorded after the success flag first rises
     val_fraction: float
-    test_fraction: float
+    test_fraction: float  # share of each task's expert episodes dealt to the test split
+    # share of each task's failure-policy episodes dealt to the test split: larger than test_fraction because
+    # only some of them fail (the simulator decides), and Table 1's Failure column needs enough that do
+    failure_test_fraction: float
     shard_size: int  # episodes per HDF5 file: the unit of parallel work and of resumption
     seed: int
     workers: int
@@ -52,6 +55,8 @@ class DataConfig:
             (0.0 <= self.val_fraction < 1.0, "val_fraction", "in [0, 1)"),
             (0.0 <= self.test_fraction < 1.0, "test_fraction", "in [0, 1)"),
             (self.val_fraction + self.test_fraction < 1.0, "val_fraction + test_fraction", "< 1"),
+            (0.0 <= self.failure_test_fraction < 1.0, "failure_test_fraction", "in [0, 1)"),
+            (self.val_fraction + self.failure_test_fraction < 1.0, "val_fraction + failure_test_fraction", "< 1"),
             (self.shard_size >= 1, "shard_size", ">= 1"),
             (self.workers >= 1, "workers", ">= 1"),
             (0 <= self.compression_level <= 9, "compression_level", "in 0..9"),
@@ -71,7 +76,10 @@ class DataConfig:
 
     def content_hash(self, exclude=("workers",)) -> str:
         """Hash of everything that changes the data (the worker count does not)."""
+        from harness.data.plan import PLAN_VERSION  # the same config under another plan is other data
+
         d = {k: v for k, v in self.to_json().items() if k not in exclude}
+        d["plan_version"] = PLAN_VERSION
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -115,13 +123,25 @@ class Profile:
     name: str
     data: DataConfig
     eval: EvalConfig
-    #: ``[models.<name>]`` tables, read by the trainable adapter of that name (its own config class)
+    #: ``[models.<name>]`` tables, each as its world model's own config class (``WorldModel.config_class``),
+    #: checked when the profile is read; ``model_config`` gives a model's options
     models: dict = dataclasses.field(default_factory=dict)
     #: ``[platforms.<name>]`` tables: ``[data]`` values used when this profile generates data on platform
     #: ``name`` (its tasks, views, episode count...), checked against DataConfig's keys and types. A table
     #: with an ``env`` key is a dataset of its own on that platform (``maniskill-bimanual``: the bimanual task,
     #: whose 16-dim actions cannot share a dataset with the single-arm tasks): a row group of its own in Table 4.
     platforms: dict = dataclasses.field(default_factory=dict)
+
+    def model_config(self, name: str):
+        """World model ``name``'s options in this profile: its ``[models.<name>]`` table as the adapter's
+        ``config_class`` (that class's defaults when the profile has no table), or None for a model that takes
+        none (``config_class = None``)."""
+        if name in self.models:
+            return self.models[name]
+        from harness.models import ADAPTERS
+
+        config_class = ADAPTERS.get(name).config_class
+        return None if config_class is None else config_class()
 
     def platform_datasets(self, envs) -> list[str]:
         """The names a run over platforms ``envs`` covers, in order: each platform, then this profile's own
@@ -133,19 +153,36 @@ class Profile:
         return out
 
 
-def _coerce(cls, table: dict, where: str):
-    """Build dataclass ``cls`` from a TOML table, checking keys and types."""
+def _coerce(cls, table: dict, where: str, defaults: bool = False):
+    """Build dataclass ``cls`` from a TOML table, checking keys and types; with ``defaults`` a missing key takes
+    the field's default, else it is an error. A value the class itself refuses is reported under ``where``."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     hints = typing.get_type_hints(cls)
     for key in table:
         if key not in fields:
-            raise ConfigError(f"{where}: unknown key {key!r}. Known keys: {', '.join(fields)}")
+            raise ConfigError(f"{where}: unknown key {key!r}.{close_matches(key, fields)} "
+                              f"Known keys: {', '.join(fields)}")
     values = {}
-    for name in fields:
-        if name not in table:
-            raise ConfigError(f"{where}: missing key {name!r} ({hints[name]})")
-        values[name] = _check_type(table[name], hints[name], f"{where}: {name}")
-    return cls(**values)
+    for name, f in fields.items():
+        if name in table:
+            values[name] = _check_type(table[name], hints[name], f"{where}: {name}")
+        elif not (defaults and (f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING)):
+            raise ConfigError(f"{where}: missing key {name!r} ({_type_name(hints[name])})")
+    try:
+        return cls(**values)
+    except ConfigError as e:
+        raise ConfigError(f"{where}: {e}") from None
+
+
+def config_from_table(config_class, table: dict, where: str):
+    """A world model's options (``WorldModel.config_class``: a dataclass whose every field has a default) from a
+    table (``[models.<name>]``, or the config a checkpoint recorded): keys and types are checked as the
+    profile's own tables are, a missing key keeps its default."""
+    return _coerce(config_class, table, where, defaults=True)
+
+
+def _type_name(hint) -> str:
+    return getattr(hint, "__name__", None) or str(hint)
 
 
 def _check_type(value, hint, where: str):
@@ -155,13 +192,15 @@ def _check_type(value, hint, where: str):
             raise ConfigError(f"{where} must be a list, got {value!r}")
         (item,) = {a for a in typing.get_args(hint) if a is not Ellipsis}
         return tuple(_check_type(v, item, where) for v in value)
+    if hint is bool and isinstance(value, bool):
+        return value
     if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if hint is int and isinstance(value, int) and not isinstance(value, bool):
         return value
     if hint is str and isinstance(value, str):
         return value
-    raise ConfigError(f"{where} must be {hint.__name__}, got {value!r}")
+    raise ConfigError(f"{where} must be {_type_name(hint)}, got {value!r}")
 
 
 def _platform_table(name: str, table: dict) -> tuple[str, dict]:
@@ -174,8 +213,8 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
     if path is None:
         if name not in PROFILE_NAMES:
             raise did_you_mean(name, PROFILE_NAMES, "profile")
-        text = resources.files("harness.profiles").joinpath(f"{name}.toml").read_text()
-        where = f"profile {name!r}"
+        source = resources.files("harness.profiles").joinpath(f"{name}.toml")
+        text, where = source.read_text(), f"profile {name!r} ({source})"
     else:
         text, where = Path(path).read_text(), str(path)
     try:
@@ -197,12 +236,35 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
         env, keys = _platform_table(key, table)
         _coerce(DataConfig, {**data.to_json(), **keys, "env": env}, f"{where} [platforms.{key}]")  # check keys
         platforms[str(key)] = dict(table)
+    models = {str(key): _model_config(str(key), table, f"{where} [models.{key}]")
+              for key, table in dict(raw.get("models", {})).items()}
     return Profile(name=name, data=data, eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]"),
-                   models=dict(raw.get("models", {})), platforms=platforms)
+                   models=models, platforms=platforms)
 
 
-#: per-model tables (``[models.<name>]``) that trainable adapters read themselves
+#: ``[models.<name>]``: a registered world model's options; ``[platforms.<name>]``: data on another platform
 _EXTRA_TABLES = ("models", "platforms")
+
+
+def _model_config(name: str, table, where: str):
+    """A ``[models.<name>]`` table as world model ``name``'s ``config_class``: a name no registered model has, or
+    a key its config class does not have, is an error here, before anything runs or trains."""
+    from harness.models import ADAPTERS
+
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: expected a table of the model's options, got {table!r}")
+    names = ADAPTERS.names()
+    if name not in names:
+        raise ConfigError(f"{where}: unknown world model {name!r}.{close_matches(name, names)} Registered: "
+                          f"{', '.join(sorted(names))} (a model of another package is registered once that "
+                          "package is installed: `harness models` lists them)")
+    config_class = ADAPTERS.get(name).config_class
+    if config_class is None:
+        if table:
+            raise ConfigError(f"{where}: world model {name!r} takes no options (its config_class is None), got "
+                              f"key(s) {', '.join(map(repr, table))}; remove the table")
+        return None
+    return config_from_table(config_class, table, where)
 
 
 def override(cfg, **changes):

@@ -30,9 +30,13 @@ class CheckpointError(HarnessError):
 
 def did_you_mean(name: str, choices, kind: str) -> UnknownNameError:
     """Build an ``UnknownNameError`` with close matches, e.g. ``Unknown task 'pick-plac'. Did you mean: pick-place-v3?``"""
+    choices = sorted(choices)
+    return UnknownNameError(f"Unknown {kind} {name!r}.{close_matches(name, choices)} Known: {', '.join(choices)}")
+
+
+def close_matches(name: str, choices) -> str:
+    """`` Did you mean: a, b?`` for the choices close to ``name``, or "" when none is."""
     import difflib
 
-    choices = sorted(choices)
-    close = difflib.get_close_matches(name, choices, n=3, cutoff=0.5)
-    hint = f" Did you mean: {', '.join(close)}?" if close else ""
-    return UnknownNameError(f"Unknown {kind} {name!r}.{hint} Known: {', '.join(choices)}")
+    close = difflib.get_close_matches(name, sorted(choices), n=3, cutoff=0.5)
+    return f" Did you mean: {', '.join(close)}?" if close else ""

@@ -16,12 +16,14 @@ refuses a model that cannot run it before anything runs (``Capabilities.problems
 
 Three methods are abstract (``capabilities``, ``start``, ``step``); everything else has a default. A trainable
 model sets ``trainable = True`` and implements ``train`` and ``load``; the harness trains it when no finished
-checkpoint exists for the dataset and profile (``harness.training``).
+checkpoint exists for the dataset and profile (``harness.training``). A model with options declares
+``config_class``, a dataclass that a profile's ``[models.<name>]`` table fills (``Profile.model_config``).
 """
 
 from __future__ import annotations
 
 import abc
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -93,7 +95,8 @@ class RolloutStart:
     """The start of B sessions.
 
     ``frames``: ``{view: uint8 (B, H, W, 3)}`` — the real first frame o_0 of every view the suite uses.
-    ``history_index``: absolute frame index of ``frames`` (0 for a rollout from the episode start).
+    ``instructions``: one per session; ``chunk``: Δ, the actions every ``step`` brings; ``context``: the
+    privileged facts of each session's episode (read by ``privileged`` adapters only).
     """
 
     session_ids: list[str]
@@ -140,6 +143,10 @@ class WorldModel(abc.ABC):
     trainable: ClassVar[bool] = False
     #: which variant of the model this object is (``"no-memory"`` for the Table 2 ablation)
     variant: str | None = None
+    #: its options: a dataclass whose every field has a default, filled from a profile's ``[models.<name>]``
+    #: table (keys and types checked when the profile is read; ``ctx.profile.model_config(name)`` gives it);
+    #: None: the model takes no options, and a ``[models.<name>]`` table with any key is an error
+    config_class: ClassVar[type | None] = None
 
     def __init_subclass__(cls, abstract: bool = False, **kwargs):
         # LeRobot's guard: refuse at class creation an adapter that forgot its registry key
@@ -152,6 +159,12 @@ class WorldModel(abc.ABC):
                             "`name` (its registry key, e.g. name = 'my-model')")
         if cls.trainable and ("train" not in _overridden(cls) or "load" not in _overridden(cls)):
             raise TypeError(f"{cls.__qualname__}: trainable = True needs the classmethods train() and load()")
+        cfg = cls.config_class
+        if cfg is not None and not (isinstance(cfg, type) and dataclasses.is_dataclass(cfg) and all(
+                f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+                for f in dataclasses.fields(cfg))):
+            raise TypeError(f"{cls.__qualname__}: config_class must be None (no options) or a dataclass whose "
+                            f"every field has a default (a [models.{cls.name}] table sets some of them), got {cfg!r}")
 
     # ---- the interface ---------------------------------------------------------------------------------
     @abc.abstractmethod
@@ -168,6 +181,10 @@ class WorldModel(abc.ABC):
 
     def end(self) -> None:
         """Drop the current sessions (free memory)."""
+
+    def close(self) -> None:
+        """Release what the model holds beyond its sessions (simulators, devices); the harness calls it once the
+        model has run every batch of a suite."""
 
     # ---- optional --------------------------------------------------------------------------------------
     def without_memory(self) -> "WorldModel":

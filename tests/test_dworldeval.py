@@ -190,8 +190,8 @@ def test_training_resumes_from_its_checkpoint(trained, smoke_profile):
     from adapters.dworldeval.adapter import DWorldEvalAdapter
 
     ctx, _ = trained
-    more = dataclasses.replace(smoke_profile, models={"dworldeval": {**smoke_profile.models["dworldeval"],
-                                                                      "steps": 35}})
+    more = dataclasses.replace(smoke_profile, models={
+        "dworldeval": dataclasses.replace(smoke_profile.model_config("dworldeval"), steps=35)})
     summary = DWorldEvalAdapter.train(dataclasses.replace(ctx, profile=more), show_progress=False)
     assert summary["transformer_steps"] == 35
 
@@ -234,8 +234,8 @@ def test_resuming_under_other_model_values_is_refused_by_name(trained, smoke_pro
     from harness.errors import CheckpointError
 
     ctx, _ = trained
-    table = smoke_profile.models["dworldeval"]
-    other = dataclasses.replace(smoke_profile, models={"dworldeval": {**table, "fast_vocab_size": 70}})
+    cfg = smoke_profile.model_config("dworldeval")
+    other = dataclasses.replace(smoke_profile, models={"dworldeval": dataclasses.replace(cfg, fast_vocab_size=70)})
     with pytest.raises(CheckpointError, match="fast_vocab_size: .* -> 70.*delete the directory"):
         DWorldEvalAdapter.train(dataclasses.replace(ctx, profile=other), show_progress=False)
 
@@ -264,14 +264,19 @@ def test_a_checkpoint_of_another_architecture_is_refused_by_name(trained, tmp_pa
 
 def test_profile_table_typos_are_named():
     from adapters.dworldeval.config import DWorldEvalConfig
+    from harness.config import config_from_table
     from harness.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="unknown key.*d_modle"):
-        DWorldEvalConfig.from_table({"d_modle": 3})
+    where = "p.toml [models.dworldeval]"
+    with pytest.raises(ConfigError, match=r"p.toml \[models.dworldeval\]: unknown key 'd_modle'. Did you mean: "
+                                          "d_model?"):
+        config_from_table(DWorldEvalConfig, {"d_modle": 3}, where)
     with pytest.raises(ConfigError, match="layers must be int"):
-        DWorldEvalConfig.from_table({"layers": "four"})
-    with pytest.raises(ConfigError, match='precision must be one of "auto"'):
-        DWorldEvalConfig.from_table({"precision": "fp16"})
+        config_from_table(DWorldEvalConfig, {"layers": "four"}, where)
+    with pytest.raises(ConfigError, match=r'\[models.dworldeval\]: dworldeval config: precision must be one of "auto"'):
+        config_from_table(DWorldEvalConfig, {"precision": "fp16"}, where)
+    cfg = config_from_table(DWorldEvalConfig, {"tokenizer_channels": [8, 16], "lr": 1}, where)
+    assert cfg.tokenizer_channels == (8, 16) and cfg.lr == 1.0 and cfg.layers == DWorldEvalConfig().layers
 
 
 def test_a_dataset_without_train_episodes_is_refused_by_name(tmp_path, smoke_profile):

@@ -9,20 +9,24 @@ decoding (Sec. 3.3) and detokenises the frames. ``without_memory()`` is the same
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 
 from adapters.dworldeval.config import DWorldEvalConfig
-from adapters.dworldeval.diffusion import decode
-from adapters.dworldeval.image_tokenizer import downsample_frames
-from adapters.dworldeval.model import DWorldEvalModel
-from adapters.dworldeval.text_tokenizer import token_to_progress
 from harness.world_model import Capabilities, LoadContext, Prediction, RolloutStart, WorldModel
+
+if TYPE_CHECKING:
+    from adapters.dworldeval.model import DWorldEvalModel
+
+# torch and the model's modules are imported where a model is built or run: a profile's [models.dworldeval]
+# table is checked against DWorldEvalConfig whenever a profile is read, which must stay cheap
 
 
 class DWorldEvalAdapter(WorldModel):
     name = "dworldeval"
     trainable = True
+    config_class = DWorldEvalConfig
 
     def __init__(self, model: DWorldEvalModel, use_memory: bool = True, seed: int = 0) -> None:
         self.model, self.use_memory, self.seed = model, use_memory, seed
@@ -30,11 +34,6 @@ class DWorldEvalAdapter(WorldModel):
         self._s = None
 
     # ---- training / loading ----------------------------------------------------------------------------
-    @staticmethod
-    def config_for(profile) -> DWorldEvalConfig:
-        return DWorldEvalConfig.from_table(profile.models.get("dworldeval", {}),
-                                           where=f"profile {profile.name!r} [models.dworldeval]")
-
     @classmethod
     def train(cls, ctx: LoadContext, resume: bool = True, show_progress: bool = True) -> dict:
         from adapters.dworldeval.train import train
@@ -43,12 +42,14 @@ class DWorldEvalAdapter(WorldModel):
 
         env = DatasetReader(ctx.dataset_dir, verify=False).config["env"]
         history_view = env_backend_class(env).third_person_view or ctx.views[0]
-        return train(cls.config_for(ctx.profile), ctx.dataset_dir, ctx.checkpoint_dir, history_view,
+        return train(ctx.profile.model_config(cls.name), ctx.dataset_dir, ctx.checkpoint_dir, history_view,
                      resume=resume, show_progress=show_progress,
                      log=lambda m: print(f"harness: {m}", flush=True))
 
     @classmethod
     def load(cls, ctx: LoadContext) -> "DWorldEvalAdapter":
+        from adapters.dworldeval.model import DWorldEvalModel
+
         return cls(DWorldEvalModel.load(ctx.checkpoint_dir))
 
     def without_memory(self) -> "DWorldEvalAdapter":
@@ -63,6 +64,10 @@ class DWorldEvalAdapter(WorldModel):
 
     # ---- sessions --------------------------------------------------------------------------------------
     def start(self, batch: RolloutStart) -> None:
+        import torch
+
+        from adapters.dworldeval.image_tokenizer import downsample_frames
+
         m = self.model
         b = batch.batch_size
         current = np.stack([m.encode_frames(batch.frames[v]) for v in m.views], axis=1)  # (b, v, h*w)
@@ -77,6 +82,10 @@ class DWorldEvalAdapter(WorldModel):
         }
 
     def step(self, actions: np.ndarray) -> Prediction:
+        from adapters.dworldeval.diffusion import decode
+        from adapters.dworldeval.image_tokenizer import downsample_frames
+        from adapters.dworldeval.text_tokenizer import token_to_progress
+
         m, s = self.model, self._s
         b, d = actions.shape[0], actions.shape[1]
         K = m.cfg.history_frames

@@ -3,7 +3,7 @@
 
 Defaults follow the paper where it is specific (App. A: K = 4 keyframes, Δ sampled from [2, 8], w_score = 2,
 w_vis = 1, AdamW; Sec. 3.2.2: history at reduced resolution, global view only) and CPU-SCALE.md where the
-paper's 8B shapes cannot run (quick: d = 192, 4 layers, 8×8 tokens per 64² view).
+paper's 8B shapes cannot run (here d = 192, 4 layers; the quick profile's table: d = 128, 8×8 tokens per 64² view).
 """
 
 from __future__ import annotations
@@ -16,6 +16,9 @@ from harness.errors import ConfigError
 
 @dataclass(frozen=True)
 class DWorldEvalConfig:
+    """``DWorldEvalAdapter.config_class``: the profile's ``[models.dworldeval]`` table is read into it (keys and
+    types checked, ``harness.config.config_from_table``); a missing key keeps the default here."""
+
     # -- image tokenizer (MAGVIT-v2 style, LFQ) --
     tokenizer_channels: tuple[int, ...] = (32, 64, 128)  # 3 stages: 8x downsampling
     tokenizer_res_blocks: int = 1
@@ -72,25 +75,7 @@ class DWorldEvalConfig:
         ]
         for ok, key, expected in checks:
             if not ok:
-                raise ConfigError(f"[models.dworldeval] {key} must be {expected}")
-
-    @classmethod
-    def from_table(cls, table: dict, where: str = "[models.dworldeval]") -> "DWorldEvalConfig":
-        fields = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = set(table) - set(fields)
-        if unknown:
-            raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)}; known: {', '.join(fields)}")
-        values = {}
-        for k, v in table.items():
-            default = getattr(cls(), k)
-            if isinstance(default, tuple):
-                v = tuple(v)
-            elif isinstance(default, float) and isinstance(v, int) and not isinstance(v, bool):
-                v = float(v)
-            if type(v) is not type(default):
-                raise ConfigError(f"{where}: {k} must be {type(default).__name__}, got {v!r}")
-            values[k] = v
-        return cls(**values)
+                raise ConfigError(f"dworldeval config: {key} must be {expected}")
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

@@ -24,6 +24,7 @@ from adapters.dworldeval.image_tokenizer import ImageTokenizer
 from adapters.dworldeval.sequence import INDEX_DIGITS, SequenceLayout, Vocab, assemble, digits
 from adapters.dworldeval.text_tokenizer import TextTokenizer
 from adapters.dworldeval.transformer import MaskedDiffusionTransformer
+from harness.config import config_from_table
 from harness.errors import CheckpointError
 
 MODEL_JSON = "model.json"
@@ -113,7 +114,7 @@ class DWorldEvalModel:
     def load(cls, directory: Path, with_weights: bool = True) -> "DWorldEvalModel":
         directory = Path(directory)
         meta = read_model_meta(directory)
-        cfg = DWorldEvalConfig.from_table(meta["config"], where=str(directory / MODEL_JSON))
+        cfg = config_from_table(DWorldEvalConfig, meta["config"], f"{directory / MODEL_JSON} config")
         model = cls(cfg, tuple(meta["views"]), meta["history_view"], int(meta["resolution"]),
                     ImageTokenizer.load(directory / IMAGE_DIR), FastActionTokenizer.load(directory),
                     TextTokenizer.load(directory), int(meta["action_len"]))
