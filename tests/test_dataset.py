@@ -147,6 +147,48 @@ def test_interrupted_generation_resumes(smoke_dataset, smoke_cfg, tmp_path):
         generate_dataset(dataclasses.replace(smoke_cfg, seed=99), dst, show_progress=False)
 
 
+def test_failure_policies_rotate_across_tasks_balanced_and_test_share_applies():
+    cfg = dataclasses.replace(load_profile("quick").data, tasks=tuple(f"t{i}" for i in range(4)),
+                              episodes_per_task=10, failure_share=0.5, test_fraction=0.25, failure_test_fraction=0.6)
+    plans = plan_episodes(cfg)
+    counts = {p: sum(x.policy == p for x in plans) for p in cfg.failure_policies}
+    # 20 suboptimal episodes over 7 policies: each appears, none more than once above another (plan version 2;
+    # restarting the rotation at each task would give 5 policies 4 episodes and 2 policies none)
+    assert min(counts.values()) >= 2 and max(counts.values()) - min(counts.values()) <= 1, counts
+    for task in cfg.tasks:
+        mine = [x for x in plans if x.task == task]
+        fail_test = [x for x in mine if x.policy != "expert" and x.split == "test"]
+        expert_test = [x for x in mine if x.policy == "expert" and x.split == "test"]
+        assert len(fail_test) == round(5 * 0.6) and len(expert_test) == round(5 * 0.25)
+    with pytest.raises(ConfigError, match="failure_test_fraction must be in"):
+        dataclasses.replace(cfg, failure_test_fraction=1.0)
+
+
+def test_every_listed_failure_policy_appears_on_every_platform_dataset():
+    """Each profile's dataset on each platform (its [platforms.*] tables) holds every listed failure policy."""
+    from harness.config import data_config_for
+    from harness.errors import PlatformUnavailable
+
+    for name in ("smoke", "quick", "paper"):
+        prof = load_profile(name)
+        for dataset in (prof.data.env, *prof.platforms):
+            try:
+                cfg = data_config_for(prof, env=dataset)
+            except PlatformUnavailable:  # its tests skip with the enabling command; CI installs every platform
+                continue
+            used = {p.policy for p in plan_episodes(cfg)}
+            assert set(cfg.failure_policies) <= used, (name, dataset, set(cfg.failure_policies) - used)
+
+
+def test_plan_version_is_part_of_the_config_hash(monkeypatch):
+    from harness.data import plan
+
+    cfg = load_profile("smoke").data
+    before = cfg.content_hash()
+    monkeypatch.setattr(plan, "PLAN_VERSION", plan.PLAN_VERSION + 1)
+    assert cfg.content_hash() != before
+
+
 def test_parallel_generation_equals_serial(smoke_dataset, smoke_cfg, tmp_path):
     m = generate_dataset(dataclasses.replace(smoke_cfg, workers=2), tmp_path / "par", show_progress=False)
     assert m["dataset_hash"] == smoke_dataset[1]["dataset_hash"]

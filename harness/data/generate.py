@@ -21,7 +21,7 @@ from pathlib import Path
 
 from harness.config import DataConfig
 from harness.data import layout
-from harness.data.plan import EpisodePlan, group_by_shard, plan_episodes
+from harness.data.plan import PLAN_VERSION, EpisodePlan, group_by_shard, plan_episodes
 from harness.data.shards import finished_shard, write_shard, write_sidecar
 from harness.errors import ConfigError
 
@@ -104,7 +104,7 @@ def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, sho
     validate_config(cfg)
     out = Path(out)
     plans = plan_episodes(cfg)
-    plan_doc = {"format_version": layout.FORMAT_VERSION, "config": cfg.to_json(),
+    plan_doc = {"format_version": layout.FORMAT_VERSION, "plan_version": PLAN_VERSION, "config": cfg.to_json(),
                 "config_hash": cfg.content_hash(), "episodes": [p.to_json() for p in plans]}
     plan_path = out / layout.PLAN
     if plan_path.exists() and not overwrite:
@@ -170,6 +170,7 @@ def build_manifest(cfg: DataConfig, config_hash: str, shard_records: list[dict],
     digest = hashlib.sha256((config_hash + "".join(r["sha256"] for r in shard_records)).encode()).hexdigest()
     return {
         "format_version": layout.FORMAT_VERSION,
+        "plan_version": PLAN_VERSION,
         "dataset_hash": digest[:16],
         "config": cfg.to_json(),
         "config_hash": config_hash,
