@@ -1,6 +1,6 @@
 """Benchmark harness for robot world models used as policy evaluators.
 
-Implements the protocols of *dWorldEval* (``../shared/paper/dworldeval.tex``): simulator ground truth
+Implements the protocols of *dWorldEval* (``docs/protocols.md``): simulator ground truth
 (``harness.envs``, ``harness.policies``, ``harness.data``), and later the adapter interface, suites and reports.
 """
 

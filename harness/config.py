@@ -1,4 +1,4 @@
-"""Profiles (``smoke`` | ``quick`` | ``paper``): configuration, not forks (DESIGN.md "Profiles").
+"""Profiles (``smoke`` | ``quick`` | ``paper``): configuration, not forks (``docs/profiles.md``).
 
 A profile is a TOML file in ``harness/profiles/``; each table maps onto a frozen dataclass whose fields are
 type-checked, so a wrong value fails with the file, the key and what was expected.
@@ -85,7 +85,7 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """How the suites run (DESIGN.md "Episodes, chunks, imagined rollouts" and "Metric definitions")."""
+    """How the suites run (``docs/protocols.md``, ``docs/profiles.md#the-eval-table``)."""
 
     chunk: int  # Δ: actions per world-model step (the paper's chunk length, 2..8)
     batch_size: int  # sessions per adapter call

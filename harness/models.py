@@ -14,7 +14,7 @@ ENTRY_POINT_GROUP = "harness.adapters"
 ADAPTERS: Registry[WorldModel] = Registry(
     "world model", base_cls=WorldModel, entry_point_group=ENTRY_POINT_GROUP,
     builtins={
-        # DESIGN.md: every table carries both reference rows, the floor and the no-dynamics baseline.
+        # docs/protocols.md: every table carries both reference rows, the floor and the no-dynamics baseline.
         "oracle": "adapters.oracle:OracleAdapter",
         "copy-last": "adapters.copy_last:CopyLastAdapter",
         # the paper's model (Sec. 3), trained from scratch by the harness

@@ -36,7 +36,7 @@ Layout (``schema_version`` 1)::
 A metric key is ``metric`` plus its labels (``delta_lpips_expert``, ``round_trip_h10``, ``lpips_p0.25``), but
 no reader needs to parse it: every entry carries ``metric`` and ``labels`` (subset, view, H, p, condition).
 ``value`` is NaN (written as ``null``) with ``n = 0`` for an empty aggregate, never 0. ``excluded`` counts the
-steps left out (ΔLPIPS drops ground-truth steps without motion, DESIGN.md) and is 0 otherwise.
+steps left out (ΔLPIPS drops ground-truth steps without motion, docs/metrics.md) and is 0 otherwise.
 """
 
 from __future__ import annotations

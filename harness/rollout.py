@@ -1,6 +1,6 @@
 """Imagined rollouts: drive a world model over rollout requests in batches, validating every output.
 
-DESIGN.md: a rollout starts from the real o_0 of every view and the instruction; each next step conditions
+docs/protocols.md: a rollout starts from the real o_0 of every view and the instruction; each next step conditions
 on the model's own earlier predictions (the adapter's session state), never on later ground truth.
 """
 

@@ -1,7 +1,6 @@
 """The world-model adapter interface: every model the harness evaluates implements ``WorldModel``.
 
-A world model runs a **batch of stateful sessions** (imagined rollouts, DESIGN.md "Episodes, chunks,
-imagined rollouts"):
+A world model runs a **batch of stateful sessions** (imagined rollouts, ``docs/adapters.md``):
 
     model.start(RolloutStart)          B sessions from the real o_0 (every view the model supports) + instructions
     model.step(actions) -> Prediction  actions float32 (B, Δ, A); returns the frame at t + Δ for every view,

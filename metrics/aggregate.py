@@ -1,6 +1,6 @@
-"""Aggregates with ``n`` and a bootstrap 95% interval (DESIGN.md: over episodes; over policies for r, MMRV).
+"""Aggregates with ``n`` and a bootstrap 95% interval (docs/metrics.md: over episodes; over policies for r, MMRV).
 
-An empty aggregate is NaN with ``n = 0``, never 0 (STYLE.md: a benchmark must surface ``n = 0``).
+An empty aggregate is NaN with ``n = 0``, never 0 (a benchmark must surface ``n = 0``).
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Thin stateful metrics (torchmetrics style): ``update`` accumulates per-item values, ``compute`` aggregates.
 
 ``compute()`` returns an :class:`~metrics.aggregate.Aggregate` (mean with a bootstrap interval and ``n``,
-DESIGN.md); accumulating over several ``update`` calls gives the same result as one call with all items.
+``docs/metrics.md``); accumulating over several ``update`` calls gives the same result as one call with all items.
 """
 
 from __future__ import annotations

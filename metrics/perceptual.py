@@ -16,11 +16,11 @@ import torch
 from metrics._checks import check_batch_size, check_frames, check_list, check_pair
 from metrics.lpips_model import LpipsNet, lpips_net
 
-# ΔLPIPS drops ground-truth steps without motion (DESIGN.md): norm() of a near-zero difference image is noise
+# ΔLPIPS drops ground-truth steps without motion (docs/metrics.md): norm() of a near-zero difference image is noise
 # blown up to unit RMS. The threshold is an RMS in [-1, 1] units; one grey level is 2/255 there, so 1/255 is
 # half a grey level -- below what 8-bit frames can express as a consistent change.
 MOTION_RMS_THRESHOLD = 1.0 / 255.0
-# norm(x) = x / sqrt(mean(x^2) + eps) (DESIGN.md); eps keeps norm(0) = 0 finite.
+# norm(x) = x / sqrt(mean(x^2) + eps) (docs/metrics.md); eps keeps norm(0) = 0 finite.
 NORM_EPS = 1e-8
 
 
@@ -103,7 +103,7 @@ def lpips_many(
     """Per-step LPIPS of many rollouts, pairs of all episodes sharing forward batches.
 
     Args: ``preds[i]``, ``gts[i]``: uint8 (K_i, H_i, W_i, 3), same shape per episode (aligned frames ô_t, o_t).
-    Returns a list of float64 (K_i,) arrays; the LPIPS of rollout i (DESIGN.md) is ``out[i].mean()``.
+    Returns a list of float64 (K_i,) arrays; the LPIPS of rollout i (docs/metrics.md) is ``out[i].mean()``.
     """
     preds, gts = check_list("preds", preds), check_list("gts", gts)
     if len(preds) != len(gts):

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 
 from metrics._checks import check_pair
 
-# Identical images have infinite PSNR. The oracle adapter is exact (DESIGN.md: every metric is 0 for it), so
+# Identical images have infinite PSNR. The oracle adapter is exact (docs/protocols.md: error metrics 0), so
 # this happens in every table, and JSON cannot hold inf: cap at 100 dB, above what any non-identical 8-bit
 # pair reaches at our sizes (one grey level off in one channel of a 64x64 image is 89 dB). Values above the
 # cap (possible only for near-identical images over ~226x226 pixels) are clipped to it as well, so the cap

@@ -15,7 +15,7 @@ from metrics._checks import as_pair_vectors
 
 
 def pearson_r(real, imagined) -> float:
-    """Pearson correlation between real and imagined success rates over policies (DESIGN.md, via scipy).
+    """Pearson correlation between real and imagined success rates over policies (docs/metrics.md, via scipy).
 
     ``r = cov(R, S) / (std(R) std(S))``. Args: ``real``, ``imagined``: 1-D float sequences (P,), equal length.
     Returns a float; NaN when P < 2 or either input is constant (r is undefined there, not 0).
@@ -32,7 +32,7 @@ def pearson_r(real, imagined) -> float:
 
 
 def mmrv(real, imagined) -> float:
-    """Mean maximum rank violation (SIMPLER; DESIGN.md).
+    """Mean maximum rank violation (SIMPLER; docs/metrics.md).
 
     ``MMRV = (1/N) Σ_i max_j |R_i - R_j| · 1[(S_i > S_j) ≠ (R_i > R_j)]`` with strict comparisons; the
     magnitude comes from the real rates ``R`` only. Args: ``real``, ``imagined``: 1-D float sequences (N,),

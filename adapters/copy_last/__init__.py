@@ -1,4 +1,4 @@
-"""``copy-last``: repeats its input frame and ignores actions (DESIGN.md, reference rows)."""
+"""``copy-last``: repeats its input frame and ignores actions (``docs/protocols.md``, reference rows)."""
 
 from adapters.copy_last.adapter import CopyLastAdapter
 

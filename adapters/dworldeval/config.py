@@ -2,7 +2,7 @@
 ``[models.dworldeval]`` table (the same code runs smoke, quick and paper; a profile is configuration).
 
 Defaults follow the paper where it is specific (App. A: K = 4 keyframes, Δ sampled from [2, 8], w_score = 2,
-w_vis = 1, AdamW; Sec. 3.2.2: history at reduced resolution, global view only) and CPU-SCALE.md where the
+w_vis = 1, AdamW; Sec. 3.2.2: history at reduced resolution, global view only) and docs/dworldeval.md where the
 paper's 8B shapes cannot run (here d = 192, 4 layers; the quick profile's table: d = 128, 8×8 tokens per 64² view).
 """
 

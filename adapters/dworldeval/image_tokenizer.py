@@ -1,10 +1,10 @@
 """MAGVIT-v2-style image tokenizer with lookup-free quantization (LFQ).
 
-Paper: dWorldEval (``shared/paper/dworldeval.tex``), Sec. 3.2.1 -- RGB observations become discrete codes
+Paper: dWorldEval (``docs/dworldeval.md``), Sec. 3.2.1 -- RGB observations become discrete codes
 through a MAGVIT-v2 tokenizer -- and Sec. 3.2.2 -- history keyframes are tokenized at reduced resolution. LFQ:
 Yu et al. 2023, "Language Model Beats Diffusion -- Tokenizer is Key to Visual Generation" (arXiv:2310.05737),
 Sec. 3.1. The paper uses a pretrained MAGVIT-v2; on a 2-core CPU we train a small one from scratch
-(``shared/CPU-SCALE.md``: at 64² the tokenizer is the binding limit, so it gets most of its budget).
+(``docs/dworldeval.md``: at 64² the tokenizer is the binding limit, so it gets most of its budget).
 
 Einstein notation: b - batch, c - channels, d - LFQ bits (code dimension), n - codebook size 2**d,
 m - flattened positions (b h w), H W - pixel grid, h w - token grid (H / 2**len(channels)).

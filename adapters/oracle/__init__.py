@@ -1,4 +1,4 @@
-"""``oracle``: answers from the simulator itself (DESIGN.md, reference rows)."""
+"""``oracle``: answers from the simulator itself (``docs/protocols.md``, reference rows)."""
 
 from adapters.oracle.adapter import OracleAdapter
 

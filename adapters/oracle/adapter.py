@@ -1,7 +1,7 @@
 """The ``oracle`` reference adapter: a "world model" that is the simulator.
 
 It resets the episode's own simulator from the same ``(task, seed)`` and executes the chunks it is given, so
-on ground-truth actions it reproduces the dataset's frames exactly and every error metric is 0 (DESIGN.md:
+on ground-truth actions it reproduces the dataset's frames exactly and every error metric is 0 (docs/protocols.md:
 the floor that makes the other rows readable). On shuffled or inverse actions it shows what the physics
 really does, which is the round-trip suite's physical floor (Sec. 4.2.2). Its progress output is the exact
 simulator label (App. C milestones), so imagined success equals real success on the same actions.

@@ -1,6 +1,6 @@
 """Reading datasets: verified manifest, whole episodes (evaluation) and random-access windows (training).
 
-A window at time ``t`` (DESIGN.md "Episodes, chunks"; paper Sec. 3.2.2 for the sparse keyframe history):
+A window at time ``t`` (``docs/design.md#datasets``; paper Sec. 3.2.2 for the sparse keyframe history):
     history   frames at t - K·stride, ..., t - stride (clamped at 0)  uint8 (K, H, W, 3) per view
     current   frame at t                                              uint8 (H, W, 3)     per view
     actions   a_t .. a_{t+Δ-1}                                        float32 (Δ, A)

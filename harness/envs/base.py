@@ -3,7 +3,7 @@
 Every simulator platform (Meta-World now; robosuite/LIBERO and ManiSkill later) implements ``EnvBackend``.
 Nothing outside a backend branches on the platform: data generation, suites and models only see this API.
 
-Conventions (DESIGN.md, "Episodes, chunks, imagined rollouts"):
+Conventions (``docs/platforms.md#common-conventions``):
 - frames are uint8 RGB ``(H, W, 3)``, upright, keyed by view name;
 - an action is a float vector ``(A,)`` inside ``action_bounds()``; a chunk is ``(Δ, A)``;
 - ``progress`` is one of ``MILESTONES``, computed exactly from simulator state; it is 1.0 exactly when the

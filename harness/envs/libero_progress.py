@@ -1,4 +1,4 @@
-"""Exact progress labels for LIBERO from simulator state (DESIGN.md "Progress labels", paper App. C).
+"""Exact progress labels for LIBERO from simulator state (docs/protocols.md#progress-labels, paper App. C).
 
 Same milestones and the same per-frame reading as Meta-World's ``pick_place`` family
 (``harness.envs.metaworld_progress``), over the task's BDDL goal ``(In obj region)`` / ``(On obj target)``:

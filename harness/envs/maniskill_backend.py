@@ -5,7 +5,7 @@ planner (mplib 0.1.1) segfaults under numpy 2, so the extra pins numpy < 2 for t
 LIBERO and the harness run on numpy 1.26 too (the full test suite passes there, measured), so one environment
 holds all three platforms; see README "Platforms".
 
-Facts this file relies on (PLATFORMS.md, checked against mani-skill 3.0.1 / sapien 3.0.3):
+Facts this file relies on (docs/platforms.md, checked against mani-skill 3.0.1 / sapien 3.0.3):
 - CPU simulation and CPU rendering: ``sim_backend="cpu"``, ``render_backend="cpu"``; SAPIEN renders through
   Vulkan, on this kind of machine Mesa >= 25's lavapipe (``harness.envs.vulkan`` finds or installs it).
 - Views: ``base_camera`` (third-person) and ``hand_camera`` (wrist) of the ``panda_wristcam`` robot, captured

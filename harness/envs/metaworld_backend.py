@@ -1,6 +1,6 @@
 """Meta-World v3 (MuJoCo) backend: the embedded default platform.
 
-Facts this file relies on (PLATFORMS.md, checked against metaworld 3.1.1):
+Facts this file relies on (docs/platforms.md, checked against metaworld 3.1.1):
 - ``reset(seed=...)`` ignores its seed; placements come from ``env.np_random`` when ``seeded_rand_vec`` is on
   and ``_freeze_rand_vec`` off, so we reseed with ``env.seed(seed)`` before every reset.
 - the scripted experts need the goal in the observation: ``_partially_observable = False`` (and the cached

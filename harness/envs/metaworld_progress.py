@@ -1,4 +1,4 @@
-"""Exact progress labels for Meta-World from simulator state (DESIGN.md "Progress labels", paper App. C).
+"""Exact progress labels for Meta-World from simulator state (docs/protocols.md#progress-labels, paper App. C).
 
 The paper asks a VLM to grade each frame independently into 0 / .2 / .4 / .6 / .8 / 1.0. Here the same
 milestones are read off the simulator, per frame, without looking at earlier frames (so a label can fall back,

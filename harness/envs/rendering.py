@@ -1,7 +1,7 @@
 """Offscreen multi-view rendering with the project's own ``mujoco.Renderer``.
 
 On a CPU (Mesa's software rasteriser) shadows, offscreen multisampling and reflections cost ~15x in frame rate
-(PLATFORMS.md). ``fast=True`` turns all three off; the generation benchmark measures the speed-up.
+(docs/platforms.md#rendering). ``fast=True`` turns all three off; the generation benchmark measures the speed-up.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 SAPIEN renders through Vulkan only. On a machine without a GPU that means Mesa's software driver, lavapipe; the
 one Debian 12 ships (Mesa 22.3.6) is refused ("failed to find a rendering device"), Mesa 25.0.7 from
-bookworm-backports works (PLATFORMS.md). SAPIEN bundles its own Vulkan loader, so only the driver (an ICD: a
+bookworm-backports works (docs/platforms.md). SAPIEN bundles its own Vulkan loader, so only the driver (an ICD: a
 shared library and its JSON manifest) is needed. ``ensure_cpu_vulkan()`` finds one, in this order:
 
 1. ``VK_ICD_FILENAMES`` already set by the user (left alone);

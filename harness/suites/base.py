@@ -8,7 +8,7 @@ a suite is three pure-ish methods over plain records:
     aggregate(ctx, records)        -> {key: MetricValue} the results.json entries, bootstrap CI and n on each
 
 Every rollout starts from the real o_0 of its episode (all views) and is open-loop on the request's chunks;
-``RolloutOutput.frames[v][k]`` is ô_{kΔ} with ``frames[v][0] = o_0`` (DESIGN.md).
+``RolloutOutput.frames[v][k]`` is ô_{kΔ} with ``frames[v][0] = o_0`` (``docs/protocols.md``).
 """
 
 from __future__ import annotations

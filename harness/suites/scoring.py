@@ -78,7 +78,7 @@ def view_metric(metric: str, records: list[dict], view: str, labels: dict, ev) -
 
 
 def ranking_metrics(records: list[dict], label: dict, resamples: int, seed: int) -> dict[str, MetricValue]:
-    """Pearson r and MMRV between real and imagined success rates over policies (Sec. 4.2.3, DESIGN.md).
+    """Pearson r and MMRV between real and imagined success rates over policies (Sec. 4.2.3, docs/metrics.md).
 
     Real rate of a policy: the share of its episodes the simulator judged successful; imagined: the share whose
     predicted progress at the final step is 1.0. Intervals resample policies.
