@@ -7,8 +7,8 @@
     shuffle          shuffle_aligned_vs_shuffled (Table 6), shuffle_all_metrics, shuffle_corruption_sweep
     fidelity         fidelity_per_view (Table 4), fidelity_psnr_ssim
 
-Paper tables are numbered as paper/dworldeval.tex numbers its table floats (DESIGN.md counts them
-differently; the \\label in paper_reference.toml is the unambiguous name). Entries are selected by their
+Paper tables are numbered 1, 2, 4, 5, 6 as ``docs/protocols.md`` numbers them (the LaTeX source numbers its
+table floats 1-5; the \\label in paper_reference.toml is the unambiguous name). Entries are selected by their
 ``metric`` and ``labels``, never by parsing a metric key. The paper's numbers come from paper_reference.toml.
 """
 
@@ -26,7 +26,7 @@ from reports.errors import ReportError
 from reports.render import to_csv, to_html, to_latex, to_markdown  # noqa: F401  (re-exported API)
 from reports.table import Cell, LabelColumn, ReferenceBlock, Row, RowGroup, Table, ValueColumn
 
-# The two reference rows every table carries (DESIGN.md "Episodes, chunks, imagined rollouts").
+# The two reference rows every table carries (docs/protocols.md#reference-rows-oracle-and-copy-last).
 BASELINE_ROLES = {"oracle": "floor: replays the simulator", "copy-last": "no-dynamics baseline"}
 METHOD = LabelColumn("method", "Method")
 
