@@ -1,6 +1,7 @@
 """The ``harness`` command line.
 
-Subcommands: ``run`` · ``report`` · ``train`` · ``models`` · ``data generate|verify|info`` · ``envs``.
+Subcommands: ``run`` · ``report`` · ``train`` · ``models`` · ``suites`` · ``data generate|verify|info`` · ``envs``
+· ``doctor``.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ EPILOG = """examples:
   harness report runs/controllability-metaworld-quick
   harness train --model dworldeval --profile quick
   harness models
+  harness suites
   harness data generate                                   # quick profile, default tasks, default cache dir
   harness data generate --profile smoke --out /tmp/smoke
   harness data generate --env metaworld --tasks pick-place-v3,push-v3 --episodes 20 --profile quick --out data/pp
@@ -85,29 +87,30 @@ def cmd_data_info(args) -> int:
 def cmd_run(args) -> int:
     from harness.errors import ConfigError
     from harness.results import RunResult
-    from reports import tables_for, to_markdown
-
     from harness.runner import run_over_platforms, run_suite
+    from harness.suites import SUITES
+    from reports import tables_for, tables_over_platforms, to_markdown
 
+    suite = SUITES.get(args.suite)  # a typo fails here, with the registered names
     envs = list(_csv(args.env) or ())
     common = dict(models=list(_csv(args.models)) if args.models else None, profile=_profile(args), out=args.out,
                   require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
                   show_progress=not args.quiet, report=not args.no_report, say=_say)
-    if args.suite == "fidelity" and not envs and args.dataset is None:
+    if suite.platform_tables and not envs and args.dataset is None:
         from harness.envs import usable_platforms
 
-        # Table 4 over every platform present in this environment, and the profile's own datasets on them
+        # a suite with a table over platforms (Table 4) runs over every platform present in this environment,
+        # and the profile's own datasets on them
         envs = common["profile"].platform_datasets(usable_platforms())
-        _say(f"fidelity over the platforms present: {', '.join(envs)} (choose with --env A,B)")
+        _say(f"{args.suite} over the platforms present: {', '.join(envs)} (choose with --env A,B)")
     if len(envs) > 1:
         if args.dataset is not None:
             raise ConfigError("--dataset names one platform's dataset; it cannot be combined with several --env")
         run_dir = run_over_platforms(args.suite, envs, **common)
         from reports.build import platform_runs
-        from reports.tables import fidelity_tables_over
 
         results = [RunResult.load(d) for d in platform_runs(run_dir)]
-        print(to_markdown(fidelity_tables_over(results)[0]))
+        print(to_markdown(tables_over_platforms(results)[0]))
         return 0
     run_dir = run_suite(args.suite, env=envs[0] if envs else None, dataset=args.dataset, **common)
     print(to_markdown(tables_for(RunResult.load(run_dir))[0]))  # the suite's main table, on stdout
@@ -156,6 +159,17 @@ def cmd_models(args) -> int:
         doc = (cls.__doc__ or sys.modules[cls.__module__].__doc__ or "").strip().splitlines()
         print(f"{name:16s} {'trainable' if cls.trainable else '         '}  [{ADAPTERS.origin(name)}] "
               f"{doc[0] if doc else ''}")
+    return 0
+
+
+def cmd_suites(args) -> int:
+    from harness.suites import SUITES
+
+    for name in SUITES.names():
+        cls = SUITES.get(name)
+        doc = (cls.__doc__ or sys.modules[cls.__module__].__doc__ or "").strip().splitlines()
+        paper = ", ".join(cls.paper_tables) or "-"
+        print(f"{name:16s} {paper:32s} [{SUITES.origin(name)}] {doc[0] if doc else ''}")
     return 0
 
 
@@ -246,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     what = r.add_argument_group("what to run")
     what.add_argument("--suite", required=True, metavar="NAME",
-                      help="controllability | consistency | shuffle | fidelity")
+                      help="a registered suite: built-in or from an installed package (`harness suites` lists them)")
     what.add_argument("--models", metavar="A,B", help="comma-separated world models (default: every registered "
                       "model that can run the suite; see `harness models`)")
     _add_data_args(what, several_envs=True)
@@ -273,6 +287,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("models", help="list registered world models (built-ins and entry points)")
     m.set_defaults(func=cmd_models)
+
+    s = sub.add_parser("suites", help="list registered suites (built-ins and entry points) and the paper tables "
+                       "they regenerate")
+    s.set_defaults(func=cmd_suites)
 
     e = sub.add_parser("envs", help="list environment backends, their tasks and views")
     e.add_argument("env", nargs="?", metavar="ENV")

@@ -111,22 +111,26 @@ class Registry(Generic[T]):
         return cls
 
     def _import(self, name: str, target: str):
-        module, sep, attr = target.partition(":")
-        if not sep:
-            raise RegistryError(f"{self.kind} {name!r}: target {target!r} is not of the form 'module:attr'")
-        try:
-            mod = importlib.import_module(module)
-        except ImportError as e:
-            raise RegistryError(f"{self.kind} {name!r} ({self._origin.get(name, '?')}): cannot import "
-                                f"{module!r}: {e}") from e
-        try:
-            obj = mod
-            for part in attr.split("."):
-                obj = getattr(obj, part)
-        except AttributeError:
-            raise RegistryError(f"{self.kind} {name!r}: module {module!r} has no attribute {attr!r}") from None
-        return obj
+        return import_target(target, f"{self.kind} {name!r} ({self._origin.get(name, '?')})")
 
     @staticmethod
     def _describe(target) -> str:
         return target if isinstance(target, str) else f"{target.__module__}:{target.__qualname__}"
+
+
+def import_target(target: str, what: str):
+    """The object a ``"module:attr"`` string names (``attr`` may be dotted); ``what`` names its owner in errors."""
+    module, sep, attr = target.partition(":")
+    if not sep or not module or not attr:
+        raise RegistryError(f"{what}: target {target!r} is not of the form 'module:attr'")
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as e:
+        raise RegistryError(f"{what}: cannot import {module!r}: {e}") from e
+    try:
+        obj = mod
+        for part in attr.split("."):
+            obj = getattr(obj, part)
+    except AttributeError:
+        raise RegistryError(f"{what}: module {module!r} has no attribute {attr!r}") from None
+    return obj

@@ -4,7 +4,7 @@ Layout (``schema_version`` 1)::
 
     {
       "schema_version": 1,
-      "suite": "controllability",                 # controllability | consistency | shuffle | fidelity
+      "suite": "controllability",                 # a registered suite (harness.suites.SUITES)
       "created": "2026-12-13T22:00:00+00:00",
       "harness_version": "0.1.0", "git_hash": "ae45f6b..." | null,
       "platform": {"env": "metaworld", "machine": "x86_64", "cpus": 2, "device": "cpu",
@@ -50,7 +50,6 @@ from typing import Any
 from harness.errors import HarnessError
 
 SCHEMA_VERSION = 1
-SUITES = ("controllability", "consistency", "shuffle", "fidelity")
 
 
 class ResultsError(HarnessError):
@@ -159,8 +158,12 @@ class RunResult:
                   "metric_backbone", "dataset", "models"):
             if k not in d:
                 raise ResultsError(f"{where}: missing field {k!r}")
+        from harness.suites import SUITES  # the suites' registry imports this module: read it when loading
+
         if d["suite"] not in SUITES:
-            raise ResultsError(f"{where}: unknown suite {d['suite']!r}; expected one of {', '.join(SUITES)}")
+            raise ResultsError(f"{where}: unknown suite {d['suite']!r}; registered suites: "
+                               f"{', '.join(SUITES.names())} (a suite of another package is registered once that "
+                               "package is installed: entry-point group harness.suites)")
         return cls(suite=d["suite"], created=d["created"], harness_version=d["harness_version"],
                    git_hash=d.get("git_hash"), platform=dict(d["platform"]), profile=d["profile"],
                    config=dict(d["config"]), seed=int(d["seed"]), metric_backbone=d["metric_backbone"],

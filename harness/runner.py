@@ -290,14 +290,16 @@ def run_over_platforms(suite: str, envs: list[str], profile: str | Profile = "qu
                        report: bool = True, say=print, **kwargs) -> Path:
     """``suite`` on each platform of ``envs`` into ``<out>/<env>/``, then one report over all of them.
 
-    Only the fidelity suite has a table over platforms (the paper's Table 4: one row group per platform); each
-    platform's run is an ordinary run directory, resumed and reported on its own.
+    Only a suite with tables over platforms (``Suite.platform_tables``: fidelity, the paper's Table 4, one row
+    group per platform) compares them; each platform's run is an ordinary run directory, resumed and reported
+    on its own.
     """
     from reports.build import PLATFORMS
 
-    if suite != "fidelity":
-        raise ConfigError(f"suite {suite}: only the fidelity suite compares platforms (Table 4); "
-                          f"run it with one --env at a time")
+    if not SUITES.get(suite).platform_tables:
+        comparing = [n for n in SUITES.names() if SUITES.get(n).platform_tables]
+        raise ConfigError(f"suite {suite}: has no table over platforms (suites that compare platforms: "
+                          f"{', '.join(comparing) or 'none'}); run it with one --env at a time")
     if len(set(envs)) != len(envs) or not envs:
         raise ConfigError(f"--env: expected distinct platform names, got {envs}")
     prof = profile if isinstance(profile, Profile) else load_profile(profile)

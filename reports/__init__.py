@@ -8,6 +8,7 @@ from reports.build import build_report
 from reports.errors import ReportError
 from reports.render import to_csv, to_html, to_latex, to_markdown
 from reports.table import Table
-from reports.tables import tables_for
+from reports.tables import tables_for, tables_over_platforms
 
-__all__ = ["build_report", "tables_for", "Table", "ReportError", "to_markdown", "to_latex", "to_csv", "to_html"]
+__all__ = ["build_report", "tables_for", "tables_over_platforms", "Table", "ReportError", "to_markdown", "to_latex",
+           "to_csv", "to_html"]

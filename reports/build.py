@@ -13,7 +13,7 @@ from pathlib import Path
 from harness.results import RunResult
 from reports.render import to_csv, to_latex, to_markdown
 from reports.table import Table
-from reports.tables import tables_for
+from reports.tables import tables_for, tables_over_platforms
 
 REPORT_DIR = "report"  # <run_dir>/report/
 PLATFORMS = "platforms.json"  # a run over several platforms: {"suite": ..., "platforms": [env, ...]}
@@ -51,7 +51,9 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
     Raises ``ResultsError`` for a results.json off the schema and ``ReportError`` for a listed rollout file
     that is missing or malformed (checked before anything is written).
     """
-    from reports.figures import load_rollouts, write_corruption_figure, write_rollout_strips  # matplotlib: lazy
+    from harness.registry import import_target
+    from harness.suites import SUITES
+    from reports.figures import load_rollouts, write_rollout_strips  # matplotlib: lazy
 
     run_dir = Path(run_dir)
     if (run_dir / PLATFORMS).exists():
@@ -64,10 +66,10 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
 
     files = _write_tables(out, tables)
     figures: list[tuple[str, str]] = []
-    corruption = write_corruption_figure(result, out) if result.suite == "shuffle" else None
-    if corruption:
-        figures.append((corruption.name, "Action corruption tests: ΔLPIPS and Pearson r against the swap "
-                                         "probability p (paper Fig. ablate_action_corruption)"))
+    for target, caption in SUITES.get(result.suite).report_figures:  # the suite's own figures, then the strips
+        png = import_target(target, f"suite {result.suite!r} report_figures")(result, out)
+        if png:
+            figures.append((png.name, caption))
     for png in write_rollout_strips(result, rollouts, out):
         figures.append((png.name, f"Rollouts of {png.stem.removeprefix('rollouts_')}: ground truth above the "
                                   "imagined rollout"))
@@ -95,17 +97,17 @@ def platform_runs(run_dir: str | Path) -> list[Path]:
 
 
 def build_platforms_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path:
-    """Table 4 over every platform of a multi-platform fidelity run: one row group per platform.
+    """The suite's tables over every platform of a multi-platform run (``Suite.platform_tables``; Table 4: one
+    row group per platform).
 
     Each platform's own run directory keeps its full report (rollout strips included); this one links to them.
     """
     from reports.html import report_page
-    from reports.tables import fidelity_tables_over
 
     run_dir = Path(run_dir)
     dirs = platform_runs(run_dir)
     results = [RunResult.load(d) for d in dirs]
-    tables = fidelity_tables_over(results)
+    tables = tables_over_platforms(results)
     out = Path(out_dir) if out_dir is not None else run_dir / REPORT_DIR
     out.mkdir(parents=True, exist_ok=True)
     files = _write_tables(out, tables)

@@ -1,6 +1,7 @@
 """The report tables of each suite, built from a ``RunResult`` as ``Table`` objects (reports/table.py).
 
-``tables_for(result)`` returns the suite's main table (the paper's layout) and its supplementary tables:
+``tables_for(result)`` calls the builder the run's suite names (``Suite.report_tables`` in its registry entry),
+which returns its main table (the paper's layout) and its supplementary tables; the built-in suites' are here:
 
     controllability  controllability_main (Table 1), controllability_all_metrics
     consistency      consistency_round_trip (Tables 2 and 5), consistency_round_trip_gap
@@ -381,14 +382,28 @@ def fidelity_tables(result: RunResult) -> list[Table]:
     return fidelity_tables_over([result])
 
 
-SUITE_TABLES: dict[str, Callable[[RunResult], list[Table]]] = {
-    "controllability": controllability_tables, "consistency": consistency_tables,
-    "shuffle": shuffle_tables, "fidelity": fidelity_tables,
-}
+# ---------------------------------------------------------------- the suite's own builder (its registry entry)
+
+def suite_builder(suite: str, attr: str = "report_tables") -> Callable:
+    """The function a registered suite names in ``attr`` (``Suite.report_tables`` or ``Suite.platform_tables``)."""
+    from harness.registry import import_target
+    from harness.suites import SUITES
+
+    target = getattr(SUITES.get(suite), attr)
+    if not target:
+        raise ReportError(f"suite {suite!r} has no tables over several platforms (Suite.{attr} is not set); "
+                          "report each platform's run on its own")
+    return import_target(target, f"suite {suite!r} ({SUITES.origin(suite)}) {attr}")
 
 
 def tables_for(result: RunResult) -> list[Table]:
     """Every report table of the run's suite: the main (paper-layout) table first, then the supplementary ones."""
-    if result.suite not in SUITE_TABLES:
-        raise ReportError(f"suite {result.suite!r} has no report tables; known: {', '.join(SUITE_TABLES)}")
-    return SUITE_TABLES[result.suite](result)
+    return suite_builder(result.suite)(result)
+
+
+def tables_over_platforms(results: list[RunResult]) -> list[Table]:
+    """The tables of one suite's runs on several platforms (``harness run`` over platforms: Table 4)."""
+    suites = sorted({r.suite for r in results})
+    if len(suites) != 1:
+        raise ReportError(f"tables over platforms: expected the runs of one suite, got {suites or 'no runs'}")
+    return suite_builder(suites[0], "platform_tables")(results)

@@ -1,4 +1,4 @@
-"""Extending the harness without touching it: a third-party adapter package, and a trainable adapter."""
+"""Extending the harness without touching it: third-party adapter and suite packages, a trainable adapter."""
 
 import json
 import os
@@ -12,7 +12,7 @@ from safetensors.numpy import load_file, save_file
 
 from harness.data.reader import DatasetReader
 from harness.models import ADAPTERS
-from harness.results import RunResult
+from harness.results import ResultsError, RunResult
 from harness.runner import run_suite
 from harness.training import COMPLETE
 from harness.world_model import Capabilities, LoadContext, Prediction, WorldModel
@@ -43,6 +43,56 @@ def test_third_party_adapter_found_through_entry_point(tmp_path, suite_dataset):
                                      "--profile", "smoke", "--dataset", str(suite_dataset), "--out",
                                      str(tmp_path / "r2"), "--quiet"], capture_output=True, text=True)
     assert proc.returncode == 2 and "Unknown world model 'my-world-model'" in proc.stderr
+
+
+def test_third_party_suite_found_through_entry_point(tmp_path, suite_dataset):
+    """pip-install the example suite package: `harness` lists and runs it, results.json names it, and the report
+    holds the table the suite's own builder makes; without the package its results.json is refused by name."""
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                    "--target", str(target), str(ROOT / "examples" / "my_suite")], check=True, capture_output=True)
+    env = {**os.environ, "PYTHONPATH": str(target)}
+    harness = [sys.executable, "-m", "harness.cli"]
+    listed = subprocess.run(harness + ["suites"], env=env, capture_output=True, text=True, check=True).stdout
+    assert "final-frame" in listed and "entry point of my-suite" in listed and "controllability" in listed
+    out = tmp_path / "run"
+    proc = subprocess.run(harness + ["run", "--suite", "final-frame", "--models", "oracle,copy-last", "--profile",
+                                     "smoke", "--dataset", str(suite_dataset), "--out", str(out), "--quiet"],
+                          env=env, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "Drift at the end of an imagined rollout" in proc.stdout  # the suite's main table, on stdout
+    results = json.loads((out / "results.json").read_text())
+    assert results["suite"] == "final-frame"
+    oracle = results["models"]["oracle"]["metrics"]["lpips_final"]
+    assert oracle["value"] == 0.0 and oracle["n"] > 0 and oracle["higher_is_better"] is False
+    assert results["models"]["copy-last"]["metrics"]["psnr_final"]["higher_is_better"] is True
+    table = (out / "report" / "final_frame.md").read_text()
+    assert "oracle" in table and "copy-last" in table and "LPIPS (↓)" in table and "PSNR (↑)" in table
+    assert "final_frame" in (out / "report" / "report.html").read_text()
+    # in this process the package is not installed: the suite is unknown, and the message says why
+    with pytest.raises(ResultsError, match="unknown suite 'final-frame'; registered suites: controllability.*"
+                                           "entry-point group harness.suites"):
+        RunResult.load(out)
+
+
+def test_a_suite_declares_its_name_and_report_tables():
+    from harness.suites import Suite
+
+    with pytest.raises(TypeError, match="must set the class attribute `name`"):
+        type("NoName", (Suite,), {"report_tables": "m:f"})
+    with pytest.raises(TypeError, match="`report_tables` must name a function as 'module:function'"):
+        type("NoTables", (Suite,), {"name": "no-tables"})
+    with pytest.raises(TypeError, match="`platform_tables` must name a function"):
+        type("BadPlatforms", (Suite,), {"name": "bad", "report_tables": "m:f", "platform_tables": "m.f"})
+
+
+def test_only_a_suite_with_tables_over_platforms_runs_over_them(tmp_path):
+    from harness.errors import ConfigError
+    from harness.runner import run_over_platforms
+
+    with pytest.raises(ConfigError, match="suite shuffle: has no table over platforms .*compare platforms: "
+                                          "fidelity"):
+        run_over_platforms("shuffle", ["metaworld", "libero"], profile="smoke", out=tmp_path)
 
 
 class MeanMotionAdapter(WorldModel):

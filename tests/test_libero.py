@@ -210,7 +210,7 @@ def test_fidelity_runs_over_metaworld_and_libero(tmp_path):
     table = fidelity_tables_over(results)[0]
     assert len(table.groups) == 2
     assert (run / "report" / "report.html").exists() and (run / "libero" / "report" / "report.html").exists()
-    with pytest.raises(ConfigError, match="only the fidelity suite"):
+    with pytest.raises(ConfigError, match="no table over platforms .*compare platforms: fidelity\)"):
         run_over_platforms("controllability", ["metaworld", "libero"], profile="smoke", out=tmp_path / "c")
 
 

@@ -6,6 +6,10 @@
 | ``consistency`` | Tables 2, 5 | round-trip LPIPS for H ∈ {5, 10, 15, 20}, views averaged; no-memory ablation |
 | ``shuffle`` | Table 6, App. B figure | aligned vs shuffled actions; ΔLPIPS (and r, MMRV) against p |
 | ``fidelity`` | Table 4 | LPIPS, ΔLPIPS per view |
+
+This registry is the one list of suites: ``harness run --suite``, ``results.json`` and the reports read it (each
+``Suite`` names its own report tables), so a suite of another package registers through the entry-point group
+``harness.suites`` with no change here (``examples/my_suite/``).
 """
 
 from __future__ import annotations

@@ -85,15 +85,41 @@ def capped(refs: list[EpisodeRef], cap: int) -> list[EpisodeRef]:
 
 
 class Suite(abc.ABC):
-    """One protocol of the paper. ``name`` is the registry key and the ``--suite`` value."""
+    """One protocol. ``name`` is the registry key and the ``--suite`` value; ``report_tables`` names the
+    function that turns its results.json into report tables. A third-party suite registers through the
+    entry-point group ``harness.suites`` (``examples/my_suite/``) and needs nothing else in the harness."""
 
     name: ClassVar[str] = ""
-    #: the paper tables this suite regenerates
-    tables: ClassVar[tuple[str, ...]] = ()
+    #: the paper tables this suite regenerates (``harness suites`` lists them)
+    paper_tables: ClassVar[tuple[str, ...]] = ()
+    #: ``"module:function"``: its report tables, a function ``RunResult -> list[reports.table.Table]`` with the
+    #: main table first (imported only when a report is built, so listing suites imports no report code)
+    report_tables: ClassVar[str] = ""
+    #: ``"module:function"``: its tables over several platforms' runs, ``list[RunResult] -> list[Table]``; a
+    #: suite that has one (Table 4) runs over every platform present when no ``--env`` is given
+    platform_tables: ClassVar[str] = ""
+    #: ``("module:function", caption)`` pairs: report figures, ``(RunResult, out_dir) -> Path | None`` each
+    report_figures: ClassVar[tuple[tuple[str, str], ...]] = ()
     #: the adapter must predict progress (only for metrics that need it; see ``optional_progress``)
     need_progress: ClassVar[bool] = False
     #: whether models with a no-memory variant also run it (Table 2's ablation rows)
     runs_no_memory_variant: ClassVar[bool] = False
+
+    def __init_subclass__(cls, abstract: bool = False, **kwargs):
+        # as WorldModel: a suite that forgot its registry key or its tables is refused where it is defined
+        # (``class Base(Suite, abstract=True)`` declares an intermediate base)
+        super().__init_subclass__(**kwargs)
+        if abstract:
+            return
+        where = f"{cls.__module__}.{cls.__qualname__}"
+        if not isinstance(cls.name, str) or not cls.name:
+            raise TypeError(f"{where}: a Suite must set the class attribute `name` (its registry key, e.g. "
+                            "name = 'my-suite')")
+        for attr in ("report_tables", "platform_tables"):
+            target = getattr(cls, attr)
+            if not isinstance(target, str) or (target or attr == "report_tables") and ":" not in target:
+                raise TypeError(f"{where}: `{attr}` must name a function as 'module:function' (e.g. "
+                                f"'my_package.tables:my_tables'), got {target!r}")
 
     def views(self, dataset_views: tuple[str, ...], third_person: str) -> tuple[str, ...]:
         """The views the suite scores; the default is the shared third-person view only (Table 1)."""

@@ -30,7 +30,8 @@ def _safe(key: str) -> str:
 
 class ConsistencySuite(Suite):
     name = "consistency"
-    tables = ("Table 2", "Table 5")
+    paper_tables = ("Table 2", "Table 5")
+    report_tables = "reports.tables:consistency_tables"
     runs_no_memory_variant = True
 
     def views(self, dataset_views, third_person):

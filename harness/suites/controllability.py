@@ -42,7 +42,8 @@ def score_open_loop(ctx, requests, outputs, episodes, views) -> list[dict]:
 
 class ControllabilitySuite(Suite):
     name = "controllability"
-    tables = ("Table 1",)
+    paper_tables = ("Table 1",)
+    report_tables = "reports.tables:controllability_tables"
 
     def requests(self, ctx):
         return open_loop_requests(ctx)

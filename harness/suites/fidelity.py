@@ -14,7 +14,9 @@ from harness.suites.scoring import VIDEO_METRICS, view_metric
 
 class FidelitySuite(Suite):
     name = "fidelity"
-    tables = ("Table 4",)
+    paper_tables = ("Table 4",)
+    report_tables = "reports.tables:fidelity_tables"
+    platform_tables = "reports.tables:fidelity_tables_over"  # Table 4: one row group per platform
 
     def views(self, dataset_views, third_person):
         return tuple(dataset_views)

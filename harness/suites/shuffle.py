@@ -24,7 +24,11 @@ def p_label(p: float) -> str:
 
 class ShuffleSuite(Suite):
     name = "shuffle"
-    tables = ("Table 6", "Fig. action corruption")
+    paper_tables = ("Table 6", "Fig. action corruption")
+    report_tables = "reports.tables:shuffle_tables"
+    report_figures = (("reports.figures:write_corruption_figure",
+                       "Action corruption tests: ΔLPIPS and Pearson r against the swap probability p "
+                       "(paper Fig. ablate_action_corruption)"),)
 
     def requests(self, ctx):
         aligned = open_loop_requests(ctx)

@@ -1,0 +1,1 @@
+"""An example third-party suite package (README, "Add your own suite")."""
