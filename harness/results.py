@@ -183,3 +183,57 @@ class RunResult:
         except json.JSONDecodeError as e:
             raise ResultsError(f"{path}: not valid JSON ({e})") from None
         return cls.from_json(d, str(path))
+
+    def to_frame(self):
+        """Every aggregate as a pandas DataFrame: one row per model x metric entry.
+
+        Columns: ``model`` (the key in ``models``), ``display_name``, ``entry`` (the metric key), ``metric``,
+        ``value``, ``ci_low``, ``ci_high`` (NaN for an empty aggregate), ``n``, ``higher_is_better``,
+        ``excluded``, then one column per label any entry has (``subset``, ``view``, ``H``, ``p``,
+        ``condition``, ...; ``None`` where an entry lacks it, values as in the file). Rows in file order.
+        """
+        import pandas as pd
+
+        fixed = ["model", "display_name", "entry", "metric", "value", "ci_low", "ci_high", "n", "higher_is_better",
+                 "excluded"]
+        labels: list[str] = []
+        for mr in self.models.values():
+            for m in mr.metrics.values():
+                labels += [k for k in m.labels if k not in labels]
+        # a label named like a fixed column (none of the built-in suites has one) keeps its own column
+        shown = {k: f"label_{k}" if k in fixed else k for k in labels}
+        rows = [[key, mr.display_name, entry, m.metric, m.value, m.ci_low, m.ci_high, m.n, m.higher_is_better,
+                 m.excluded, *[m.labels.get(k) for k in labels]]
+                for key, mr in self.models.items() for entry, m in mr.metrics.items()]
+        df = pd.DataFrame(rows, columns=fixed + [shown[k] for k in labels])
+        df = df.astype({"value": float, "ci_low": float, "ci_high": float, "n": int, "higher_is_better": bool,
+                        "excluded": int})
+        return df.astype({shown[k]: object for k in labels})  # H stays 10, not 10.0 beside a None
+
+
+def read_episodes(run_dir: str | Path):
+    """A run directory's ``episodes.jsonl`` (one record per model x rollout) as a pandas DataFrame.
+
+    Nested values are flattened with dots: a controllability record's ``values.corner.delta_lpips`` is the
+    rollout's ΔLPIPS on the corner view. ``model`` and ``key`` (the rollout) come first; rows in file order. A
+    torn last line (a run killed mid-write) is left out, as the runner does; the file is only read.
+    """
+    import pandas as pd
+
+    path = Path(run_dir)
+    if path.is_dir():
+        path = path / "episodes.jsonl"
+    if not path.exists():
+        raise ResultsError(f"{path}: no episodes.jsonl (run `harness run --suite NAME --out DIR` first)")
+    lines = path.read_text().splitlines()
+    records = []
+    for i, line in enumerate(lines):
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i != len(lines) - 1:
+                raise ResultsError(f"{path}: line {i + 1} is not valid JSON; expected one JSON record per line "
+                                   "(only a torn last line is skipped)") from None
+    df = pd.json_normalize(records, sep=".") if records else pd.DataFrame(columns=["model", "key"])
+    first = [c for c in ("model", "key") if c in df.columns]
+    return df[first + [c for c in df.columns if c not in first]]

@@ -7,6 +7,7 @@ Run directory (names are constants below)::
     episodes.jsonl    one record per (model, rollout), appended and fsynced batch by batch: a killed run loses at
                       most the batch in flight and recomputes nothing finished
     rollouts/<model>/<rollout>.npz    ground truth and imagined frames of a few rollouts (report strips)
+    videos/<rollout>.webm             per strip rollout, the ground truth beside every model's (``reports.video``)
     ground_truth/     what a suite computed from the simulator (e.g. physical round trips), cached
     results.json      the aggregates (``harness.results``), rewritten after every model
     report/           tables, plots and report.html (``reports.build_report``)
@@ -237,6 +238,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
         say(f"  skipped {name}: {why}")
     suite_obj.prepare(ctx, requests)
     strip_keys = set(suite_obj.strip_requests(requests, prof.eval.rollout_strips))
+    strip_refs = {r.key: r.ref for r in requests if r.key in strip_keys}
 
     result = RunResult(suite=suite, created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                        harness_version=_version(), git_hash=git_hash(), platform=platform_info(env_name),
@@ -270,12 +272,13 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
             display_name=pm.model.display_name, adapter=pm.model.name, variant=pm.model.variant,
             capabilities=caps.to_json(), progress_judge="model progress output" if caps.progress else None,
             metrics=suite_obj.aggregate(ctx, log.of(pm.key), caps.progress))
-        result.rollouts = _strip_entries(run_dir, result.models, third)
+        result.rollouts = _strip_entries(run_dir, result.models, third, strip_refs)
         result.save(run_dir / RESULTS)
     for pm in planned:
         close = getattr(pm.model, "close", None)
         if callable(close):
             close()
+    _write_videos(run_dir, result, say)
     result.save(run_dir / RESULTS)
     say(f"results: {run_dir / RESULTS}")
     if report:
@@ -321,7 +324,12 @@ def run_over_platforms(suite: str, envs: list[str], profile: str | Profile = "qu
     return run_dir
 
 
-def _strip_entries(run_dir: Path, models, view: str) -> list[dict]:
+def _strip_entries(run_dir: Path, models, view: str, refs: dict | None = None) -> list[dict]:
+    """The rollouts entries of results.json; ``refs`` (request key -> EpisodeRef) adds each strip's task and
+    verdict (D_succ / D_fail), which the report's strips and videos show."""
+    from harness.suites.strips import verdict
+
+    refs = refs or {}
     out = []
     for key in models:
         d = run_dir / ROLLOUTS / key
@@ -329,9 +337,38 @@ def _strip_entries(run_dir: Path, models, view: str) -> list[dict]:
             if f.name.endswith(".tmp.npz"):
                 continue
             rollout = f.stem.replace("__", "/")  # suite keys are "<condition>/<episode_id>"
-            out.append({"model": key, "rollout": rollout, "episode_id": rollout.split("/", 1)[-1], "view": view,
-                        "file": f"{ROLLOUTS}/{key}/{f.name}"})
+            entry = {"model": key, "rollout": rollout, "episode_id": rollout.split("/", 1)[-1], "view": view,
+                     "file": f"{ROLLOUTS}/{key}/{f.name}"}
+            if rollout in refs:
+                entry |= {"task": refs[rollout].task, "verdict": verdict(refs[rollout])}
+            out.append(entry)
     return out
+
+
+def _write_videos(run_dir: Path, result: RunResult, say) -> None:
+    """The strip rollouts as videos (ground truth beside every model), recorded in their rollouts entries.
+
+    Written once every model is done (a video shows all of them); a failure to encode costs the videos only,
+    never the numbers: it is reported and the run goes on.
+    """
+    from reports.errors import ReportError
+    from reports.video import write_rollout_videos
+
+    if not result.rollouts:
+        return
+    try:
+        videos = write_rollout_videos(run_dir, result)
+    except ReportError as e:
+        say(f"warning: no rollout videos: {e}")
+        return
+    except ImportError as e:  # opencv is a dependency; a broken install should not cost the run's numbers
+        say(f"warning: no rollout videos: opencv cannot be imported ({e}); "
+            "`pip install opencv-python-headless` and run the same command again")
+        return
+    for entry in result.rollouts:
+        rel = videos.get(str(entry.get("rollout", entry.get("episode_id", ""))))
+        if rel:
+            entry["video"] = rel
 
 
 def _version() -> str:

@@ -54,6 +54,7 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
     from harness.registry import import_target
     from harness.suites import SUITES
     from reports.figures import load_rollouts, write_rollout_strips  # matplotlib: lazy
+    from reports.video import listed_videos
 
     run_dir = Path(run_dir)
     if (run_dir / PLATFORMS).exists():
@@ -62,6 +63,8 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
     out = Path(out_dir) if out_dir is not None else run_dir / REPORT_DIR
     tables = tables_for(result)
     rollouts = load_rollouts(result, run_dir)
+    videos = [(Path(os.path.relpath(run_dir / rel, out)).as_posix(), caption)  # in the run dir, beside rollouts/
+              for rel, caption in listed_videos(result, run_dir)]
     out.mkdir(parents=True, exist_ok=True)
 
     files = _write_tables(out, tables)
@@ -79,7 +82,7 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
     from reports.html import report_page
 
     results_link = Path(os.path.relpath(run_dir / "results.json", out)).as_posix()
-    page = report_page(result, tables, figures, [f.name for f in files], results_link)
+    page = report_page(result, tables, figures, [f.name for f in files], results_link, videos=videos)
     return _write(out / REPORT_HTML, page)
 
 

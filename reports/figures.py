@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
 from harness.results import RunResult  # noqa: E402
+from harness.suites.strips import VERDICT_TEXT  # noqa: E402
 from reports.errors import ReportError  # noqa: E402
 from reports.tables import is_random_backbone, method_label, ordered_keys, ordered_models  # noqa: E402
 
@@ -41,6 +42,8 @@ class Rollout:
     gt: np.ndarray  # uint8 (K+1, H, W, 3)
     pred: np.ndarray  # uint8 (K+1, H, W, 3)
     chunk: int  # Δ: environment steps between two frames
+    task: str = ""  # as the rollouts entry names it (runs before it was recorded: "")
+    verdict: str = ""  # "D_succ" / "D_fail": the simulator's verdict on the episode ("" when not recorded)
 
 
 def load_rollout(run_dir: Path, entry: dict) -> Rollout:
@@ -71,7 +74,8 @@ def load_rollout(run_dir: Path, entry: dict) -> Rollout:
     if chunk.shape != () or chunk.dtype.kind not in "iu":
         raise ReportError(f"{where}: chunk is {chunk.dtype} {chunk.shape}; expected a scalar int (Δ)")
     return Rollout(model=str(entry["model"]), episode_id=str(entry.get("episode_id", path.stem)),
-                   view=str(entry.get("view", "?")), file=rel, gt=gt, pred=pred, chunk=int(chunk))
+                   view=str(entry.get("view", "?")), file=rel, gt=gt, pred=pred, chunk=int(chunk),
+                   task=str(entry.get("task") or ""), verdict=str(entry.get("verdict") or ""))
 
 
 def load_rollouts(result: RunResult, run_dir: str | Path) -> list[Rollout]:
@@ -126,8 +130,9 @@ def rollout_strip(title: str, rollouts: list[Rollout], footer: str = "") -> Imag
     draw.text((pad, 2), title, fill="black", font=font)
     y = line + pad
     for r, steps, gt, pred, _ in sections:
-        draw.text((pad, y), f"episode {r.episode_id} | view {r.view} | chunk = {r.chunk} steps | {r.file}",
-                  fill="black", font=font)
+        what = [VERDICT_TEXT.get(r.verdict, r.verdict), r.task]
+        draw.text((pad, y), " | ".join([f"episode {r.episode_id}", *[w for w in what if w], f"view {r.view}",
+                                        f"chunk = {r.chunk} steps", r.file]), fill="black", font=font)
         x = gutter
         for i, im in zip(steps, gt):
             draw.text((x + 2, y + line), f"t={i * r.chunk}", fill=(80, 80, 80), font=font)

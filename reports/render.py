@@ -2,16 +2,15 @@
 and an HTML fragment for report.html. All four read the same Table, and the same bold flags (``best_flags``).
 
 Cell text: Markdown and HTML show ``0.215 ±0.012 (n=63)`` (± the half-width of the bootstrap 95% interval);
-LaTeX shows the value only, as the paper does; CSV has value, ci_low, ci_high, n, excluded for every cell.
+LaTeX shows the value only, as the paper does; CSV has value, ci_low, ci_high, n, excluded for every cell
+(one row per cell, written through a pandas frame: ``table_frame``).
 NaN (an empty aggregate, n = 0) is "—" (``---`` in LaTeX), never 0. A blank cell is not part of that row's
 source (e.g. a horizon the paper did not report).
 """
 
 from __future__ import annotations
 
-import csv
 import html
-import io
 import math
 
 from reports.table import Cell, RowGroup, Table, best_flags, block_starts, column_groups, label_spans, DECIMALS
@@ -175,11 +174,17 @@ def _csv_num(x: float) -> str:
     return "NaN" if math.isnan(x) else f"{x:.6f}"
 
 
-def to_csv(table: Table) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["table", "block", "source", "model", *[c.key for c in table.label_columns], "column", "value",
-                "ci_low", "ci_high", "n", "excluded", "higher_is_better", "bold"])
+def table_frame(table: Table):
+    """The table as a pandas DataFrame, one row per non-blank cell, every field text as the CSV writes it.
+
+    Columns: table, block (measured | paper reference), source, model, one per label column, column (the value
+    column's key), value, ci_low, ci_high, n, excluded (empty for paper cells), higher_is_better, bold.
+    """
+    import pandas as pd
+
+    header = ["table", "block", "source", "model", *[c.key for c in table.label_columns], "column", "value",
+              "ci_low", "ci_high", "n", "excluded", "higher_is_better", "bold"]
+    rows = []
     blocks = [("measured", "this run", table.groups, True)]
     blocks += [("paper reference", ref.source, ref.groups, False) for ref in table.references]
     for block, source, groups, with_bold in blocks:
@@ -191,11 +196,17 @@ def to_csv(table: Table) -> str:
                         continue
                     paper = cell.n is None
                     hib = "" if cell.higher_is_better is None else str(cell.higher_is_better).lower()
-                    w.writerow([table.name, block, source, row.key, *row.labels, table.value_columns[k].key,
-                                _csv_num(cell.value), "" if paper else _csv_num(cell.ci_low),
-                                "" if paper else _csv_num(cell.ci_high), "" if paper else cell.n,
-                                "" if paper else cell.excluded, hib, str(bool(flags and flags[i][k])).lower()])
-    return buf.getvalue()
+                    rows.append([table.name, block, source, row.key, *row.labels, table.value_columns[k].key,
+                                 _csv_num(cell.value), "" if paper else _csv_num(cell.ci_low),
+                                 "" if paper else _csv_num(cell.ci_high), "" if paper else str(cell.n),
+                                 "" if paper else str(cell.excluded), hib, str(bool(flags and flags[i][k])).lower()])
+    # text columns: the numbers keep the 6 decimals and "NaN" above, whatever pandas would make of floats
+    return pd.DataFrame(rows, columns=header, dtype=object)
+
+
+def to_csv(table: Table) -> str:
+    """The table's CSV: ``table_frame`` written by pandas (minimal quoting, "\\n" line ends)."""
+    return table_frame(table).to_csv(index=False, lineterminator="\n")
 
 
 # ---------------------------------------------------------------- HTML fragment
@@ -247,13 +258,15 @@ def _html_groups(groups: list[RowGroup], with_bold: bool, css: str) -> list[str]
 
 def to_html(table: Table) -> str:
     caption = [f"<strong>{_h(table.title)}</strong>"] + [_h(p) for p in table.provenance]
-    out = [f'<table class="report-table" id="{_h(table.name)}">', "<caption>" + "<br>".join(caption) + "</caption>",
+    # the box scrolls, not the page, when a table is wider than it (controllability_all_metrics at 1280 px)
+    out = ['<div class="table-scroll">',
+           f'<table class="report-table" id="{_h(table.name)}">', "<caption>" + "<br>".join(caption) + "</caption>",
            *_html_header(table), *_html_groups(table.groups, True, "measured")]
     for ref in table.references:
         out += ['<tbody class="reference-title">',
                 f'<tr><th colspan="{table.n_columns}">{_h(ref.title)}<br><small>Source: {_h(ref.source)}'
                 "</small></th></tr>", "</tbody>", *_html_groups(ref.groups, False, "reference")]
-    out.append("</table>")
+    out += ["</table>", "</div>"]
     out += [f'<p class="warning"><strong>WARNING:</strong> {_h(w)}</p>' for w in table.warnings]
     notes = ["Cells: value ±half-width of the bootstrap 95% interval (n = items averaged; hover a cell for the "
              f"interval); {DASH}: no data (n = 0)."] + table.footnotes

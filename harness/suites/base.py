@@ -23,6 +23,7 @@ import numpy as np
 from harness.config import EvalConfig
 from harness.data.reader import DatasetReader, Episode, EpisodeRef
 from harness.results import MetricValue
+from harness.suites.strips import pick_strips
 
 
 @dataclass
@@ -142,8 +143,9 @@ class Suite(abc.ABC):
         """results.json entries from the records of one model."""
 
     def strip_requests(self, requests: list[RolloutRequest], count: int) -> list[str]:
-        """Keys of the rollouts saved for the report's strips."""
-        return [r.key for r in requests[:count]]
+        """Keys of the rollouts saved for the report's strips and videos: D_succ and D_fail episodes in turn,
+        from different tasks (``strips.pick_strips``)."""
+        return pick_strips(requests, count)
 
     def strip_ground_truth(self, ctx: SuiteContext, request: RolloutRequest, episode: Episode) -> np.ndarray:
         """The real frames a strip shows above the prediction: uint8 ``(K+1, H, W, 3)`` of the third-person view

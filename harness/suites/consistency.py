@@ -20,6 +20,7 @@ from harness.envs import make_env
 from harness.rollout import imagine
 from harness.suites.base import RolloutRequest, Suite, capped, ground_truth_chunks
 from harness.suites.scoring import base_record, mean_metric, values_of
+from harness.suites.strips import pick_strips
 
 GROUND_TRUTH_DIR = "ground_truth/round_trip"
 
@@ -85,9 +86,9 @@ class ConsistencySuite(Suite):
             return "strip" in z.files
 
     def strip_requests(self, requests, count):
-        """The longest round trips (largest H) make the most telling strips."""
+        """The longest round trips (largest H) make the most telling strips (D_succ and D_fail in turn)."""
         longest = max((r.labels["H"] for r in requests), default=0)
-        return [r.key for r in requests if r.labels["H"] == longest][:count]
+        return pick_strips([r for r in requests if r.labels["H"] == longest], count)
 
     def strip_ground_truth(self, ctx, request, episode):
         """The simulator's own round trip (what the physics does with the same 2H chunks)."""
