@@ -18,6 +18,7 @@ from adapters.dworldeval.image_tokenizer import (
     downsample_frames,
     train_image_tokenizer,
 )
+from harness.errors import CheckpointError
 from metrics import psnr
 
 @pytest.fixture(autouse=True, scope="module")
@@ -209,13 +210,61 @@ def test_resume_after_kill_matches_straight_run(tmp_path, monkeypatch):
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
+def test_checkpoint_faults_are_checkpoint_errors_naming_the_file(overfit, tmp_path):
+    """One checkpoint module for the tokenizer and the transformer: a missing, corrupt or half-written checkpoint
+    is a CheckpointError naming the file, and a resume continues from exactly what was saved."""
+    import shutil
+
+    from adapters.dworldeval.checkpoint import load_checkpoint, save_checkpoint
+
+    _, out, _, _ = overfit
+    with pytest.raises(CheckpointError, match=f"{CONFIG_FILE}: missing"):
+        ImageTokenizer.load(tmp_path / "nowhere")
+    bad = tmp_path / "bad"
+    shutil.copytree(out, bad)
+    (bad / CONFIG_FILE).write_text("{not json")
+    with pytest.raises(CheckpointError, match=f"{CONFIG_FILE}: not valid JSON"):
+        ImageTokenizer.load(bad)
+    shutil.copy(out / CONFIG_FILE, bad / CONFIG_FILE)
+    (bad / WEIGHTS_FILE).write_bytes(b"\0" * 16)
+    with pytest.raises(CheckpointError, match=f"{WEIGHTS_FILE}: not a readable safetensors file"):
+        ImageTokenizer.load(bad)
+    doc = json.loads((out / CONFIG_FILE).read_text())
+    (bad / CONFIG_FILE).write_text(json.dumps({**doc, "format_version": 99}))
+    with pytest.raises(CheckpointError, match="format_version 99"):
+        ImageTokenizer.load(bad)
+
+    torch.manual_seed(0)
+    net = torch.nn.Linear(3, 2)
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-2)
+    net(torch.ones(4, 3)).sum().backward()
+    opt.step()
+    save_checkpoint(tmp_path / "a", "net", net, opt, {"losses": [1.0]}, step=1)
+    save_checkpoint(tmp_path / "b", "net", net, opt, {"losses": [1.0]}, step=2)
+    again = torch.nn.Linear(3, 2)
+    again_opt = torch.optim.AdamW(again.parameters(), lr=1e-2)
+    meta = load_checkpoint(tmp_path / "a", "net", again, again_opt)
+    assert meta["step"] == 1 and meta["losses"] == [1.0] and torch.equal(again.weight, net.weight)
+    assert torch.equal(again_opt.state_dict()["state"][0]["exp_avg"], opt.state_dict()["state"][0]["exp_avg"])
+    # a kill between the renames: the step-2 weights beside the step-1 meta
+    shutil.copy(tmp_path / "b" / "net.safetensors", tmp_path / "a" / "net.safetensors")
+    with pytest.raises(CheckpointError, match="net.safetensors: saved at step 2, but net.json is at step 1 "
+                                              ".*interrupted"):
+        load_checkpoint(tmp_path / "a", "net", again)
+    with pytest.raises(CheckpointError, match="net.safetensors: does not fit this Linear"):
+        load_checkpoint(tmp_path / "b", "net", torch.nn.Linear(3, 5))
+    (tmp_path / "b" / "net.optim.safetensors").unlink()
+    with pytest.raises(CheckpointError, match="net.optim.safetensors: missing"):
+        load_checkpoint(tmp_path / "b", "net", again, again_opt)
+
+
 def test_resume_with_more_steps_and_config_mismatch(tmp_path):
     reader, quiet, cfg = _FakeReader(_squares()), (lambda *_: None), dataclasses.replace(TINY, steps=20)
     assert train_image_tokenizer(reader, cfg, tmp_path, ("corner",), show_progress=False, log=quiet)["steps"] == 20
     s = train_image_tokenizer(reader, dataclasses.replace(cfg, steps=40), tmp_path, ("corner",),
                               show_progress=False, log=quiet)
     assert s["steps"] == 40 and np.isfinite(s["final_loss"]["total"])
-    with pytest.raises(ValueError, match="differs from the checkpoint"):
+    with pytest.raises(CheckpointError, match="differs from the checkpoint"):
         train_image_tokenizer(reader, dataclasses.replace(cfg, lr=1e-2), tmp_path, ("corner",),
                               show_progress=False, log=quiet)
 

@@ -13,9 +13,7 @@ m - flattened positions (b h w), H W - pixel grid, h w - token grid (H / 2**len(
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-import os
 import time
 from pathlib import Path
 
@@ -23,15 +21,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from einops import rearrange
-from safetensors import safe_open
-from safetensors.torch import load_file, save_file
 from torch import nn
 
+from adapters.dworldeval.checkpoint import load_checkpoint, read_meta, save_checkpoint, write_json
 from adapters.dworldeval.schedule import budget_fraction, warmup_cosine
+from harness.errors import CheckpointError
 
-WEIGHTS_FILE = "image_tokenizer.safetensors"
-CONFIG_FILE = "image_tokenizer.json"
-OPTIM_FILE = "image_tokenizer_optim.safetensors"
+CHECKPOINT = "image_tokenizer"  # the checkpoint's stem (adapters.dworldeval.checkpoint): its three files below
+WEIGHTS_FILE = f"{CHECKPOINT}.safetensors"
+CONFIG_FILE = f"{CHECKPOINT}.json"
+OPTIM_FILE = f"{CHECKPOINT}.optim.safetensors"
 SUMMARY_FILE = "image_tokenizer_summary.json"
 FORMAT_VERSION = 1
 # Soft code assignment p(c | z) = softmax(-||z - c||² / T): T = 1/100 as in MAGVIT-v2's open re-implementations;
@@ -256,46 +255,32 @@ class ImageTokenizer(nn.Module):
                 out[i:i + INFER_CHUNK] = x.to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
         return out
 
-    # ---- checkpoint I/O: safetensors + JSON, never pickle ----------------------------------------------------
+    # ---- checkpoint I/O: the shared safetensors + JSON checkpoint (adapters.dworldeval.checkpoint) -----------
     def save(self, directory, optimizer: torch.optim.Optimizer | None = None) -> None:
-        """Write WEIGHTS_FILE, CONFIG_FILE (config + ``training_state``) and, with ``optimizer``, OPTIM_FILE.
-
-        Each file goes to a temporary name and is renamed (atomic on POSIX); the JSON is renamed last and the
-        safetensors carry the step in their metadata, so a kill between two renames is detected on resume.
-        """
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        meta = {"step": str(self.training_state.get("step", 0))}
-        state = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
-        _atomic(d / WEIGHTS_FILE, lambda p: save_file(state, str(p), metadata=meta))
-        if optimizer is not None:  # AdamW state as "<param index>.<exp_avg|exp_avg_sq|step>" tensors
-            flat = {f"{i}.{k}": torch.as_tensor(v).detach().cpu().contiguous()
-                    for i, st in optimizer.state_dict()["state"].items() for k, v in st.items()}
-            _atomic(d / OPTIM_FILE, lambda p: save_file(flat, str(p), metadata=meta))
-        doc = {"format_version": FORMAT_VERSION, "config": self.cfg.to_json(), "training": self.training_state}
-        _atomic(d / CONFIG_FILE, lambda p: p.write_text(json.dumps(doc, indent=1) + "\n"))
+        """Write WEIGHTS_FILE, CONFIG_FILE (config + ``training_state``) and, with ``optimizer``, OPTIM_FILE."""
+        save_checkpoint(Path(directory), CHECKPOINT, self, optimizer,
+                        {"format_version": FORMAT_VERSION, "config": self.cfg.to_json(),
+                         "training": self.training_state}, step=self.training_state.get("step", 0))
 
     @classmethod
     def load(cls, directory) -> "ImageTokenizer":
         """Read a :meth:`save`'d tokenizer (eval mode, CPU); ``training_state`` holds its training record."""
-        d = Path(directory)
-        for name in (CONFIG_FILE, WEIGHTS_FILE):
-            if not (d / name).is_file():
-                raise FileNotFoundError(f"{d / name}: missing; expected a directory written by ImageTokenizer.save")
-        doc = json.loads((d / CONFIG_FILE).read_text())
-        if doc.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{d / CONFIG_FILE}: format_version {doc.get('format_version')}, "
-                             f"expected {FORMAT_VERSION}")
-        model = cls(ImageTokenizerConfig.from_json(doc["config"]))
-        model.load_state_dict(load_file(str(d / WEIGHTS_FILE)))
-        model.training_state = doc.get("training", {})
+        model = cls(_saved_config(Path(directory)))
+        meta = load_checkpoint(Path(directory), CHECKPOINT, model)
+        model.training_state = meta.get("training", {})
         return model.eval()
 
 
-def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
+def _saved_config(directory: Path) -> ImageTokenizerConfig:
+    """The config a tokenizer checkpoint was saved with, refused by name when of another format version."""
+    doc = read_meta(directory, CHECKPOINT)
+    if doc.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{directory / CONFIG_FILE}: format_version {doc.get('format_version')}, expected "
+                              f"{FORMAT_VERSION}; delete {directory} to train the tokenizer again")
+    try:
+        return ImageTokenizerConfig.from_json(doc["config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{directory / CONFIG_FILE}: not a tokenizer config this version reads ({e})") from None
 
 
 def _to_float(frames) -> torch.Tensor:
@@ -396,7 +381,7 @@ def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, his
         model.tokens_shape(res)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.99), weight_decay=1e-4)
     step, seconds, rng = 0, 0.0, np.random.default_rng(cfg.seed)
-    if resume and (out_dir / CONFIG_FILE).is_file() and (out_dir / OPTIM_FILE).is_file():
+    if resume and (out_dir / CONFIG_FILE).is_file():
         step, seconds, rng = _resume(model, opt, cfg, out_dir, log)
     train, stride = _load_frames(reader, "train", views, history_view, history_resolution, log)
     load_s, warmup = time.time() - t_start, max(1, min(100, cfg.steps // 10))
@@ -434,7 +419,7 @@ def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, his
                "final_loss": {k: v.item() for k, v in losses.items()},
                **_evaluate(model, test, views, history_view, history_resolution),
                "tokens_shape": list(model.tokens_shape(reader.resolution)), "config": cfg.to_json()}
-    _atomic(out_dir / SUMMARY_FILE, lambda p: p.write_text(json.dumps(summary, indent=1) + "\n"))
+    write_json(out_dir / SUMMARY_FILE, summary)
     log(f"image tokenizer: {step} steps ({stopped}), {seconds:.0f} s, test PSNR {summary['test_psnr_db']:.2f} dB, "
         f"{summary['lpips_metric']} {summary['test_lpips']:.4f}, codebook usage {summary['codebook_usage']:.1%}")
     return summary
@@ -449,24 +434,12 @@ def _checkpoint(model, opt, out_dir, step, seconds, rng, stopped) -> None:
 
 def _resume(model, opt, cfg, out_dir: Path, log):
     """Restore weights, AdamW state and the sampling RNG from ``out_dir``: returns (step, seconds, rng)."""
-    doc = json.loads((out_dir / CONFIG_FILE).read_text())
-    saved = ImageTokenizerConfig.from_json(doc["config"])
+    saved = _saved_config(out_dir)
     diff = [f.name for f in dataclasses.fields(cfg) if getattr(saved, f.name) != getattr(cfg, f.name)]
     if set(diff) - {"steps"}:  # only the step target may change between calls (to train longer)
-        raise ValueError(f"cfg: differs from the checkpoint in {out_dir} in {diff}; use another out_dir "
-                         "or resume=False")
-    tr = doc["training"]
-    for name in (WEIGHTS_FILE, OPTIM_FILE):
-        with safe_open(str(out_dir / name), "pt") as f:
-            if (f.metadata() or {}).get("step") != str(tr["step"]):
-                raise ValueError(f"{out_dir / name}: step {(f.metadata() or {}).get('step')} != {CONFIG_FILE} step "
-                                 f"{tr['step']} (interrupted save); delete {out_dir} to restart")
-    model.load_state_dict(load_file(str(out_dir / WEIGHTS_FILE)))
-    sd, state = opt.state_dict(), {}
-    for key, v in load_file(str(out_dir / OPTIM_FILE)).items():
-        i, k = key.split(".", 1)
-        state.setdefault(int(i), {})[k] = v
-    opt.load_state_dict({**sd, "state": state})
+        raise CheckpointError(f"{out_dir}: the tokenizer config differs from the checkpoint's in {diff}; use "
+                              "another out_dir or resume=False")
+    tr = load_checkpoint(out_dir, CHECKPOINT, model, opt)["training"]
     rng = np.random.default_rng()
     rng.bit_generator.state = tr["rng"]
     log(f"image tokenizer: resuming from step {tr['step']} in {out_dir}")

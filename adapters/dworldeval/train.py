@@ -227,11 +227,11 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
         bar.update(1)
         bar.set_postfix(loss=f"{np.mean(losses[-50:]):.3f}", vis=f"{stats['visual_acc']:.2f}")
         if step % cfg.checkpoint_every == 0:
-            save_checkpoint(out, TRANSFORMER, net, opt, {"step": step, "losses": losses,
-                                                         "seconds": seconds_before + time.time() - t0})
+            save_checkpoint(out, TRANSFORMER, net, opt,
+                            {"losses": losses, "seconds": seconds_before + time.time() - t0}, step)
     bar.close()
     seconds = seconds_before + time.time() - t0
-    save_checkpoint(out, TRANSFORMER, net, opt, {"step": step, "losses": losses, "seconds": seconds})
+    save_checkpoint(out, TRANSFORMER, net, opt, {"losses": losses, "seconds": seconds}, step)
     net.eval()
     summary.update(transformer_steps=step, transformer_seconds=round(seconds, 1), transformer_stopped_by=stop,
                    transformer_params=net.parameter_count(), sequence_length=model.layout.length,
