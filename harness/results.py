@@ -158,12 +158,8 @@ class RunResult:
                   "metric_backbone", "dataset", "models"):
             if k not in d:
                 raise ResultsError(f"{where}: missing field {k!r}")
-        from harness.suites import SUITES  # the suites' registry imports this module: read it when loading
-
-        if d["suite"] not in SUITES:
-            raise ResultsError(f"{where}: unknown suite {d['suite']!r}; registered suites: "
-                               f"{', '.join(SUITES.names())} (a suite of another package is registered once that "
-                               "package is installed: entry-point group harness.suites)")
+        if not isinstance(d["suite"], str) or not d["suite"]:
+            raise ResultsError(f"{where}: suite {d['suite']!r}, expected a suite's registry name")
         return cls(suite=d["suite"], created=d["created"], harness_version=d["harness_version"],
                    git_hash=d.get("git_hash"), platform=dict(d["platform"]), profile=d["profile"],
                    config=dict(d["config"]), seed=int(d["seed"]), metric_backbone=d["metric_backbone"],

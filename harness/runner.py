@@ -275,9 +275,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
         result.rollouts = _strip_entries(run_dir, result.models, third, strip_refs)
         result.save(run_dir / RESULTS)
     for pm in planned:
-        close = getattr(pm.model, "close", None)
-        if callable(close):
-            close()
+        pm.model.close()
     _write_videos(run_dir, result, say)
     result.save(run_dir / RESULTS)
     say(f"results: {run_dir / RESULTS}")

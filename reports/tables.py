@@ -386,9 +386,14 @@ def fidelity_tables(result: RunResult) -> list[Table]:
 
 def suite_builder(suite: str, attr: str = "report_tables") -> Callable:
     """The function a registered suite names in ``attr`` (``Suite.report_tables`` or ``Suite.platform_tables``)."""
+    from harness.errors import close_matches
     from harness.registry import import_target
     from harness.suites import SUITES
 
+    if suite not in SUITES:  # results.json names any suite; its tables come from the suite's registry entry
+        raise ReportError(f"results of suite {suite!r}, which is not registered here.{close_matches(suite, SUITES)} "
+                          f"Registered: {', '.join(SUITES.names())} (a suite of another package is registered "
+                          "once that package is installed: entry-point group harness.suites)")
     target = getattr(SUITES.get(suite), attr)
     if not target:
         raise ReportError(f"suite {suite!r} has no tables over several platforms (Suite.{attr} is not set); "

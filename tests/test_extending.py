@@ -12,7 +12,7 @@ from safetensors.numpy import load_file, save_file
 
 from harness.data.reader import DatasetReader
 from harness.models import ADAPTERS
-from harness.results import ResultsError, RunResult
+from harness.results import RunResult
 from harness.runner import run_suite
 from harness.training import COMPLETE
 from harness.world_model import Capabilities, LoadContext, Prediction, WorldModel
@@ -69,10 +69,14 @@ def test_third_party_suite_found_through_entry_point(tmp_path, suite_dataset):
     table = (out / "report" / "final_frame.md").read_text()
     assert "oracle" in table and "copy-last" in table and "LPIPS (↓)" in table and "PSNR (↑)" in table
     assert "final_frame" in (out / "report" / "report.html").read_text()
-    # in this process the package is not installed: the suite is unknown, and the message says why
-    with pytest.raises(ResultsError, match="unknown suite 'final-frame'; registered suites: controllability.*"
-                                           "entry-point group harness.suites"):
-        RunResult.load(out)
+    # in this process the package is not installed: its results load, but its tables are unknown, and the
+    # message says why
+    from reports import ReportError, tables_for
+
+    result = RunResult.load(out)
+    with pytest.raises(ReportError, match="results of suite 'final-frame', which is not registered here. "
+                                          "Registered: controllability.*entry-point group harness.suites"):
+        tables_for(result)
 
 
 def test_a_suite_declares_its_name_and_report_tables():

@@ -37,21 +37,15 @@ import numpy as np
 # Meta-World one, in one process; found when the test files ran in another order).
 from harness.envs import rendering  # noqa: F401
 from harness.envs.base import EnvBackend, SimState, StepResult, TaskSpec, highest_milestone
+from harness.envs.maniskill_panda import ARM_DIM, world_position
 from harness.errors import ConfigError, PlatformUnavailable, did_you_mean
 
 VIEWS = ("base_camera", "hand_camera")
 #: views of the bimanual task only: the second robot's wrist camera
 BIMANUAL_VIEWS = ("right_hand_camera",)
-ARM_DIM = 8  # one robot's action: 7 joint deltas + gripper
 CONTROL_MODE = "pd_joint_delta_pos"
-DELTA_LIMIT = 0.1  # rad per step at action 1 (ManiSkill's Panda pd_joint_delta_pos config)
 NEAR = 0.05  # m, as the other platforms' labellers
 DISPLACED = 0.02  # m: a sliding object has been moved
-
-
-def world_position(entity) -> np.ndarray:
-    """World position (metres, float64) of a ManiSkill actor or link of the single (CPU) scene."""
-    return entity.pose.p[0].cpu().numpy().astype(np.float64)
 
 
 @functools.cache

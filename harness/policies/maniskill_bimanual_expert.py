@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.envs.maniskill_backend import ARM_DIM, DELTA_LIMIT, world_position
+from harness.envs.maniskill_panda import ARM_DIM, DELTA_LIMIT, world_position
 from harness.policies.base import Observation, Policy
 
 TASK = "TwoRobotStackCube-v1"

@@ -16,7 +16,7 @@ import warnings
 
 import numpy as np
 
-from harness.envs.maniskill_backend import DELTA_LIMIT
+from harness.envs.maniskill_panda import DELTA_LIMIT
 from harness.errors import ConfigError
 from harness.policies.base import Observation, Policy
 from harness.policies.maniskill_bimanual_expert import ManiSkillBimanualStackExpert

@@ -23,6 +23,7 @@ from harness.suites.scoring import base_record, mean_metric, values_of
 from harness.suites.strips import pick_strips
 
 GROUND_TRUTH_DIR = "ground_truth/round_trip"
+SIMULATOR = "oracle"  # the registered world model that is the simulator itself: the physical floor
 
 
 def _safe(key: str) -> str:
@@ -58,7 +59,7 @@ class ConsistencySuite(Suite):
 
     def prepare(self, ctx, requests):
         """The physical floor: the simulator's frame after each request's 2H chunks (cached, resumable)."""
-        from adapters.oracle import OracleAdapter
+        from harness.models import ADAPTERS
 
         strips = set(self.strip_requests(requests, ctx.eval.rollout_strips))
         todo = [r for r in requests if not self._gt_path(ctx, r.key).exists()
@@ -66,7 +67,7 @@ class ConsistencySuite(Suite):
         if not todo:
             return
         (ctx.run_dir / GROUND_TRUTH_DIR).mkdir(parents=True, exist_ok=True)
-        sim = OracleAdapter()
+        sim = ADAPTERS.get(SIMULATOR)()  # the oracle adapter: the simulator replaying the same actions
         try:
             for batch, outputs, _ in imagine(sim, todo, ctx.reader, ctx.views, ctx.eval.chunk,
                                              ctx.eval.batch_size, ctx.env):
