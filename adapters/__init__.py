@@ -1,5 +1,8 @@
-"""World-model adapters (dWorldEval and the reimplemented baselines), one sub-package each.
+"""World-model adapters, one sub-package each: ``dworldeval/`` (the paper's model, trained by the harness) and
+the two reference rows every table carries, ``oracle/`` (the simulator itself) and ``copy_last/`` (registered
+as ``copy-last``: no dynamics).
 
-The adapter interface and the registry arrive with the suites (issue 3); this package holds their
-implementations, one folder per model: ``worldeval/``, ``worldgym/``, ``ctrlworld/``, ``dworldeval/``.
+The interface is ``harness.world_model.WorldModel``; the harness finds these through its registry
+(``harness.models.ADAPTERS``), never by importing them, and third-party adapters through the entry-point group
+``harness.adapters``.
 """

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -55,7 +54,7 @@ def _print_summary(m: dict, out: Path) -> None:
     print(f"{out}: {m['episodes']} episodes, {m['steps']} steps, {m['bytes'] / 1e6:.1f} MB, dataset hash "
           f"{m['dataset_hash']}; this call {m['generation_seconds_this_call']:.1f} s "
           f"({m['resumed_shards']} shards kept from an earlier run)")
-    print(f"splits: " + ", ".join(f"{k} {len(v)}" for k, v in m["splits"].items())
+    print("splits: " + ", ".join(f"{k} {len(v)}" for k, v in m["splits"].items())
           + f"; test: {len(m['test_success'])} successes (D_succ), {len(m['test_failure'])} failures (D_fail)")
     for task, pols in m["success_rates"].items():
         print(f"  {task:26s} " + "  ".join(f"{p} {d['success_rate']:.2f} (n={d['n']})" for p, d in pols.items()))

@@ -21,7 +21,3 @@ ADAPTERS: Registry[WorldModel] = Registry(
         "dworldeval": "adapters.dworldeval.adapter:DWorldEvalAdapter",
     },
 )
-
-
-def get_adapter(name: str) -> type[WorldModel]:
-    return ADAPTERS.get(name)

@@ -130,7 +130,7 @@ def load_context(profile: Profile, reader: DatasetReader, checkpoint: Path | Non
                        checkpoint_dir=checkpoint)
 
 
-def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader: DatasetReader, views, env: str,
+def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader: DatasetReader, views,
                  show_progress: bool, say) -> tuple[list[PlannedModel], dict[str, str]]:
     explicit = names is not None
     names = list(ADAPTERS.names()) if names is None else names
@@ -220,7 +220,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                           f"{', '.join(reader.views)}")
     views = suite_obj.views(reader.views, third)
     net = metrics.lpips_net(require_pretrained=require_pretrained)
-    planned, skipped = _load_models(models, suite_obj, prof, reader, views, env_name, show_progress, say)
+    planned, skipped = _load_models(models, suite_obj, prof, reader, views, show_progress, say)
 
     run_dir = Path(out) if out is not None else default_run_dir(suite, label, prof.name)
     # what changes the numbers (not the batch size or how many strips are saved), JSON-normalised

@@ -215,9 +215,9 @@ def controllability_tables(result: RunResult) -> list[Table]:
     tables = [make_table(
         result, "controllability_main", "Action controllability (paper Table 1 layout)", [METHOD],
         [f.column for f in main], groups, "",
-        [f"LPIPS column: LPIPS on the Expert subset (D_succ; entry lpips_expert), as the paper's single LPIPS "
+        ["LPIPS column: LPIPS on the Expert subset (D_succ; entry lpips_expert), as the paper's single LPIPS "
          "column; the Failure subset's LPIPS is in controllability_all_metrics.",
-         f"Open-loop imagined rollouts on the ground-truth action chunks, scored on the shared third-person "
+         "Open-loop imagined rollouts on the ground-truth action chunks, scored on the shared third-person "
          f"view ({view}). Expert = D_succ, Failure = D_fail, by the simulator's verdict."])]
     subsets = {"expert": "Expert (D_succ)", "failure": "Failure (D_fail)"}
     every = [Filler(ValueColumn(f"{metric}_{s}", f"{header} ({arrow(result, metric)})", subsets[s]), metric,

@@ -41,9 +41,5 @@ def shard_file(task: str, k: int) -> str:
     return f"{SHARD_DIR}/{shard_stem(task, k)}.hdf5"
 
 
-def sidecar_file(task: str, k: int) -> str:
-    return f"{SHARD_DIR}/{shard_stem(task, k)}.json"
-
-
 def episode_id(task: str, index: int) -> str:
     return f"{task}/{index:04d}"

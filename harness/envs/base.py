@@ -1,6 +1,6 @@
 """The environment backend interface.
 
-Every simulator platform (Meta-World now; robosuite/LIBERO and ManiSkill later) implements ``EnvBackend``.
+Every simulator platform (Meta-World, LIBERO on robosuite, ManiSkill on SAPIEN) implements ``EnvBackend``.
 Nothing outside a backend branches on the platform: data generation, suites and models only see this API.
 
 Conventions (``docs/platforms.md#common-conventions``):

@@ -82,6 +82,8 @@ class ManiSkillBackend(EnvBackend):
     restore_replays = True  # set_state replays from the reset: exact, where ManiSkill's own set_state is not
 
     def __init__(self, resolution: int = 64, views=VIEWS, fast_render: bool = True) -> None:
+        # fast_render: the other backends' MuJoCo render settings; SAPIEN's renderer has none to switch (the
+        # argument keeps make_env's one signature)
         if int(resolution) < 8:
             raise ConfigError(f"maniskill: resolution must be >= 8 pixels, got {resolution}")
         self.resolution = int(resolution)

@@ -30,8 +30,6 @@ class Policy(abc.ABC):
 
     #: the id written into episode records (e.g. ``"expert"``, ``"noise-0.5"``)
     name: str = ""
-    #: whether ``act`` needs ``Observation.images``
-    needs_images: bool = False
 
     def supports(self, spec) -> bool:
         """Whether this policy can act on the task ``spec`` (a ``TaskSpec``); data generation checks it first."""

@@ -36,7 +36,6 @@ STALL_WINDOW = 6  # steps: the descent has stalled (table or object below) when 
 RELEASE_CLEARANCE = 0.03  # m between the object's lowest point and the target's top at release
 
 APPROACH, DESCEND, CLOSE, LIFT, CARRY_TO, LOWER, RELEASE, RETREAT = range(8)
-PHASE_NAMES = ("approach", "descend", "close", "lift", "carry", "lower", "release", "retreat")
 
 
 def _wrap_half_turn(angle: float) -> float:

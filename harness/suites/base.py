@@ -75,10 +75,6 @@ def ground_truth_frames(ep: Episode, view: str, n_chunks: int, chunk: int) -> np
     return ep.frames[view][: n_chunks * chunk + 1: chunk]
 
 
-def n_chunks_of(ref: EpisodeRef, chunk: int) -> int:
-    return ref.length // chunk
-
-
 def capped(refs: list[EpisodeRef], cap: int) -> list[EpisodeRef]:
     """The first ``cap`` episodes by id (all when ``cap`` is 0): a fixed, reproducible subset."""
     refs = sorted(refs, key=lambda r: r.episode_id)
