@@ -198,6 +198,16 @@ def cmd_envs(args) -> int:
     return 0
 
 
+def cmd_lpips(args) -> int:
+    import json
+
+    import metrics
+
+    net = metrics.lpips_net(require_pretrained=True)  # fetches and converts the trunk on first use
+    print(json.dumps({"metric": net.name, **net.provenance}, indent=2))
+    return 0
+
+
 def cmd_doctor(args) -> int:
     from harness.doctor import main as doctor
 
@@ -295,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("env", nargs="?", metavar="ENV")
     e.set_defaults(func=cmd_envs)
 
+    lp = sub.add_parser("lpips", help="fetch (once) and check the pretrained LPIPS AlexNet trunk; print where it "
+                        "came from and its reference distances")
+    lp.set_defaults(func=cmd_lpips)
     d = sub.add_parser("doctor", help="which platforms, metric backbone and accelerator work in this environment, "
                        "and how to enable the rest")
     d.add_argument("env", nargs="?", metavar="ENV", help="check one platform only")
@@ -302,11 +315,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _user_errors() -> tuple[type[Exception], ...]:
+    """The errors that are the user's to fix (printed without a traceback). The metrics library has its own
+    (it does not depend on the harness); it can only have raised one if it was imported, and importing it here
+    would load torch for every ``harness --help``."""
+    lpips_model = sys.modules.get("metrics.lpips_model")
+    return (HarnessError,) + ((lpips_model.LpipsUnavailableError,) if lpips_model is not None else ())
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except HarnessError as e:
+    except Exception as e:
+        if not isinstance(e, _user_errors()):
+            raise
         print(f"harness: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

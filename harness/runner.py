@@ -2,7 +2,7 @@
 
 Run directory (names are constants below)::
 
-    run.json          what the run is (suite, profile, eval config, dataset hash, metric backbone): a resumed run
+    run.json          what the run is (suite, profile, eval config, dataset hash, metric backbone and trunk): a resumed run
                       must match it, so results from different settings are never mixed
     episodes.jsonl    one record per (model, rollout), appended and fsynced batch by batch: a killed run loses at
                       most the batch in flight and recomputes nothing finished
@@ -226,7 +226,9 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     # what changes the numbers (not the batch size or how many strips are saved), JSON-normalised
     scoring = {k: v for k, v in prof.eval.to_json().items() if k not in ("batch_size", "rollout_strips")}
     fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "eval": scoring,
-                                         "dataset_hash": reader.dataset_hash, "metric_backbone": net.name}))
+                                         "dataset_hash": reader.dataset_hash, "metric_backbone": net.name,
+                                         # which trunk file: a resume never mixes two
+                                         "metric_trunk": {k: net.provenance.get(k) for k in ("source", "sha256")}}))
     _check_run_dir(run_dir, fingerprint, overwrite)
     log = EpisodeLog(run_dir / EPISODES)
     ctx = SuiteContext(reader=reader, eval=prof.eval, env=env_name, third_person_view=third, views=views,
@@ -243,7 +245,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     result = RunResult(suite=suite, created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                        harness_version=_version(), git_hash=git_hash(), platform=platform_info(env_name),
                        profile=prof.name, config=prof.eval.to_json(), seed=prof.eval.seed,
-                       metric_backbone=net.name,
+                       metric_backbone=net.name, metric_provenance=net.provenance,
                        dataset={"path": str(data_dir), "dataset_hash": reader.dataset_hash, "env": env_name,
                                 "name": label,
                                 "resolution": reader.resolution, "views": list(reader.views),
