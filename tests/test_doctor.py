@@ -40,14 +40,22 @@ def test_doctor_names_a_broken_platform_and_its_fix(capsys, broken_platform):
 
 
 def test_doctor_says_which_lpips_backbone_the_tables_will_name(tmp_path, monkeypatch):
-    import metrics.lpips_model as lm
+    import metrics
     from harness.doctor import check_lpips
 
-    monkeypatch.setattr(lm, "alexnet_path", lambda: tmp_path / lm.ALEXNET_FILE)
-    missing = check_lpips()
-    assert missing.status == "warn" and "lpips[alex-random]" in missing.detail and lm.ALEXNET_URL in missing.fix
-    (tmp_path / lm.ALEXNET_FILE).write_bytes(b"x")
-    assert check_lpips().status == "ok"
+    ok = check_lpips()  # the session's pretrained trunk (conftest shares the converted copy)
+    assert ok.status == "ok" and "lpips[alex]" in ok.detail and "0.7219 / 0.1376" in ok.detail
+    # no hub file, no converted trunk, no fetch: the random trunk, said so, with the command that fixes it
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))
+    monkeypatch.setenv(metrics.lpips_trunk.TRUNK_DIR_ENV, str(tmp_path / "lpips"))
+    monkeypatch.setenv(metrics.lpips_model.NO_FETCH_ENV, "1")
+    metrics.clear_cache()
+    try:
+        missing = check_lpips()
+    finally:
+        metrics.clear_cache()
+    assert missing.status == "warn" and "lpips[alex-random]" in missing.detail and "harness lpips" in missing.fix
+    assert "HARNESS_LPIPS_NO_FETCH is set" in missing.detail
 
 
 def test_doctor_unknown_platform_suggests_names(capsys):
