@@ -12,6 +12,18 @@ from adapters.dworldeval.transformer import MaskedDiffusionTransformer
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """As in test_dworldeval_image_tokenizer.py: tiny models gain nothing from a second thread, and on a shared
+    2-core machine OpenMP's spinning threads make them many times slower (measured: the memorisation test 115 s
+    with two threads, 5 s with one); restore the setting for the rest of the session."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 VOCAB = Vocab(text_size=20, codebook_size=16, action_size=12)
 LAYOUT = SequenceLayout(text_len=4, history_frames=2, history_tokens=2, views=1, frame_tokens=6, action_len=4)
 

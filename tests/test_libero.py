@@ -188,29 +188,40 @@ def test_generated_dataset_is_read_by_the_common_reader(tmp_path):
     assert ep.frames["agentview"].shape[0] == ep.actions.shape[0] + 1
 
 
-def test_fidelity_runs_over_metaworld_and_libero(tmp_path):
+# The slow variant trains dworldeval on both platforms from the smoke profile's LIBERO data (about 5 min on 2
+# cores); the default one runs the reference rows on two short LIBERO episodes (both go to the test split).
+@pytest.mark.parametrize("models, episodes", [
+    pytest.param(("oracle", "copy-last"), dict(episodes_per_task=2, max_steps=40), id="reference-rows"),
+    pytest.param(("oracle", "copy-last", "dworldeval"), {}, marks=pytest.mark.slow, id="with-dworldeval")])
+def test_fidelity_runs_over_metaworld_and_libero(models, episodes, tmp_path):
     """`harness run --suite fidelity` over the platforms present: every suite input comes from the common
-    dataset reader, the trainable model trains on LIBERO's 7-dim actions and views unchanged, the oracle is the
-    floor on both platforms, one Table 4 groups the platforms."""
+    dataset reader, the oracle is the floor on both platforms, one Table 4 groups the platforms; the trainable
+    model (slow variant) trains on LIBERO's 7-dim actions and views unchanged."""
+    import dataclasses
+
+    from harness.config import load_profile
     from harness.results import RunResult
     from harness.runner import run_over_platforms
     from reports.build import platform_runs
     from reports.tables import fidelity_tables_over
 
-    run = run_over_platforms("fidelity", ["metaworld", "libero"], profile="smoke",
-                             models=["oracle", "copy-last", "dworldeval"], out=tmp_path / "fid", show_progress=False,
-                             say=lambda *_: None)
+    smoke = load_profile("smoke")
+    profile = dataclasses.replace(smoke, platforms={**smoke.platforms,
+                                                    "libero": {**smoke.platforms["libero"], **episodes}})
+    run = run_over_platforms("fidelity", ["metaworld", "libero"], profile=profile, models=list(models),
+                             out=tmp_path / "fid", show_progress=False, say=lambda *_: None)
     results = [RunResult.load(d) for d in platform_runs(run)]
     assert [r.dataset["env"] for r in results] == ["metaworld", "libero"]
     lib = results[1]
     for view in VIEWS:
         assert lib.models["oracle"].metrics[f"lpips_{view}"].value == 0.0
         assert lib.models["copy-last"].metrics[f"lpips_{view}"].value > 0.0
-        assert np.isfinite(lib.models["dworldeval"].metrics[f"lpips_{view}"].value)
+        if "dworldeval" in models:
+            assert np.isfinite(lib.models["dworldeval"].metrics[f"lpips_{view}"].value)
     table = fidelity_tables_over(results)[0]
     assert len(table.groups) == 2
     assert (run / "report" / "report.html").exists() and (run / "libero" / "report" / "report.html").exists()
-    with pytest.raises(ConfigError, match="no table over platforms .*compare platforms: fidelity\)"):
+    with pytest.raises(ConfigError, match=r"no table over platforms .*compare platforms: fidelity\)"):
         run_over_platforms("controllability", ["metaworld", "libero"], profile="smoke", out=tmp_path / "c")
 
 

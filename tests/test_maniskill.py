@@ -112,13 +112,20 @@ def test_expert_succeeds_and_labels_are_exact(ms):
 def test_smoke_datasets_and_table_4_over_maniskill_and_its_bimanual_dataset(tmp_path):
     """Both datasets (8- and 16-dim actions, two and three views) go through the common writer, reader, suite
     and report; the bimanual one is the smoke profile's ``[platforms.maniskill-bimanual]``, its own row group."""
+    import dataclasses
+
+    from harness.config import load_profile
     from harness.results import RunResult
     from harness.runner import run_over_platforms
     from reports import to_markdown
     from reports.build import platform_runs
     from reports.tables import fidelity_tables_over
 
-    run = run_over_platforms("fidelity", ["maniskill", "maniskill-bimanual"], profile="smoke", out=tmp_path / "fid",
+    # episodes cut to 24 steps (6 chunks): the reference rows need no more, and SAPIEN steps slowly on 2 cores
+    smoke = load_profile("smoke")
+    profile = dataclasses.replace(smoke, platforms={name: {**table, "max_steps": 24} if name.startswith("maniskill")
+                                                    else table for name, table in smoke.platforms.items()})
+    run = run_over_platforms("fidelity", ["maniskill", "maniskill-bimanual"], profile=profile, out=tmp_path / "fid",
                              models=["oracle", "copy-last"], show_progress=False, report=True, say=lambda *_: None)
     single, bimanual = (RunResult.load(d) for d in platform_runs(run))
     assert single.dataset["env"] == bimanual.dataset["env"] == "maniskill"

@@ -168,22 +168,25 @@ class _Interrupting(WorldModel):
         return Prediction(self.b.session_ids, dict(self.b.frames))
 
 
-def test_killed_run_resumes_to_the_same_result(registered, suite_dataset, smoke_profile, tmp_path):
+# shuffle: every condition (aligned, shuffled, each p) resumed; ~2 min on 2 cores, so the default run resumes the
+# controllability suite's rollouts (the same runner path) instead
+@pytest.mark.parametrize("suite", ["controllability", pytest.param("shuffle", marks=pytest.mark.slow)])
+def test_killed_run_resumes_to_the_same_result(suite, registered, suite_dataset, smoke_profile, tmp_path):
     registered(_Interrupting)
     prof = dataclasses.replace(smoke_profile, eval=dataclasses.replace(smoke_profile.eval, batch_size=1))
     kw = dict(models=["oracle", "interrupting-test"], profile=prof, dataset=suite_dataset, show_progress=False,
               report=False, say=lambda m: None)
     _Interrupting.fail_at, _Interrupting.calls = None, 0
-    run_suite("shuffle", out=tmp_path / "full", **kw)
+    run_suite(suite, out=tmp_path / "full", **kw)
     _Interrupting.fail_at, _Interrupting.calls = 3, 0
     with pytest.raises(KeyboardInterrupt):
-        run_suite("shuffle", out=tmp_path / "killed", **kw)
+        run_suite(suite, out=tmp_path / "killed", **kw)
     done = EpisodeLog(tmp_path / "killed" / EPISODES).records
     assert len(done) > 0
     with open(tmp_path / "killed" / EPISODES, "a") as f:
         f.write('{"model": "torn')  # a write cut short by the kill
     _Interrupting.fail_at, _Interrupting.calls = None, 0
-    run_suite("shuffle", out=tmp_path / "killed", **kw)
+    run_suite(suite, out=tmp_path / "killed", **kw)
     assert _Interrupting.calls == len(EpisodeLog(tmp_path / "full" / EPISODES).of("interrupting-test")) - 2
     a, b = RunResult.load(tmp_path / "full"), RunResult.load(tmp_path / "killed")
     for model in a.models:
