@@ -48,9 +48,12 @@ def test_third_party_adapter_found_through_entry_point(tmp_path, suite_dataset):
 def test_third_party_suite_found_through_entry_point(tmp_path, suite_dataset):
     """pip-install the example suite package: `harness` lists and runs it, results.json names it, and the report
     holds the table the suite's own builder makes; without the package its results.json is refused by name."""
-    target = tmp_path / "site"
+    import shutil
+
+    target, source = tmp_path / "site", tmp_path / "my_suite"  # a copy: the build leaves nothing in examples/
+    shutil.copytree(ROOT / "examples" / "my_suite", source, ignore=shutil.ignore_patterns("build", "*.egg-info"))
     subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-                    "--target", str(target), str(ROOT / "examples" / "my_suite")], check=True, capture_output=True)
+                    "--target", str(target), str(source)], check=True, capture_output=True)
     env = {**os.environ, "PYTHONPATH": str(target)}
     harness = [sys.executable, "-m", "harness.cli"]
     listed = subprocess.run(harness + ["suites"], env=env, capture_output=True, text=True, check=True).stdout
