@@ -166,12 +166,16 @@ def _coerce(cls, table: dict, where: str, defaults: bool = False):
     for name, f in fields.items():
         if name in table:
             values[name] = _check_type(table[name], hints[name], f"{where}: {name}")
-        elif not (defaults and (f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING)):
+        elif not (defaults and _has_default(f)):
             raise ConfigError(f"{where}: missing key {name!r} ({_type_name(hints[name])})")
     try:
         return cls(**values)
     except ConfigError as e:
         raise ConfigError(f"{where}: {e}") from None
+
+
+def _has_default(f: dataclasses.Field) -> bool:
+    return f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
 
 
 def config_from_table(config_class, table: dict, where: str):

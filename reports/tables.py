@@ -395,7 +395,7 @@ def suite_builder(suite: str, attr: str = "report_tables") -> Callable:
                           f"Registered: {', '.join(SUITES.names())} (a suite of another package is registered "
                           "once that package is installed: entry-point group harness.suites)")
     target = getattr(SUITES.get(suite), attr)
-    if not target:
+    if not target:  # only platform_tables may be unset (Suite checks report_tables where it is defined)
         raise ReportError(f"suite {suite!r} has no tables over several platforms (Suite.{attr} is not set); "
                           "report each platform's run on its own")
     return import_target(target, f"suite {suite!r} ({SUITES.origin(suite)}) {attr}")

@@ -112,9 +112,10 @@ class Suite(abc.ABC):
         if not isinstance(cls.name, str) or not cls.name:
             raise TypeError(f"{where}: a Suite must set the class attribute `name` (its registry key, e.g. "
                             "name = 'my-suite')")
-        for attr in ("report_tables", "platform_tables"):
+        for attr in ("report_tables", "platform_tables"):  # the first is required, the second optional ("")
             target = getattr(cls, attr)
-            if not isinstance(target, str) or (target or attr == "report_tables") and ":" not in target:
+            named = isinstance(target, str) and ":" in target
+            if not (named or attr == "platform_tables" and target == ""):
                 raise TypeError(f"{where}: `{attr}` must name a function as 'module:function' (e.g. "
                                 f"'my_package.tables:my_tables'), got {target!r}")
 
