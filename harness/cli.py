@@ -1,7 +1,7 @@
 """The ``harness`` command line.
 
 Subcommands: ``run`` · ``report`` · ``train`` · ``models`` · ``suites`` · ``data generate|verify|info`` · ``envs``
-· ``doctor``.
+· ``doctor`` · ``lpips``.
 """
 
 from __future__ import annotations
@@ -199,8 +199,6 @@ def cmd_envs(args) -> int:
 
 
 def cmd_lpips(args) -> int:
-    import json
-
     import metrics
 
     net = metrics.lpips_net(require_pretrained=True)  # fetches and converts the trunk on first use

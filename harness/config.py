@@ -94,7 +94,9 @@ class EvalConfig:
     round_trip_episodes: int  # test episodes long enough for H·Δ forward steps, first by id; 0 = all
     corruption_p: tuple[float, ...]  # App. B: swap probability of each chunk
     bootstrap_resamples: int  # 95% intervals over episodes (over policies for r and MMRV)
-    rollout_strips: int  # rollouts per model saved for the report's strips
+    # rollouts per model saved for the report's strips and videos; at least one D_succ and one D_fail episode
+    # (from different tasks where there are), so 1 gives 2
+    rollout_strips: int
     seed: int  # derangements, corruption draws and bootstrap resampling
 
     def __post_init__(self) -> None:

@@ -1,4 +1,4 @@
-"""Report generator: the paper's tables (Markdown, LaTeX, CSV), plots and report.html (issue 3).
+"""Report generator: the paper's tables (Markdown, LaTeX, CSV), plots and report.html.
 
 ``build_report(run_dir)`` writes ``<run_dir>/report/``; ``tables_for(result)`` gives the ``Table`` objects a
 suite's results make (reports/tables.py), which ``to_markdown`` / ``to_latex`` / ``to_csv`` render.

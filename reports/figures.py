@@ -100,7 +100,7 @@ def _frame_image(frame: np.ndarray) -> Image.Image:
 
 
 def provenance_line(result: RunResult) -> str:
-    """What produced a figure: platform, profile, metric backbone, dataset and code version (brief, Standards)."""
+    """What produced a figure: platform, profile, metric backbone, dataset and code version: every figure says what produced it."""
     pf = result.platform
     return (f"{pf.get('env', '?')} on {pf.get('machine', '?')}/{pf.get('device', '?')}, suite {result.suite}, "
             f"profile {result.profile}, backbone {result.metric_backbone}, "

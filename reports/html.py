@@ -60,8 +60,13 @@ def trunk_line(provenance: Any) -> str | None:
     if provenance.get("seed") is not None:  # the random backbone's
         what.append(f"(seed {provenance['seed']})")
     parts = [" ".join(w for w in what if w)] if any(what) else []
+    # the upstream file's pinned digest first (what a reader can compare with the package index), then the
+    # converted or hub file the run actually read
+    if provenance.get("sdist_sha256"):
+        parts.append(f"sdist sha256 {str(provenance['sdist_sha256'])[:12]}…")
     if provenance.get("sha256"):
-        parts.append(f"sha256 {str(provenance['sha256'])[:6]}…")
+        parts.append(f"{'converted file ' if provenance.get('sdist_sha256') else ''}sha256 "
+                     f"{str(provenance['sha256'])[:12]}…")
     check = provenance.get("check")
     if isinstance(check, dict) and check:
         def num(x: Any) -> str:

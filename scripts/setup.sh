@@ -61,7 +61,15 @@ if [ ! -f "$stamp" ]; then
   "$venv/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip 2>/dev/null || true
   "$venv/bin/python" -m pip install -q --disable-pip-version-check -e ".$extras" 2>&1 \
     | grep -v "^WARNING: Location 'file://" || true
-  "$venv/bin/python" -c "import harness, torch, mujoco, metaworld, h5py" \
+  # SAPIEN (the maniskill extra) depends on opencv-python, which unpacks into the same cv2/ folder as the
+  # headless build the harness asks for; whichever unpacked last wins. Put the headless build back on top, at its
+  # own version, so that cv2 never needs Qt/X11.
+  if "$venv/bin/python" -m pip show -q opencv-python >/dev/null 2>&1; then
+    cv="$("$venv/bin/python" -m pip show opencv-python-headless 2>/dev/null | sed -n 's/^Version: //p')"
+    [ -n "$cv" ] && "$venv/bin/python" -m pip install -q --disable-pip-version-check --force-reinstall --no-deps \
+      "opencv-python-headless==$cv" 2>&1 | grep -v "^WARNING: Location 'file://" || true
+  fi
+  "$venv/bin/python" -c "import harness, torch, mujoco, metaworld, h5py, cv2" \
     || { echo "setup: error: the install into $venv is incomplete (see pip's messages above)" >&2; exit 1; }
   rm -f "$venv"/.harness-setup-*
   touch "$stamp"

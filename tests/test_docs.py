@@ -18,6 +18,9 @@ DOCS = ROOT / "docs"
 
 #: names of the developers' notes outside the repository, and the folder that holds them
 FORBIDDEN = ("DESIGN" + ".md", "PLATFORMS" + ".md", "CPU-SCALE" + ".md", ".." + "/shared")
+#: the developers' own papers (their brief, their numbered work items) are not the users' to read either
+FORBIDDEN_WORDS = re.compile(r"\bthe (?:project )?" + "brief" + r"\b|\(" + "brief" + r"[,:)]|\b" + "issue" + r" \d+\b",
+                             re.IGNORECASE)
 #: ``docs/<page>.md`` or ``docs/<page>.md#anchor`` as code, comments and pages mention them
 DOCS_MENTION = re.compile(r"(?<![\w./-])docs/([A-Za-z0-9_][\w./-]*?\.md)(?:#([\w-]+))?")
 #: relative Markdown links inside the pages: ``[text](page.md#anchor)``
@@ -74,6 +77,9 @@ def test_no_file_cites_notes_outside_the_repository():
             for name in FORBIDDEN:
                 if name in line:
                     hits.append(f"{path.relative_to(ROOT)}:{i}: {name} ({line.strip()[:100]})")
+            m = FORBIDDEN_WORDS.search(line)
+            if m and not str(path.relative_to(ROOT)).startswith(("benchmarks/results/", "tests/golden/")):
+                hits.append(f"{path.relative_to(ROOT)}:{i}: {m.group(0)} ({line.strip()[:100]})")
     assert not hits, ("cite the project's docs/ instead (docs/README.md lists the pages):\n" + "\n".join(hits))
 
 

@@ -62,3 +62,26 @@ def test_no_import_cycles_between_platforms_policies_suites_and_results():
     assert not cycles, f"modules that import each other (directly or through others): {cycles}"
     assert not _reaches(graph, "harness.policies.maniskill_expert", "harness.envs.maniskill_backend")
     assert not _reaches(graph, "harness.policies.maniskill_bimanual_expert", "harness.envs.maniskill_backend")
+
+
+def test_metrics_stands_alone_as_a_library():
+    """``metrics`` is usable without the harness: none of its modules imports harness, adapters or reports."""
+    graph = _imports()
+    offenders = {m: sorted(d for d in deps if d.split(".")[0] in ("harness", "adapters", "reports"))
+                 for m, deps in graph.items() if m.split(".")[0] == "metrics"}
+    offenders = {m: d for m, d in offenders.items() if d}
+    assert not offenders, f"metrics modules importing the rest of the project: {offenders}"
+
+
+def test_metrics_and_harness_agree_on_the_cache_root(monkeypatch, tmp_path):
+    """The LPIPS trunk's cache and the harness's are one folder (metrics cannot import harness.paths)."""
+    from harness.paths import default_cache
+    from metrics.lpips_trunk import TRUNK_DIR_ENV, default_cache_root, trunk_dir
+
+    monkeypatch.delenv(TRUNK_DIR_ENV, raising=False)
+    for value in (None, str(tmp_path)):
+        if value is None:
+            monkeypatch.delenv("HARNESS_CACHE", raising=False)
+        else:
+            monkeypatch.setenv("HARNESS_CACHE", value)
+        assert default_cache_root() == default_cache() and trunk_dir() == default_cache() / "lpips"

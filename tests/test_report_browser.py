@@ -8,6 +8,7 @@ skips only where that browser is absent.
 from __future__ import annotations
 
 import os
+import shutil
 import urllib.parse
 import urllib.request
 from pathlib import Path
@@ -17,11 +18,13 @@ import pytest
 
 from harness.results import RunResult
 from harness.runner import run_suite
+from reports import video
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 SUITE = "controllability"
-CHROMIUM = Path("/usr/bin/chromium")  # Debian's package; playwright's own browser download is not used
+# Debian's package (Ubuntu's names it chromium-browser); playwright's own browser download is not used
+CHROMIUM = Path(shutil.which("chromium") or shutil.which("chromium-browser") or "/usr/bin/chromium")
 VIEWPORT = 1280
 
 
@@ -129,6 +132,17 @@ VIDEO_FRAME = """async () => Promise.all(Array.from(document.querySelectorAll('v
 }))"""
 
 
+def _count_frames(path: Path) -> int:
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    cap.release()
+    return n
+
+
 def test_report_in_headless_chromium(smoke_run):
     if not CHROMIUM.exists():
         pytest.skip(f"Debian's chromium is not installed ({CHROMIUM} is missing): `bash scripts/setup.sh --test` "
@@ -177,6 +191,9 @@ def test_report_in_headless_chromium(smoke_run):
     for v in videos:
         assert v["error"] is None and v["ready"] >= 1 and v["width"] > 0, v
         assert isinstance(v["duration"], (int, float)) and 0 < v["duration"] < float("inf"), v
+        # and the duration Chromium reads is the file's: its frames at the writer's rate (within one frame)
+        n_frames = _count_frames(_file_path(urllib.parse.urldefrag(v["src"])[0]))
+        assert abs(v["duration"] - n_frames / video.FPS) <= 1.0 / video.FPS, (v, n_frames)
     for v in played:
         assert v["error"] is None and v["time"] > 0, f"Chromium did not play {v['src']}: {v}"
     for v in drawn:  # robot, table and labels: about half the canvas (a blank or undecoded frame: ~0)

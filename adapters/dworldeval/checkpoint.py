@@ -1,4 +1,4 @@
-"""Checkpoints as safetensors + JSON (brief: never pickles), the one implementation the image tokenizer and the
+"""Checkpoints as safetensors + JSON (never pickles: a pickle runs code on load), the one implementation the image tokenizer and the
 transformer share: ``<stem>.safetensors`` (a module's weights), ``<stem>.optim.safetensors`` (its AdamW
 state), ``<stem>.json`` (meta: config and progress, with the training ``step``).
 

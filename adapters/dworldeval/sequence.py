@@ -107,7 +107,7 @@ class SequenceLayout:
         Why: most of a future frame is the current frame (about 80% of quick's target tokens equal the token
         at the same cell), and with one independent embedding per slot a small model spends its budget
         learning that alignment; sharing the spatial embedding makes "look at the same cell" the default, as
-        video transformers share spatial embeddings across frames (measured in the closing note of issue 4).
+        video transformers share spatial embeddings across frames (measured when this layout was chosen; docs/dworldeval.md).
         """
         ids = np.arange(self.length, dtype=np.int64)
         frames = self.views * self.frame_tokens
