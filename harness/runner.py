@@ -325,8 +325,10 @@ def run_over_platforms(suite: str, envs: list[str], profile: str | Profile = "qu
 
 
 def _strip_entries(run_dir: Path, models, view: str, refs: dict | None = None) -> list[dict]:
-    """The rollouts entries of results.json; ``refs`` (request key -> EpisodeRef) adds each strip's task and
-    verdict (D_succ / D_fail), which the report's strips and videos show."""
+    """The rollouts entries of results.json; ``refs`` (request key -> EpisodeRef), this run's strip requests,
+    adds each strip's task and verdict (D_succ / D_fail), which the report's strips and videos show. With refs,
+    files of other rollouts (left by an earlier run of this directory with another ``rollout_strips``) are not
+    listed."""
     from harness.suites.strips import verdict
 
     refs = refs or {}
@@ -337,6 +339,8 @@ def _strip_entries(run_dir: Path, models, view: str, refs: dict | None = None) -
             if f.name.endswith(".tmp.npz"):
                 continue
             rollout = f.stem.replace("__", "/")  # suite keys are "<condition>/<episode_id>"
+            if refs and rollout not in refs:
+                continue
             entry = {"model": key, "rollout": rollout, "episode_id": rollout.split("/", 1)[-1], "view": view,
                      "file": f"{ROLLOUTS}/{key}/{f.name}"}
             if rollout in refs:

@@ -202,3 +202,11 @@ def test_resumed_run_with_other_settings_is_refused(suite_dataset, smoke_profile
     other = dataclasses.replace(smoke_profile, eval=dataclasses.replace(smoke_profile.eval, chunk=2))
     with pytest.raises(HarnessError, match="different eval"):
         run_suite("controllability", profile=other, **kw)
+
+
+def test_every_suite_lists_strips_of_both_verdicts_for_every_model(runs):
+    """Each suite's results.json lists this run's strips only: a D_succ and a D_fail episode for every model."""
+    for suite, res in runs.items():
+        for model in ("oracle", "copy-last"):
+            mine = [e for e in res.rollouts if e["model"] == model]
+            assert {e.get("verdict") for e in mine} >= {"D_succ", "D_fail"}, (suite, model, mine)
