@@ -98,6 +98,9 @@ class EvalConfig:
     # (from different tasks where there are), so 1 gives 2
     rollout_strips: int
     seed: int  # derangements, corruption draws and bootstrap resampling
+    # the sensitivity suite's one-chunk windows (test windows where the ground truth moves); has a default so
+    # a profile written before the suite existed still reads
+    sensitivity_windows: int = 64
 
     def __post_init__(self) -> None:
         checks = [
@@ -111,6 +114,7 @@ class EvalConfig:
              "corruption_p", "a non-empty list of probabilities in [0, 1]"),
             (self.bootstrap_resamples >= 1, "bootstrap_resamples", ">= 1"),
             (self.rollout_strips >= 0, "rollout_strips", ">= 0"),
+            (self.sensitivity_windows >= 2, "sensitivity_windows", ">= 2 (the other-chunk condition needs two)"),
         ]
         for ok, key, expected in checks:
             if not ok:
@@ -244,7 +248,7 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
         platforms[str(key)] = dict(table)
     models = {str(key): _model_config(str(key), table, f"{where} [models.{key}]")
               for key, table in dict(raw.get("models", {})).items()}
-    return Profile(name=name, data=data, eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]"),
+    return Profile(name=name, data=data, eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]", defaults=True),
                    models=models, platforms=platforms)
 
 

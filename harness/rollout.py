@@ -1,6 +1,7 @@
 """Imagined rollouts: drive a world model over rollout requests in batches, validating every output.
 
-docs/protocols.md: a rollout starts from the real o_0 of every view and the instruction; each next step conditions
+docs/protocols.md: a rollout starts from the real frames of every view at its request's ``start`` (o_0 for the
+whole-episode suites) and the instruction; each next step conditions
 on the model's own earlier predictions (the adapter's session state), never on later ground truth.
 """
 
@@ -16,9 +17,29 @@ from harness.world_model import EpisodeContext, RolloutStart, WorldModel, valida
 
 
 def batches_by_length(requests: list[RolloutRequest], batch_size: int) -> list[list[RolloutRequest]]:
-    """Batches of requests of similar length (sorted by chunk count, stable), so padding wastes little."""
-    order = sorted(requests, key=lambda r: r.n_chunks)
-    return [order[i:i + batch_size] for i in range(0, len(order), batch_size)]
+    """Batches of requests of similar length (sorted by chunk count, stable), so padding wastes little.
+
+    Requests that share a ``group`` stay in one batch (a group larger than ``batch_size`` is one batch of its
+    own), so a suite's ``score`` sees them together; ungrouped requests are packed as they come.
+    """
+    units: list[list[RolloutRequest]] = []
+    where: dict[str, int] = {}
+    for r in requests:
+        if r.group is None:
+            units.append([r])
+        elif r.group in where:
+            units[where[r.group]].append(r)
+        else:
+            where[r.group] = len(units)
+            units.append([r])
+    units.sort(key=lambda u: max(r.n_chunks for r in u))  # stable: equal lengths keep the request order
+    batches: list[list[RolloutRequest]] = []
+    for unit in units:
+        if batches and len(batches[-1]) + len(unit) <= batch_size:
+            batches[-1].extend(unit)
+        else:
+            batches.append(list(unit))
+    return batches
 
 
 def imagine(model: WorldModel, requests: list[RolloutRequest], reader: DatasetReader, views: tuple[str, ...],
@@ -43,11 +64,12 @@ def imagine(model: WorldModel, requests: list[RolloutRequest], reader: DatasetRe
         eps = [episodes[r.ref.episode_id] for r in batch]
         start = RolloutStart(
             session_ids=ids,
-            frames={v: np.stack([ep.frames[v][0] for ep in eps]) for v in start_views},
+            frames={v: np.stack([ep.frames[v][r.start] for r, ep in zip(batch, eps)]) for v in start_views},
             instructions=[ep.instruction for ep in eps],
             chunk=chunk,
             # privileged facts only for the reference adapters that declare they read the simulator
-            context=[EpisodeContext(r.ref.episode_id, env, r.ref.task, r.ref.seed) for r in batch]
+            context=[EpisodeContext(r.ref.episode_id, env, r.ref.task, r.ref.seed,
+                                    prefix_actions=ep.actions[:r.start]) for r, ep in zip(batch, eps)]
             if caps.privileged else [],
         )
         model.start(start)

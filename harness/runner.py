@@ -158,6 +158,10 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
             skipped[name] = "; ".join(why)
             continue
         planned.append(PlannedModel(model, model.result_key))
+        for reference in model.reference_models():  # e.g. tokenized-oracle beside dworldeval
+            if not reference.capabilities().problems(views, ev.chunk, reader.resolution,
+                                                     need_progress=suite.need_progress):
+                planned.append(PlannedModel(reference, reference.result_key))
         if suite.runs_no_memory_variant and caps.no_memory_variant:
             ablation = model.without_memory()
             planned.append(PlannedModel(ablation, ablation.result_key))
@@ -343,8 +347,9 @@ def _strip_entries(run_dir: Path, models, view: str, refs: dict | None = None) -
                 continue
             entry = {"model": key, "rollout": rollout, "episode_id": rollout.split("/", 1)[-1], "view": view,
                      "file": f"{ROLLOUTS}/{key}/{f.name}"}
-            if rollout in refs:
-                entry |= {"task": refs[rollout].task, "verdict": verdict(refs[rollout])}
+            if rollout in refs:  # the request's own episode (a sensitivity key also names the window's t)
+                entry |= {"episode_id": refs[rollout].episode_id, "task": refs[rollout].task,
+                          "verdict": verdict(refs[rollout])}
             out.append(entry)
     return out
 

@@ -87,6 +87,9 @@ class EpisodeContext:
     env: str
     task: str
     seed: int
+    # the episode's actions before the session's first frame (empty when the session starts at o_0): a
+    # simulator reaches the start frame by replaying them from its reset, exactly
+    prefix_actions: np.ndarray | None = None
 
 
 @dataclass
@@ -190,6 +193,12 @@ class WorldModel(abc.ABC):
         """The same model with its keyframe memory off (K = 0, Table 2's "w/o memory" row)."""
         raise NotImplementedError(f"{self.name}: no no-memory variant; implement without_memory() and set "
                                   "Capabilities.no_memory_variant = True to offer one")
+
+    def reference_models(self) -> list["WorldModel"]:
+        """Reference rows that come with this model and run beside it in every suite (none by default; dworldeval
+        brings ``tokenized-oracle``, the simulator's frames through its own image tokenizer). They are never
+        bolded, as the oracle and copy-last rows."""
+        return []
 
     @property
     def display_name(self) -> str:

@@ -15,6 +15,10 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     "round_trip_gap": False,
     "pearson_r": True,
     "mmrv": False,
+    # the sensitivity suite: a wrong chunk's error minus the own chunk's (a model that follows actions is hurt
+    # by wrong ones), and the distance between own- and other-chunk predictions (0 for one that ignores them)
+    "action_gap": True,
+    "action_response": True,
 }
 
 

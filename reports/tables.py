@@ -28,7 +28,8 @@ from reports.render import to_csv, to_html, to_latex, to_markdown  # noqa: F401 
 from reports.table import Cell, LabelColumn, ReferenceBlock, Row, RowGroup, Table, ValueColumn
 
 # The two reference rows every table carries (docs/protocols.md#reference-rows-oracle-and-copy-last).
-BASELINE_ROLES = {"oracle": "floor: replays the simulator", "copy-last": "no-dynamics baseline"}
+BASELINE_ROLES = {"oracle": "floor: replays the simulator", "copy-last": "no-dynamics baseline",
+                  "tokenized-oracle": "the simulator through the model's image tokenizer"}
 METHOD = LabelColumn("method", "Method")
 
 
@@ -318,6 +319,41 @@ def shuffle_tables(result: RunResult) -> list[Table]:
                                         ("ssim", "SSIM")]))
     sweep = corruption_sweep_table(result)
     return tables + ([sweep] if sweep else [])
+
+
+# ---------------------------------------------------------------- sensitivity (not in the paper)
+
+SENSITIVITY_CONDITIONS = {"own": "own", "other": "other", "noop": "no-op", "inverse": "inverse"}
+
+
+def sensitivity_tables(result: RunResult) -> list[Table]:
+    dl, g, r = arrow(result, "delta_lpips"), arrow(result, "action_gap"), arrow(result, "action_response")
+    view = result.dataset.get("third_person_view", "?")
+    main = [Filler(ValueColumn(f"delta_lpips_{c}", shown, f"ΔLPIPS vs the real o_t+Δ ({dl})"), "delta_lpips",
+                   {"condition": c}) for c, shown in SENSITIVITY_CONDITIONS.items()]
+    main += [Filler(ValueColumn(f"gap_delta_lpips_{c}", f"{SENSITIVITY_CONDITIONS[c]} − own", f"ΔLPIPS gap ({g})"),
+                    "action_gap", {"condition": c, "of": "delta_lpips"}) for c in ("other", "noop")]
+    main += [Filler(ValueColumn(f"response_{c}", f"own vs {SENSITIVITY_CONDITIONS[c]}", f"Response, LPIPS ({r})"),
+                    "action_response", {"condition": c}) for c in ("other", "noop")]
+    notes = ["Not in the paper: a one-chunk probe of this harness. Each test window (where the ground truth moves) "
+             "starts from the real frames at t and takes one chunk: its own, another window's (a derangement), the "
+             "platform's no-op (zero motion, grippers held) or the inverse of its own; every prediction is scored "
+             f"against the real o_t+Δ on the third-person view ({view}).",
+             "Gap: the condition's ΔLPIPS minus the own chunk's, paired per window (the oracle's gap is what "
+             "following actions is worth; copy-last's is 0). Response: LPIPS between the model's own-chunk "
+             "prediction and its other-chunk (or no-op) prediction, 0 for a model that ignores actions."]
+    tables = [make_table(result, "sensitivity_main", "Action sensitivity, one chunk from real frames (not in the "
+                         "paper)", [METHOD], [f.column for f in main], method_groups(result, main), "", notes)]
+    every = [Filler(ValueColumn(f"{metric}_{c}", f"{header} ({arrow(result, metric)})", shown), metric,
+                    {"condition": c})
+             for c, shown in SENSITIVITY_CONDITIONS.items()
+             for metric, header in (("lpips", "LPIPS"), ("delta_lpips", "ΔLPIPS"), ("psnr", "PSNR"))]
+    every += [Filler(ValueColumn(f"gap_lpips_{c}", f"{SENSITIVITY_CONDITIONS[c]} − own", f"LPIPS gap ({g})"),
+                     "action_gap", {"condition": c, "of": "lpips"}) for c in ("other", "noop", "inverse")]
+    tables.append(make_table(result, "sensitivity_all_metrics", "Action sensitivity: every metric per condition "
+                             "(supplementary; not in the paper)", [METHOD], [f.column for f in every],
+                             method_groups(result, every), "", [f"Third-person view {view}. PSNR in dB."]))
+    return tables
 
 
 # ---------------------------------------------------------------- fidelity (Table 4)

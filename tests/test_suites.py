@@ -16,15 +16,20 @@ pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory, suite_dataset, smoke_profile):
-    """Every suite once, oracle and copy-last, on the smoke dataset."""
+def run_dirs(tmp_path_factory, suite_dataset, smoke_profile):
+    """Every suite once, oracle and copy-last, on the smoke dataset: suite -> run directory."""
     out = {}
-    for suite in ("controllability", "consistency", "shuffle", "fidelity"):
+    for suite in ("controllability", "consistency", "shuffle", "fidelity", "sensitivity"):
         d = tmp_path_factory.mktemp(suite)
         run_suite(suite, models=["oracle", "copy-last"], profile=smoke_profile, dataset=suite_dataset, out=d,
                   show_progress=False, report=False, say=lambda m: None)
-        out[suite] = RunResult.load(d)
+        out[suite] = d
     return out
+
+
+@pytest.fixture(scope="module")
+def runs(run_dirs):
+    return {suite: RunResult.load(d) for suite, d in run_dirs.items()}
 
 
 def _values(result, model, metric=None):
@@ -34,11 +39,11 @@ def _values(result, model, metric=None):
 def test_oracle_scores_zero_on_every_error_metric(runs):
     for suite, res in runs.items():
         for key, m in _values(res, "oracle").items():
-            if m.metric in ("lpips", "delta_lpips", "round_trip_gap") and m.labels.get("condition") != "shuffled" \
-                    and m.labels.get("p", 0.0) == 0.0:
+            own_actions = m.labels.get("condition") in (None, "aligned", "own")
+            if m.metric in ("lpips", "delta_lpips", "round_trip_gap") and own_actions and m.labels.get("p", 0.0) == 0.0:
                 assert m.n > 0, (suite, key)
                 assert m.value == pytest.approx(0.0, abs=1e-6), (suite, key, m.value)
-            if m.metric == "psnr" and m.labels.get("p", 0.0) == 0.0 and m.labels.get("condition") != "shuffled":
+            if m.metric == "psnr" and m.labels.get("p", 0.0) == 0.0 and own_actions:
                 assert m.value == pytest.approx(100.0), (suite, key)
 
 
@@ -210,3 +215,77 @@ def test_every_suite_lists_strips_of_both_verdicts_for_every_model(runs):
         for model in ("oracle", "copy-last"):
             mine = [e for e in res.rollouts if e["model"] == model]
             assert {e.get("verdict") for e in mine} >= {"D_succ", "D_fail"}, (suite, model, mine)
+
+
+def test_sensitivity_oracle_follows_actions_copy_last_does_not(runs, smoke_profile):
+    res = runs["sensitivity"]
+    o, c = res.models["oracle"].metrics, res.models["copy-last"].metrics
+    windows = o["lpips_own"].n
+    assert 2 <= windows <= smoke_profile.eval.sensitivity_windows
+    # the oracle starts from the simulator state at t (replayed), so its own-chunk frame is the real o_{t+Δ}
+    assert o["lpips_own"].value == pytest.approx(0.0, abs=1e-6) and o["psnr_own"].value == pytest.approx(100.0)
+    for cond in ("other", "noop", "inverse"):
+        assert o[f"gap_delta_lpips_{cond}"].n == windows
+        assert o[f"gap_delta_lpips_{cond}"].value > 0.01, cond
+        # copy-last returns o_t whatever the chunk: every gap and response is exactly 0
+        assert c[f"gap_delta_lpips_{cond}"].value == pytest.approx(0.0, abs=1e-9)
+        assert c[f"gap_lpips_{cond}"].value == pytest.approx(0.0, abs=1e-9)
+    assert o["gap_delta_lpips_other"].ci_low > 0
+    for cond in ("other", "noop"):
+        # raw LPIPS between two frames Δ apart is small (most of the scene stands still), but never 0
+        assert o[f"response_{cond}"].ci_low > 0 and o[f"response_{cond}"].n == windows
+        assert c[f"response_{cond}"].value == pytest.approx(0.0, abs=1e-9)
+
+
+def test_sensitivity_windows_move_and_other_chunks_come_from_other_windows(runs, run_dirs):
+    import numpy as np
+
+    import metrics
+    from harness.data.reader import DatasetReader
+
+    res = runs["sensitivity"]
+    d = res.config["chunk"]
+    reader = DatasetReader(res.dataset["path"], verify=False)
+    refs = {r.episode_id: r for r in reader.episodes()}
+    recs = EpisodeLog(run_dirs["sensitivity"] / EPISODES).of("oracle")
+    own = [r for r in recs if r["condition"] == "own"]
+    assert own and all(r["t"] % d == 0 for r in own)
+    for r in own:
+        frames = reader.load_episode(refs[r["episode_id"]], views=("corner",)).frames["corner"]
+        assert metrics.motion_rms(frames[[r["t"], r["t"] + d]])[0] >= metrics.MOTION_RMS_THRESHOLD
+        assert r["subset"] in ("expert", "failure")
+    others = [r for r in recs if r["condition"] == "other"]
+    assert len(others) == len(own) and all(r["actions_from"] != r["window"] for r in others)
+    # each window has its four conditions, and the strips show own / other / no-op of the picked windows
+    assert {r["condition"] for r in recs} == {"own", "other", "noop", "inverse"}
+    shown = {e["rollout"].split("/")[0] for e in res.rollouts if e["model"] == "oracle"}
+    assert shown == {"own", "other", "noop"}
+    assert np.unique([r["window"] for r in recs]).size == len(own)
+
+
+def test_batches_keep_a_group_together():
+    import numpy as np
+
+    from harness.rollout import batches_by_length
+    from harness.suites.base import RolloutRequest
+
+    def req(key, group=None, k=1):
+        return RolloutRequest(key=key, ref=None, chunks=np.zeros((k, 4, 4), np.float32), group=group)
+
+    reqs = [req("a"), *[req(f"w1/{c}", "w1") for c in "abcd"], *[req(f"w2/{c}", "w2") for c in "abcd"], req("b")]
+    batches = batches_by_length(reqs, 6)
+    assert sorted(r.key for b in batches for r in b) == sorted(r.key for r in reqs)
+    for g in ("w1", "w2"):
+        assert sum(any(r.group == g for r in b) for b in batches) == 1, batches
+    assert all(len(b) <= 6 for b in batches)
+    assert [len(b) for b in batches_by_length([req(f"g/{i}", "g") for i in range(5)], 2)] == [5]  # never split
+    assert [len(b) for b in batches_by_length([req(str(i)) for i in range(5)], 2)] == [2, 2, 1]
+
+
+def test_noop_chunk_stands_still_with_grippers_held(env):
+    import numpy as np
+
+    previous = np.array([0.3, -0.2, 0.1, 0.8], np.float32)
+    noop = env.noop_chunk(4, previous)
+    assert noop.shape == (4, 4) and noop.dtype == np.float32
+    assert np.all(noop[:, :3] == 0) and np.all(noop[:, 3] == np.float32(0.8))

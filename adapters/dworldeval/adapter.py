@@ -44,13 +44,19 @@ class DWorldEvalAdapter(WorldModel):
         history_view = env_backend_class(env).third_person_view or ctx.views[0]
         return train(ctx.profile.model_config(cls.name), ctx.dataset_dir, ctx.checkpoint_dir, history_view,
                      resume=resume, show_progress=show_progress,
-                     log=lambda m: print(f"harness: {m}", flush=True))
+                     log=lambda m: print(f"harness: {m}", flush=True), eval_chunk=ctx.profile.eval.chunk)
 
     @classmethod
     def load(cls, ctx: LoadContext) -> "DWorldEvalAdapter":
         from adapters.dworldeval.model import DWorldEvalModel
 
         return cls(DWorldEvalModel.load(ctx.checkpoint_dir))
+
+    def reference_models(self) -> list[WorldModel]:
+        """The tokenized-oracle row: what this checkpoint's image tokenizer alone costs (``reference.py``)."""
+        from adapters.dworldeval.reference import TokenizedOracleAdapter
+
+        return [TokenizedOracleAdapter(self.model)] if self.use_memory else []
 
     def without_memory(self) -> "DWorldEvalAdapter":
         return DWorldEvalAdapter(self.model, use_memory=False, seed=self.seed)
@@ -102,7 +108,8 @@ class DWorldEvalAdapter(WorldModel):
                     if j >= 0:
                         hcodes[i, k] = s["memory"][i][int(j)]
         tokens = m.sequences(s["text"], np.full(b, d), hidx, hcodes, s["current"], m.action_tokens(list(actions)))
-        codes, prog, _ = decode(m.net, tokens, m.cfg.decode_steps, m.cfg.decode_temperature, s["gen"])
+        codes, prog, _ = decode(m.net, tokens, m.cfg.decode_steps, m.cfg.decode_temperature, s["gen"],
+                                guidance_scale=m.cfg.guidance_scale)
         codes = codes.numpy().reshape(b, len(m.views), -1)
         frames = {v: m.decode_frames(codes[:, i], m.resolution) for i, v in enumerate(m.views)}
         s["t"] = t + d

@@ -1,7 +1,8 @@
 """The ``oracle`` reference adapter: a "world model" that is the simulator.
 
 It resets the episode's own simulator from the same ``(task, seed)`` and executes the chunks it is given, so
-on ground-truth actions it reproduces the dataset's frames exactly and every error metric is 0 (docs/protocols.md:
+on ground-truth actions it reproduces the dataset's frames exactly (a session that starts at frame t first
+replays the episode's own first t actions, ``EpisodeContext.prefix_actions``) and every error metric is 0 (docs/protocols.md:
 the floor that makes the other rows readable). On shuffled or inverse actions it shows what the physics
 really does, which is the round-trip suite's physical floor (Sec. 4.2.2). Its progress output is the exact
 simulator label (App. C milestones), so imagined success equals real success on the same actions.
@@ -13,6 +14,8 @@ grows with the square of the episode's length).
 """
 
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 
@@ -54,9 +57,16 @@ class OracleAdapter(WorldModel):
         self._views = views
         self._ids = list(batch.session_ids)
         self._sessions = []
+        reached: dict[tuple, SimState] = {}  # sessions of one batch that start from the same frame share a replay
         for env, c in zip(self._slots, batch.context):
-            env.reset(c.task, c.seed)
-            self._sessions.append(env.get_state())
+            prefix = np.zeros((0, 0), np.float32) if c.prefix_actions is None else np.asarray(c.prefix_actions)
+            key = (id(env), c.task, c.seed, prefix.shape, hashlib.sha1(prefix.tobytes()).hexdigest())
+            if key not in reached:
+                env.reset(c.task, c.seed)
+                for a in prefix:  # a session that starts at o_t: the episode's own first t actions, replayed
+                    env.step(a)
+                reached[key] = env.get_state()
+            self._sessions.append(reached[key])
 
     def step(self, actions: np.ndarray) -> Prediction:
         frames = {v: [] for v in self._views}

@@ -187,6 +187,18 @@ class EnvBackend(abc.ABC):
             raise ValueError(f"inverse_chunk expects a chunk of shape (steps, action_dim), got {chunk.shape}")
         return np.stack([self.inverse_action(a) for a in chunk[::-1]])
 
+    def noop_chunk(self, length: int, previous: np.ndarray) -> np.ndarray:
+        """``length`` actions that stand still: every motion delta 0, the gripper commands held at the values of
+        ``previous`` (the action in force before the chunk), float32 ``(length, A)``. A backend whose actions
+        are not deltas overrides this."""
+        previous = np.asarray(previous, dtype=np.float32)
+        if previous.ndim != 1:
+            raise ValueError(f"noop_chunk: previous must be one action (A,), got shape {previous.shape}")
+        out = np.zeros((int(length), previous.shape[0]), dtype=np.float32)
+        grippers = list(self.gripper_dims(previous.shape[0]))
+        out[:, grippers] = previous[grippers]
+        return out
+
     def expert_policy(self):
         """A scripted expert (``harness.policies.Policy``) for this platform's tasks."""
         raise NotImplementedError(f"{self.name}: this backend ships no scripted expert; implement expert_policy()")

@@ -6,6 +6,7 @@
 | ``consistency`` | Tables 2, 5 | round-trip LPIPS for H ∈ {5, 10, 15, 20}, views averaged; no-memory ablation |
 | ``shuffle`` | Table 6, App. B figure | aligned vs shuffled actions; ΔLPIPS (and r, MMRV) against p |
 | ``fidelity`` | Table 4 | LPIPS, ΔLPIPS per view |
+| ``sensitivity`` | (not in the paper) | one chunk from real frames under own / other / no-op / inverse actions |
 
 This registry is the one list of suites: ``harness run --suite``, ``results.json`` and the reports read it (each
 ``Suite`` names its own report tables), so a suite of another package registers through the entry-point group
@@ -24,6 +25,7 @@ SUITES: Registry[Suite] = Registry(
         "consistency": "harness.suites.consistency:ConsistencySuite",
         "shuffle": "harness.suites.shuffle:ShuffleSuite",
         "fidelity": "harness.suites.fidelity:FidelitySuite",
+        "sensitivity": "harness.suites.sensitivity:SensitivitySuite",
     },
 )
 

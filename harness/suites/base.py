@@ -7,8 +7,9 @@ a suite is three pure-ish methods over plain records:
     score(ctx, requests, outputs)  -> [record dict]      per-rollout metric values (one JSON line each)
     aggregate(ctx, records)        -> {key: MetricValue} the results.json entries, bootstrap CI and n on each
 
-Every rollout starts from the real o_0 of its episode (all views) and is open-loop on the request's chunks;
-``RolloutOutput.frames[v][k]`` is ô_{kΔ} with ``frames[v][0] = o_0`` (``docs/protocols.md``).
+Every rollout starts from the real frames of its episode at ``RolloutRequest.start`` (o_0 unless a suite says
+otherwise; all views) and is open-loop on the request's chunks; ``RolloutOutput.frames[v][k]`` is
+ô_{start+kΔ} with ``frames[v][0]`` the real start frame (``docs/protocols.md``).
 """
 
 from __future__ import annotations
@@ -28,12 +29,19 @@ from harness.suites.strips import pick_strips
 
 @dataclass
 class RolloutRequest:
-    """One imagined rollout. ``chunks``: float32 ``(K, Δ, A)``; ``labels`` go into its record verbatim."""
+    """One imagined rollout. ``chunks``: float32 ``(K, Δ, A)``; ``labels`` go into its record verbatim.
+
+    ``start``: the frame index the session starts from (the real frames o_start of every view; 0 for the
+    whole-episode suites). ``group``: requests of one group are imagined in the same batch, so that ``score``
+    can compare their outputs with each other (the sensitivity suite's own-vs-other response).
+    """
 
     key: str  # unique within the suite, e.g. "aligned/reach-v3-0003"
     ref: EpisodeRef
     chunks: np.ndarray
     labels: dict[str, Any] = field(default_factory=dict)
+    start: int = 0
+    group: str | None = None
 
     @property
     def n_chunks(self) -> int:
