@@ -95,6 +95,14 @@ def cmd_run(args) -> int:
     common = dict(models=list(_csv(args.models)) if args.models else None, profile=_profile(args), out=args.out,
                   require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
                   show_progress=not args.quiet, report=not args.no_report, say=_say)
+    checkpoints = {}
+    for item in args.checkpoint:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise ConfigError(f"--checkpoint {item!r}: expected MODEL=DIR, e.g. dworldeval=/path/to/checkpoint")
+        checkpoints[name] = path
+    if checkpoints:
+        common["checkpoints"] = checkpoints
     if suite.platform_tables and not envs and args.dataset is None:
         from harness.envs import usable_platforms
 
@@ -274,6 +282,9 @@ def build_parser() -> argparse.ArgumentParser:
     how = r.add_argument_group("how")
     how.add_argument("--out", metavar="DIR", help="run directory (default runs/<suite>-<env>-<profile>); an "
                      "existing one is resumed")
+    how.add_argument("--checkpoint", action="append", default=[], metavar="MODEL=DIR",
+                     help="score this checkpoint directory of a trainable model instead of the profile's own "
+                     "(repeatable; it is loaded as it is, never trained)")
     how.add_argument("--require-pretrained-lpips", action="store_true",
                      help="fail instead of falling back to a random AlexNet backbone (lpips[alex-random])")
     how.add_argument("--overwrite", action="store_true", help="discard an existing run directory")

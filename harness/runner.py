@@ -131,14 +131,28 @@ def load_context(profile: Profile, reader: DatasetReader, checkpoint: Path | Non
 
 
 def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader: DatasetReader, views,
-                 show_progress: bool, say) -> tuple[list[PlannedModel], dict[str, str]]:
+                 show_progress: bool, say, checkpoints: dict[str, Path] | None = None
+                 ) -> tuple[list[PlannedModel], dict[str, str]]:
     explicit = names is not None
+    checkpoints = dict(checkpoints or {})
     names = list(ADAPTERS.names()) if names is None else names
+    for name in checkpoints:
+        if name not in names:
+            raise ConfigError(f"--checkpoint {name}=...: {name!r} is not among the models of this run "
+                              f"({', '.join(names)}); add it to --models")
+        if not ADAPTERS.get(name).trainable:
+            raise ConfigError(f"--checkpoint {name}=...: {name!r} is not a trainable model; it has no checkpoint")
     ev, planned, skipped, problems = profile.eval, [], {}, []
     base = load_context(profile, reader)
     for name in names:
         cls = ADAPTERS.get(name)
-        if cls.trainable:
+        if name in checkpoints:  # a checkpoint the user names is scored as it is, never trained here
+            given = Path(checkpoints[name])
+            if not given.is_dir():
+                raise ConfigError(f"--checkpoint {name}={given}: no such directory")
+            say(f"{name}: checkpoint {given} (given with --checkpoint)")
+            ctx = dataclasses.replace(base, checkpoint_dir=given)
+        elif cls.trainable:
             ctx = dataclasses.replace(base, checkpoint_dir=checkpoint_dir(name, profile.name, reader.dataset_hash))
             if not explicit and not is_trained(ctx.checkpoint_dir):
                 # the default model set includes trained models only; naming one in --models trains it
@@ -201,8 +215,13 @@ def _save_strip(run_dir: Path, key: str, req, output, gt: np.ndarray, view: str,
 
 def run_suite(suite: str, models: list[str] | None = None, profile: str | Profile = "quick", env: str | None = None,
               out: str | Path | None = None, dataset: str | Path | None = None, require_pretrained: bool = False,
-              overwrite: bool = False, show_progress: bool = True, report: bool = True, say=print) -> Path:
-    """Run ``suite`` for ``models`` (default: every registered adapter that can run it); return the run dir."""
+              overwrite: bool = False, show_progress: bool = True, report: bool = True, say=print,
+              checkpoints: dict[str, str | Path] | None = None) -> Path:
+    """Run ``suite`` for ``models`` (default: every registered adapter that can run it); return the run dir.
+
+    ``checkpoints``: model name -> checkpoint directory to score instead of the profile's own (``harness run
+    --checkpoint NAME=DIR``; an ablation's checkpoint, say); such a model is loaded as it is, never trained.
+    """
     import metrics
 
     suite_obj: Suite = SUITES.get(suite)()
@@ -224,12 +243,14 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                           f"{', '.join(reader.views)}")
     views = suite_obj.views(reader.views, third)
     net = metrics.lpips_net(require_pretrained=require_pretrained)
-    planned, skipped = _load_models(models, suite_obj, prof, reader, views, show_progress, say)
+    planned, skipped = _load_models(models, suite_obj, prof, reader, views, show_progress, say, checkpoints)
 
     run_dir = Path(out) if out is not None else default_run_dir(suite, label, prof.name)
     # what changes the numbers (not the batch size or how many strips are saved), JSON-normalised
     scoring = {k: v for k, v in prof.eval.to_json().items() if k not in ("batch_size", "rollout_strips")}
     fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "eval": scoring,
+                                         **({"checkpoints": {k: str(v) for k, v in sorted(checkpoints.items())}}
+                                            if checkpoints else {}),
                                          "dataset_hash": reader.dataset_hash, "metric_backbone": net.name,
                                          # which trunk file: a resume never mixes two
                                          "metric_trunk": {k: net.provenance.get(k) for k in ("source", "sha256")}}))

@@ -64,3 +64,18 @@ def suite_dataset(tmp_path_factory):
 @pytest.fixture(scope="session")
 def smoke_profile():
     return load_profile("smoke")
+
+
+@pytest.fixture(scope="session")
+def dworldeval_smoke(tmp_path_factory, suite_dataset, smoke_profile):
+    """A dworldeval trained briefly on the smoke suite dataset: (LoadContext, train summary)."""
+    from adapters.dworldeval.adapter import DWorldEvalAdapter
+    from harness.data.reader import DatasetReader
+    from harness.world_model import LoadContext
+
+    reader = DatasetReader(suite_dataset)
+    ctx = LoadContext(profile=smoke_profile, dataset_dir=suite_dataset, dataset_hash=reader.dataset_hash,
+                      resolution=reader.resolution, views=reader.views,
+                      checkpoint_dir=tmp_path_factory.mktemp("dworldeval_ckpt"))
+    summary = DWorldEvalAdapter.train(ctx, show_progress=False)
+    return ctx, summary
