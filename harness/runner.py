@@ -32,6 +32,7 @@ from harness.data.reader import DatasetReader
 from harness.errors import ConfigError
 from harness.models import ADAPTERS
 from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
+from harness.reference_checkpoints import use_shipped
 from harness.results import ModelResult, RunResult
 from harness.rollout import imagine
 from harness.suites import SUITES, Suite, SuiteContext
@@ -154,6 +155,8 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
             ctx = dataclasses.replace(base, checkpoint_dir=given)
         elif cls.trainable:
             ctx = dataclasses.replace(base, checkpoint_dir=checkpoint_dir(name, profile.name, reader.dataset_hash))
+            if not is_trained(ctx.checkpoint_dir):  # a fresh machine: the repository's own checkpoint, if any
+                use_shipped(name, profile.name, reader.dataset_hash, ctx.checkpoint_dir, say)
             if not explicit and not is_trained(ctx.checkpoint_dir):
                 # the default model set includes trained models only; naming one in --models trains it
                 skipped[name] = (f"no checkpoint for profile {profile.name} and dataset {reader.dataset_hash}: "
@@ -247,7 +250,9 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
 
     run_dir = Path(out) if out is not None else default_run_dir(suite, label, prof.name)
     # what changes the numbers (not the batch size or how many strips are saved), JSON-normalised
-    scoring = {k: v for k, v in prof.eval.to_json().items() if k not in ("batch_size", "rollout_strips")}
+    # (sensitivity_windows only changes the sensitivity suite's, so older runs of the other suites still resume)
+    ignored = {"batch_size", "rollout_strips"} | ({"sensitivity_windows"} if suite != "sensitivity" else set())
+    scoring = {k: v for k, v in prof.eval.to_json().items() if k not in ignored}
     fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "eval": scoring,
                                          **({"checkpoints": {k: str(v) for k, v in sorted(checkpoints.items())}}
                                             if checkpoints else {}),

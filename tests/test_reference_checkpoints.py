@@ -1,0 +1,78 @@
+"""Reference checkpoints shipped in the repository: shipped with hashes, installed only for their dataset."""
+
+import json
+
+import numpy as np
+import pytest
+
+from harness import reference_checkpoints as rc
+from harness.errors import CheckpointError
+from harness.training import COMPLETE, is_trained
+
+
+@pytest.fixture
+def shipped(dworldeval_smoke, tmp_path, monkeypatch):
+    ctx, _ = dworldeval_smoke
+    monkeypatch.setattr(rc, "reference_root", lambda: tmp_path / "reference_checkpoints")
+    d = rc.ship(ctx.checkpoint_dir, "dworldeval", "smoke", ctx.dataset_hash,
+                {"command": "harness train --model dworldeval --profile smoke", "minutes": 1.0, "machine": "test"})
+    return ctx, d
+
+
+def test_shipping_keeps_inference_files_with_their_hashes(shipped):
+    ctx, d = shipped
+    prov = rc.verify(d, ctx.dataset_hash)
+    names = set(prov["files"])
+    assert "transformer.safetensors" in names and "image_tokenizer/image_tokenizer.safetensors" in names
+    assert not [n for n in names if "optim" in n or n.endswith(".npz") or n == COMPLETE]
+    assert all(rc.sha256(d / n) == h for n, h in prov["files"].items())
+    assert prov["command"].startswith("harness train") and prov["dataset_hash"] == ctx.dataset_hash
+
+
+def test_installed_checkpoint_loads_and_predicts_as_the_original(shipped, tmp_path, suite_dataset):
+    from adapters.dworldeval.adapter import DWorldEvalAdapter
+    from harness.data.reader import DatasetReader
+    from harness.rollout import imagine
+    from harness.suites.base import RolloutRequest, ground_truth_chunks
+
+    ctx, _ = shipped
+    dest = tmp_path / "cache_ckpt"
+    said = []
+    assert rc.use_shipped("dworldeval", "smoke", ctx.dataset_hash, dest, said.append)
+    assert is_trained(dest) and "shipped reference checkpoint" in said[0] and ctx.dataset_hash in said[0]
+    assert "shipped reference checkpoint" in json.loads((dest / COMPLETE).read_text())["source"]
+    reader = DatasetReader(suite_dataset)
+    ref = sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[0]
+    req = RolloutRequest(key="t/x", ref=ref, chunks=ground_truth_chunks(reader.load_episode(ref, views=()), 4)[:2])
+    outs = []
+    for where in (ctx.checkpoint_dir, dest):
+        import dataclasses
+
+        model = DWorldEvalAdapter.load(dataclasses.replace(ctx, checkpoint_dir=where))
+        (_, (o,), _), = list(imagine(model, [req], reader, reader.views, 4, 4, "metaworld"))
+        outs.append(o)
+    for v in reader.views:
+        assert np.array_equal(outs[0].frames[v], outs[1].frames[v])
+
+
+def test_a_shipped_checkpoint_of_another_dataset_is_refused_by_name(shipped, tmp_path):
+    ctx, d = shipped
+    with pytest.raises(CheckpointError, match=f"trained on dataset {ctx.dataset_hash}, not on this run's dataset "
+                                              "0123456789abcdef"):
+        rc.verify(d, "0123456789abcdef")
+    said = []
+    assert not rc.use_shipped("dworldeval", "smoke", "0123456789abcdef", tmp_path / "other", said.append)
+    assert "not used" in said[0] and ctx.dataset_hash in said[0] and not (tmp_path / "other").exists()
+
+
+def test_an_altered_or_foreign_file_is_refused(shipped):
+    ctx, d = shipped
+    w = d / "transformer.safetensors"
+    data = w.read_bytes()
+    w.write_bytes(data[:-8] + b"\0" * 8)
+    with pytest.raises(CheckpointError, match="transformer.safetensors: sha256"):
+        rc.verify(d, ctx.dataset_hash)
+    w.write_bytes(data)
+    (d / "extra.bin").write_bytes(b"x")
+    with pytest.raises(CheckpointError, match="files not in provenance.json: extra.bin"):
+        rc.verify(d)
