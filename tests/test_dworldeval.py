@@ -192,6 +192,14 @@ def test_training_runs_every_stage(trained):
     val = summary["validation"]
     assert 0 <= val["copy_current_acc"] <= 1 and np.isfinite(val["action_loss_gap"])
     assert val["action_loss_gap"] == pytest.approx(val["shuffled_actions_loss"] - val["loss"])
+    assert val["chunk"] == 4 == summary["diagnostic_chunk"]  # the suites' Δ, not the middle of [2, 8]
+    # smoke's 30 steps are below diagnostic_every (300): one point, at the end
+    (point,) = summary["diagnostic_curve"]
+    assert point["step"] == 30 and point["seconds"] <= summary["transformer_seconds"]
+    assert summary["diagnostic_windows"] == 128 and summary["diagnostic_seconds"] >= 0
+    for name in ("own", "shuffled", "zeroed"):
+        assert all(v is None or np.isfinite(v) for v in point[name].values()), name
+    assert np.isfinite(point["gap_shuffled_ce_changed"]) and np.isfinite(point["gap_zeroed_ce_changed"])
     for f in ("model.json", "transformer.safetensors", "transformer.json", "action_tokenizer.json",
               "text_tokenizer.json", "image_tokenizer/image_tokenizer.safetensors"):
         assert (ctx.checkpoint_dir / f).exists(), f
@@ -199,13 +207,23 @@ def test_training_runs_every_stage(trained):
 
 
 def test_training_resumes_from_its_checkpoint(trained, smoke_profile):
-    from adapters.dworldeval.adapter import DWorldEvalAdapter
+    import json
 
-    ctx, _ = trained
+    from adapters.dworldeval.adapter import DWorldEvalAdapter
+    from adapters.dworldeval.train import LATER_KEYS
+
+    ctx, first = trained
+    # a checkpoint recorded before the levers existed resumes: a missing key had its default's behaviour
+    path = ctx.checkpoint_dir / "train_config.json"
+    recorded = json.loads(path.read_text())
+    path.write_text(json.dumps({k: v for k, v in recorded.items() if k not in LATER_KEYS}))
     more = dataclasses.replace(smoke_profile, models={
         "dworldeval": dataclasses.replace(smoke_profile.model_config("dworldeval"), steps=35)})
     summary = DWorldEvalAdapter.train(dataclasses.replace(ctx, profile=more), show_progress=False)
     assert summary["transformer_steps"] == 35
+    # the curve survives the resume (it lives in the checkpoint's meta) and gains the new end
+    assert [p["step"] for p in summary["diagnostic_curve"]] == [30, 35]
+    assert summary["diagnostic_curve"][0] == first["diagnostic_curve"][0]
 
 
 def _rollout(adapter, reader, chunk=4, steps=3):
@@ -239,6 +257,40 @@ def test_adapter_contract_and_reload_determinism(trained, suite_dataset):
     ablation = a.without_memory()
     assert ablation.variant == "no-memory" and not ablation.capabilities().memory
     _rollout(ablation, reader)
+
+
+def test_training_with_every_lever_on_runs_decodes_and_reloads(trained, suite_dataset, smoke_profile, tmp_path):
+    """Every lever at once, on the smoke model's tokenizers and token cache (as the ablation runner shares a
+    base): the unmerged FAST vocabulary, the copy bias, full masks, changed-cell weights, action dropout with
+    guided decoding, the ordinal init; the diagnostic runs every 2 updates and scores the guided condition."""
+    import shutil
+
+    from adapters.dworldeval.action_tokenizer import unmerged_vocab_size
+    from adapters.dworldeval.adapter import DWorldEvalAdapter
+    from adapters.dworldeval.model import DWorldEvalModel
+    from adapters.dworldeval.train import train
+    from harness.data.reader import DatasetReader
+
+    ctx, _ = trained
+    out = tmp_path / "levers"
+    out.mkdir()
+    shutil.copytree(ctx.checkpoint_dir / "image_tokenizer", out / "image_tokenizer")
+    for name in ("token_cache.npz", "text_tokenizer.json"):
+        shutil.copy2(ctx.checkpoint_dir / name, out / name)
+    cfg = dataclasses.replace(smoke_profile.model_config("dworldeval"), steps=4, checkpoint_every=2,
+                              fast_vocab_size=0, copy_bias=True, full_mask_share=0.5, changed_cell_weight=3.0,
+                              action_dropout=0.25, guidance_scale=2.0, ordinal_action_init=True,
+                              diagnostic_every=2, diagnostic_windows=8)
+    summary = train(cfg, suite_dataset, out, "corner", show_progress=False, log=lambda m: None)
+    assert summary["transformer_steps"] == 4 and np.isfinite(summary["final_train_loss"])
+    assert summary["fast_vocab_size"] == unmerged_vocab_size(cfg.fast_scale, cfg.chunk_max)
+    assert summary["fast_max_tokens"] == cfg.chunk_max * 4  # Δ·A tokens: nothing merged
+    assert [p["step"] for p in summary["diagnostic_curve"]] == [2, 4]
+    assert "own_guided" in summary["diagnostic_curve"][-1] and summary["diagnostic_windows"] == 8
+    model = DWorldEvalModel.load(out)
+    assert model.net.copy_scale is not None and model.cfg.guidance_scale == 2.0
+    outputs = _rollout(DWorldEvalAdapter(model), DatasetReader(suite_dataset), steps=2)
+    assert all(np.isfinite(o.progress).all() for o in outputs)
 
 
 def test_resuming_under_other_model_values_is_refused_by_name(trained, smoke_profile):
@@ -307,3 +359,152 @@ def test_a_dataset_without_train_episodes_is_refused_by_name(tmp_path, smoke_pro
                       resolution=reader.resolution, views=reader.views, checkpoint_dir=tmp_path / "ckpt")
     with pytest.raises(ConfigError, match="no train episodes.*--episodes"):
         DWorldEvalAdapter.train(ctx, show_progress=False)
+
+
+# ---- levers (each off in the paper's recipe) and the action diagnostic ---------------------------------------
+def test_copy_bias_alone_scores_the_current_code_highest():
+    """With the flag on and every other visual logit zeroed, the argmax at a target cell is the current code
+    there; without the flag the transformer has no extra parameter (older checkpoints still load)."""
+    torch.manual_seed(0)
+    assert not any("copy" in k for k in MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2).state_dict())
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2, copy_bias=True).eval()
+    assert net.copy_scale.shape == (LAYOUT.views,) and torch.all(net.copy_scale == 1.0)
+    with torch.no_grad():
+        net.token.weight[VOCAB.image0: VOCAB.image0 + VOCAB.codebook_size] = 0.0  # the tied head reads these
+        net.visual_bias.zero_()
+    tokens = _fixed_sequences(4)
+    vis, _ = net(tokens)
+    frames = LAYOUT.views * LAYOUT.frame_tokens
+    current = tokens[:, LAYOUT.current_start: LAYOUT.current_start + frames] - VOCAB.image0
+    assert torch.equal(vis.argmax(-1), current)
+    assert torch.allclose(vis.gather(-1, current[..., None]), torch.ones(4, frames, 1))
+
+
+def test_full_mask_share_masks_the_whole_target_at_rate_one():
+    g = torch.Generator().manual_seed(0)
+    tokens = torch.randint(2, VOCAB.size, (32, LAYOUT.length), generator=g)
+    noisy, masked, m = corrupt(tokens, LAYOUT.target_start, 0.02, torch.Generator().manual_seed(1), 1.0)
+    assert masked.all() and torch.all(m == 1.0) and (noisy[:, LAYOUT.target_start:] == MASK).all()
+    # share 0 draws nothing extra: the paper's recipe keeps its masks
+    a = corrupt(tokens, LAYOUT.target_start, 0.02, torch.Generator().manual_seed(1))
+    b = corrupt(tokens, LAYOUT.target_start, 0.02, torch.Generator().manual_seed(1), 0.0)
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+    _, masked, m = corrupt(tokens, LAYOUT.target_start, 0.02, torch.Generator().manual_seed(1), 0.5)
+    full = m == 1.0  # λ < 1 always, so m = 1 marks the windows drawn for a full mask
+    assert 0 < int(full.sum()) < 32 and masked[full].all()
+
+
+def test_changed_cell_weight_weighs_changed_cells_and_keeps_the_mean():
+    from adapters.dworldeval.diffusion import changed_cell_weights
+
+    tokens = _fixed_sequences(4)
+    frames = LAYOUT.views * LAYOUT.frame_tokens
+    cur = tokens[:, LAYOUT.current_start: LAYOUT.current_start + frames]
+    tokens[:, LAYOUT.target_start: LAYOUT.target_start + 3] = cur[:, :3]  # three cells unchanged per window
+    changed = cur != tokens[:, LAYOUT.target_start: LAYOUT.target_start + frames]
+    assert changed.any() and (~changed).any()
+    w = changed_cell_weights(tokens, LAYOUT, 5.0)
+    assert float(w.mean()) == pytest.approx(1.0)
+    assert torch.allclose(w[changed] / w[~changed].mean(), torch.tensor(5.0))
+    torch.manual_seed(0)
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2)
+    plain, _ = mdd_loss(net, tokens, 1.0, 2.0, 0.02, torch.Generator().manual_seed(1))
+    one, _ = mdd_loss(net, tokens, 1.0, 2.0, 0.02, torch.Generator().manual_seed(1), changed_cell_weight=1.0)
+    five, _ = mdd_loss(net, tokens, 1.0, 2.0, 0.02, torch.Generator().manual_seed(1), changed_cell_weight=5.0)
+    assert float(plain) == float(one) and float(five) != float(plain)
+
+
+def test_action_dropout_pads_the_action_segment_only():
+    from adapters.dworldeval.diffusion import drop_actions
+
+    tokens = _fixed_sequences(4)
+    acts = slice(LAYOUT.action_start, LAYOUT.target_start)
+    dropped = drop_actions(tokens, LAYOUT, 1.0, torch.Generator().manual_seed(0))
+    assert (dropped[:, acts] == PAD).all()
+    rest = torch.ones(LAYOUT.length, dtype=torch.bool)
+    rest[acts] = False
+    assert torch.equal(dropped[:, rest], tokens[:, rest])  # Δ, history, views and target stay
+    assert drop_actions(tokens, LAYOUT, 0.0) is tokens
+
+
+def test_guidance_scale_one_is_plain_decoding_and_zero_the_unconditional_model():
+    from adapters.dworldeval.diffusion import guided_logits
+
+    torch.manual_seed(0)
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2).eval()
+    context = _fixed_sequences(3)
+    context[:, LAYOUT.target_start:] = MASK
+    plain = decode(net, context, steps=4)
+    guided = decode(net, context, steps=4, guidance_scale=1.0)
+    assert all(torch.equal(a, b) for a, b in zip(plain, guided))
+    uncond = context.clone()
+    uncond[:, LAYOUT.action_start: LAYOUT.target_start] = PAD
+    with torch.no_grad():
+        lc, lu = net(context), net(uncond)
+        g0, g2 = guided_logits(net, context, 0.0), guided_logits(net, context, 2.0)
+    for i in range(2):  # visual, progress
+        assert torch.allclose(g0[i], lu[i], atol=1e-5)
+        assert torch.allclose(g2[i], 2 * lc[i] - lu[i], atol=1e-4)
+    codes, _, _ = decode(net, context, steps=4, guidance_scale=3.0)
+    assert codes.shape == plain[0].shape
+
+
+def test_ordinal_action_init_orders_the_base_symbols_along_one_direction():
+    torch.manual_seed(0)
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2)
+    before = net.token.weight.detach().clone()
+    ids = [VOCAB.action0 + 1 + i for i in range(9)]  # M = 4: integers -4..4; action ids 0 and 10, 11 untouched
+    u = net.init_ordinal_actions(ids, torch.Generator().manual_seed(0))
+    rows = net.token.weight.detach()[ids]
+    proj = rows @ u / u.norm()
+    steps = proj.diff()
+    assert torch.all(steps > 0) and torch.allclose(steps, steps.mean().expand(8), atol=1e-5)  # evenly spaced
+    assert float(u.norm()) == pytest.approx(0.02 * 32 ** 0.5, rel=1e-5)
+    assert float(torch.cdist(rows, rows).add(torch.eye(9)).min()) > 0.02  # distinct rows, not collinear
+    untouched = [i for i in range(VOCAB.size) if i not in ids]
+    assert torch.equal(net.token.weight.detach()[untouched], before[untouched])
+
+
+def test_config_refuses_out_of_range_levers_by_name():
+    from adapters.dworldeval.config import DWorldEvalConfig
+    from harness.errors import ConfigError
+
+    for bad, match in [({"full_mask_share": 1.5}, "full_mask_share must be in"),
+                       ({"changed_cell_weight": 0.0}, "changed_cell_weight must be > 0"),
+                       ({"action_dropout": -0.1}, "action_dropout must be in"),
+                       ({"guidance_scale": 2.0}, "guidance_scale must be 1 when action_dropout is 0"),
+                       ({"fast_vocab_size": -1}, "fast_vocab_size must be >= 0"),
+                       ({"diagnostic_every": -1}, "diagnostic_every must be >= 0")]:
+        with pytest.raises(ConfigError, match=match):
+            DWorldEvalConfig(**bad)
+    assert DWorldEvalConfig(action_dropout=0.1, guidance_scale=2.0).guidance_scale == 2.0
+
+
+def test_diagnostic_scores_every_condition_and_shuffling_identical_actions_changes_nothing():
+    from adapters.dworldeval.diagnostic import condition_inputs, teacher_forced_diagnostic
+
+    torch.manual_seed(0)
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2)
+    own = _fixed_sequences(6)
+    acts = slice(LAYOUT.action_start, LAYOUT.target_start)
+    own[:, acts] = own[0, acts]  # every window has the same actions
+    inputs, truth = condition_inputs(own, LAYOUT, VOCAB, [3, 4])
+    assert all((x[:, LAYOUT.target_start:] == MASK).all() for x in inputs.values())
+    assert (inputs["zeroed"][:, LAYOUT.action_start + 2: LAYOUT.target_start] == PAD).all()
+    out = teacher_forced_diagnostic(net, inputs, truth, guidance_scale=1.5, batch=4)
+    assert net.training  # the mode is restored
+    keys = {"ce_changed", "acc_changed", "ce_unchanged", "acc_unchanged", "ce", "acc", "progress_ce",
+            "progress_acc", "changed_share", "predicted_change_share"}
+    for name in ("own", "shuffled", "zeroed", "own_guided"):
+        assert set(out[name]) == keys and all(np.isfinite(v) for v in out[name].values()), name
+    assert out["shuffled"] == out["own"] and out["gap_shuffled_ce_changed"] == 0.0
+    assert out["gap_zeroed_ce_changed"] == pytest.approx(out["zeroed"]["ce_changed"] - out["own"]["ce_changed"])
+    frames = LAYOUT.views * LAYOUT.frame_tokens
+    true_share = (own[:, LAYOUT.target_start: LAYOUT.target_start + frames]
+                  != own[:, LAYOUT.current_start: LAYOUT.current_start + frames]).float().mean()
+    assert out["own"]["changed_share"] == pytest.approx(float(true_share))
+    # different actions per window: the shuffled condition really gives each window another's
+    other = _fixed_sequences(6)
+    inputs, _ = condition_inputs(other, LAYOUT, VOCAB, [3])
+    assert torch.equal(inputs["shuffled"][1:, acts], other[:-1, acts])
+    assert torch.equal(inputs["shuffled"][0, acts], other[-1, acts])

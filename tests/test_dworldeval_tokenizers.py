@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from tokenizers import Tokenizer
 
-from adapters.dworldeval.action_tokenizer import (CONFIG_FILE, TOKENIZER_FILE, ActionStats, ActionTokenError,
-                                                  ActionTokenizerError, FastActionTokenizer)
+from adapters.dworldeval.action_tokenizer import (CONFIG_FILE, SYMBOL_BASE, TOKENIZER_FILE, ActionStats,
+                                                  ActionTokenError, ActionTokenizerError, FastActionTokenizer,
+                                                  unmerged_vocab_size)
 from adapters.dworldeval.text_tokenizer import (PROGRESS_VALUES, InstructionTruncatedWarning, TextTokenError,
                                                 TextTokenizer, progress_to_token, token_to_progress)
 
@@ -298,3 +299,21 @@ def test_progress_tokens():
     for bad in (-1, 11, 1.0, True):
         with pytest.raises(TextTokenError, match="token"):
             token_to_progress(bad)
+
+
+def test_the_unmerged_vocabulary_gives_one_token_per_coefficient():
+    """``fast_vocab_size = 0`` (the alphabet size): no BPE merges, so every Δ chunk is exactly Δ·A tokens and
+    each token is one quantised coefficient; the base symbols' ids run in value order."""
+    chunks = _chunks(0, "smooth") + _chunks(1, "noisy")
+    size = unmerged_vocab_size(10.0, 8)
+    tok = FastActionTokenizer().fit(chunks, vocab_size=size, scale=10.0, stats=STATS)
+    m = tok.max_magnitude
+    assert tok.vocab_size == size == 2 * m + 2  # [PAD] and the 2M + 1 symbols, nothing merged
+    for delta in (2, 4, 8):
+        for chunk in _chunks(20 + delta, "noisy", n=20, lengths=(delta, delta)):
+            assert len(tok.encode(chunk)) == delta * A
+    ids = tok.base_symbol_ids()
+    assert len(ids) == 2 * m + 1 and tok.pad_id not in ids
+    assert [tok._bpe.id_to_token(i) for i in ids] == [chr(SYMBOL_BASE + j) for j in range(2 * m + 1)]
+    zero = tok.encode(np.tile(((Q01 + Q99) / 2).astype(np.float32), (4, 1)))  # normalises to 0: every coefficient 0
+    assert zero == [ids[m]] * (4 * A)

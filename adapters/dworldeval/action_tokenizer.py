@@ -140,6 +140,18 @@ class ActionStats:
             raise ActionTokenizerError(f"stats: expected a dict with lists 'q01' and 'q99', got {d!r}") from e
 
 
+def default_max_magnitude(scale: float, max_len: int) -> int:
+    """``M = ceil(scale · sqrt(Δ_max))``: provably no coefficient of a chunk with Δ <= ``max_len`` is clipped."""
+    return math.ceil(scale * math.sqrt(max_len))
+
+
+def unmerged_vocab_size(scale: float, max_len: int) -> int:
+    """The vocabulary size at which :meth:`FastActionTokenizer.fit` (default ``max_magnitude``) learns no BPE
+    merge: the special tokens plus the ``2M + 1`` base symbols, so every token is one quantised coefficient and
+    a (Δ, A) chunk always encodes to Δ·A tokens."""
+    return 2 * default_max_magnitude(scale, max_len) + 1 + len(SPECIAL_TOKENS)
+
+
 class FastActionTokenizer:
     """FAST tokenizer (module docstring). Build with :meth:`fit` or :meth:`load`."""
 
@@ -177,7 +189,7 @@ class FastActionTokenizer:
             raise ActionTokenizerError(f"stats: expected ActionStats with action_dim {first.shape[1]}, got {stats!r}")
         max_len = max(a.shape[0] for a in arrays)
         if max_magnitude is None:
-            max_magnitude = math.ceil(scale * math.sqrt(max_len))  # provably no clipping for Δ <= max_len
+            max_magnitude = default_max_magnitude(scale, max_len)
         max_magnitude = _check_int("max_magnitude", max_magnitude, 1, (SYMBOL_COUNT - 1) // 2)
         alphabet = [chr(SYMBOL_BASE + i) for i in range(2 * max_magnitude + 1)]
         # The alphabet is always kept whole, so it must fit the vocabulary (a lower scale shrinks it).
@@ -213,6 +225,13 @@ class FastActionTokenizer:
             raise ActionTokenizerError(f"BPE vocabulary: expected all {2 * self.max_magnitude + 1} base symbols, "
                                        f"{len(missing)} are missing")
         self._bpe, self._pieces = bpe, pieces
+
+    def base_symbol_ids(self) -> list[int]:
+        """Token id of each base symbol, in value order: entry ``i`` is the one-coefficient token of the integer
+        ``i - M`` (``M = max_magnitude``), so the list runs from -M to M."""
+        bpe = self._require_fit()
+        m = self.max_magnitude
+        return [bpe.token_to_id(chr(SYMBOL_BASE + k + m)) for k in range(-m, m + 1)]
 
     def _require_fit(self) -> Tokenizer:
         if self._bpe is None:

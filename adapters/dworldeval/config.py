@@ -29,6 +29,9 @@ class DWorldEvalConfig:
     tokenizer_entropy_weight: float = 0.02  # LFQ entropy term; 0.1 kept every code in use but cost ~1 dB PSNR
     tokenizer_seconds: float = 300.0  # wall-clock cap (quick: "each trains in <= 10 min")
     # -- action tokenizer (FAST) --
+    # 0: the alphabet size, i.e. no BPE merges: each token is one quantised DCT coefficient at a fixed place
+    # of the frequency-major order, so a token's meaning does not depend on its neighbours (a lever against
+    # merged tokens too rare for a small model to learn what they do)
     fast_vocab_size: int = 512
     fast_scale: float = 10.0
     # -- sequence --
@@ -51,6 +54,28 @@ class DWorldEvalConfig:
     min_mask_rate: float = 0.02
     decode_steps: int = 16  # iterative parallel decoding steps
     decode_temperature: float = 0.0  # 0: greedy (argmax) token choice, confidence-ordered unmasking
+    # -- levers for ablations (docs/dworldeval.md#levers); every default is the paper's recipe --
+    # a learned per-view scalar (init 1) times the one-hot of the current code at the same cell, added to the
+    # visual logits: "nothing changes here" for free, so the weights can go to what the actions move
+    copy_bias: bool = False
+    # share of training windows whose whole target is masked (m = 1) instead of the level λ ~ U(0, 1):
+    # decoding starts from a fully masked target, where the uniform schedule puts almost no training signal
+    full_mask_share: float = 0.0
+    # loss weight of the visual target cells whose code differs from the current code at that cell (1: the
+    # paper's uniform weight); most cells copy the current frame and drown the few that the actions move
+    changed_cell_weight: float = 1.0
+    # share of training windows whose action segment is [PAD]: the unconditional model of classifier-free
+    # guidance (Δ stays, so only the actions are dropped)
+    action_dropout: float = 0.0
+    # decoding: logits = l_uncond + s·(l_cond − l_uncond) for the visual and progress logits; 1 is plain
+    # conditional decoding, > 1 pushes the decoder towards what the actions explain (needs action_dropout > 0)
+    guidance_scale: float = 1.0
+    # action-token embeddings of the FAST base symbols (integers k in [-M, M]) start in value order along a
+    # random direction, so nearby coefficients start out alike instead of as unrelated random vectors
+    ordinal_action_init: bool = False
+    # -- training diagnostic (teacher-forced, own / shuffled / zeroed actions; train.py) --
+    diagnostic_every: int = 300  # updates between two diagnostics (and one at the end); 0 disables it
+    diagnostic_windows: int = 128  # fixed validation windows it scores, chosen once with a fixed seed
     # -- optimisation --
     lr: float = 5e-4
     weight_decay: float = 0.01
@@ -72,10 +97,21 @@ class DWorldEvalConfig:
             (self.decode_steps >= 1, "decode_steps", ">= 1"),
             (self.steps >= 0 and self.tokenizer_steps >= 0, "steps", ">= 0"),
             (self.precision in ("auto", "bf16", "fp32"), "precision", 'one of "auto", "bf16", "fp32"'),
+            (self.fast_vocab_size >= 0, "fast_vocab_size", ">= 0 (0: the alphabet size, no BPE merges)"),
+            (0.0 <= self.full_mask_share <= 1.0, "full_mask_share", "in [0, 1]"),
+            (self.changed_cell_weight > 0.0, "changed_cell_weight", "> 0 (1: the paper's uniform weight)"),
+            (0.0 <= self.action_dropout <= 1.0, "action_dropout", "in [0, 1]"),
+            (self.guidance_scale >= 0.0, "guidance_scale", ">= 0 (1: plain conditional decoding)"),
+            (self.guidance_scale == 1.0 or self.action_dropout > 0.0, "guidance_scale",
+             "1 when action_dropout is 0 (guidance needs an unconditional model, trained on action-dropped "
+             "windows)"),
+            (self.diagnostic_every >= 0, "diagnostic_every", ">= 0 (0 disables the diagnostic)"),
+            (self.diagnostic_windows >= 1, "diagnostic_windows", ">= 1"),
         ]
         for ok, key, expected in checks:
             if not ok:
-                raise ConfigError(f"dworldeval config: {key} must be {expected}")
+                got = f", got {getattr(self, key)!r}" if hasattr(self, key) else ""
+                raise ConfigError(f"dworldeval config: {key} must be {expected}{got}")
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)

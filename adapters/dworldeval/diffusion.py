@@ -10,6 +10,11 @@ Inference: MaskGIT-style confidence-based decoding — all target tokens start m
 every masked position, keeps the most confident predictions and re-masks the rest so that
 ``N·cos(π/2 · s/S)`` stay masked after step s (a cosine schedule, as MaskGIT/MMaDA); the progress token is
 decoded jointly with the views. Notation: b - batch, t - target positions, c - classes.
+
+Opt-in levers (``DWorldEvalConfig``; each default is the paper's recipe and leaves the random stream as it
+was): ``full_mask_share`` (windows trained at m = 1), ``changed_cell_weight`` (loss weight of the cells that
+change), ``action_dropout`` (windows with [PAD] actions: the unconditional model) and ``guidance_scale``
+(classifier-free guidance on the actions while decoding: ``l_uncond + s·(l_cond − l_uncond)``).
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-from adapters.dworldeval.sequence import MASK
+from adapters.dworldeval.sequence import MASK, PAD
 
 
 def mask_rate(lam: torch.Tensor, min_rate: float) -> torch.Tensor:
@@ -27,12 +32,13 @@ def mask_rate(lam: torch.Tensor, min_rate: float) -> torch.Tensor:
     return lam.clamp(min=min_rate, max=1.0)
 
 
-def corrupt(tokens: torch.Tensor, target_start: int, min_rate: float,
-            generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def corrupt(tokens: torch.Tensor, target_start: int, min_rate: float, generator: torch.Generator | None = None,
+            full_mask_share: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The forward process q_λ: mask target tokens of ``tokens`` int64 (b, n).
 
     Returns (noisy tokens (b, n), masked bool (b, t), m(λ) float (b,)); at least one target token per sample is
-    masked (an all-visible target carries no loss).
+    masked (an all-visible target carries no loss). A share ``full_mask_share`` of the samples has its whole
+    target masked, with m = 1 (what decoding starts from).
     """
     b, n = tokens.shape
     t = n - target_start
@@ -40,6 +46,10 @@ def corrupt(tokens: torch.Tensor, target_start: int, min_rate: float,
     lam = torch.rand(b, generator=generator)
     m = mask_rate(lam, min_rate)
     masked = torch.rand(b, t, generator=generator) < m[:, None]
+    if full_mask_share > 0:  # drawn only when on, so the paper's recipe keeps its random stream
+        full = torch.rand(b, generator=generator) < full_mask_share
+        m = torch.where(full, torch.ones_like(m), m)
+        masked[full] = True
     none = ~masked.any(dim=1)
     if none.any():
         pick = torch.randint(0, t, (int(none.sum()),), generator=generator)
@@ -50,16 +60,50 @@ def corrupt(tokens: torch.Tensor, target_start: int, min_rate: float,
     return noisy, masked, m
 
 
+def drop_actions(tokens: torch.Tensor, layout, share: float,
+                 generator: torch.Generator | None = None) -> torch.Tensor:
+    """``tokens`` int64 (b, n) with the action segment of a share ``share`` of the samples set to [PAD] (which
+    attention ignores): the unconditional model of classifier-free guidance. Δ and everything else stay."""
+    if share <= 0:  # nothing drawn, so the paper's recipe keeps its random stream
+        return tokens
+    drop = (torch.rand(tokens.shape[0], generator=generator) < share).to(tokens.device)
+    out = tokens.clone()
+    out[drop, layout.action_start: layout.target_start] = PAD
+    return out
+
+
+def changed_cell_weights(tokens: torch.Tensor, layout, weight: float) -> torch.Tensor:
+    """Loss weight float (b, t-1) of every visual target cell of the clean ``tokens`` int64 (b, n): ``weight``
+    where the target code differs from the current code at the same view and cell, 1 elsewhere, divided by
+    the batch's mean over every visual target cell (masked or not).
+
+    Why that normaliser: the mean visual weight stays 1, so the loss keeps the scale of the paper's uniform
+    weights (and w_visual / w_progress their balance); taking every cell rather than the masked ones keeps it
+    independent of the mask draw."""
+    frames = layout.views * layout.frame_tokens
+    current = tokens[:, layout.current_start: layout.current_start + frames]
+    target = tokens[:, layout.target_start: layout.target_start + frames]
+    w = torch.where(current != target, float(weight), 1.0)
+    return w / w.mean()
+
+
 def mdd_loss(model, tokens: torch.Tensor, w_visual: float, w_progress: float, min_rate: float,
-             generator: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
-    """Eq. 1 on a batch of clean sequences ``tokens`` int64 (b, n); returns (loss, stats)."""
+             generator: torch.Generator | None = None, full_mask_share: float = 0.0,
+             changed_cell_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
+    """Eq. 1 on a batch of clean sequences ``tokens`` int64 (b, n); returns (loss, stats).
+
+    ``full_mask_share``: share of samples with the whole target masked (``corrupt``); ``changed_cell_weight``:
+    weight of the visual cells that change (``changed_cell_weights``; 1, the paper's uniform weight, skips it).
+    """
     layout, vocab = model.layout, model.vocab
-    noisy, masked, m = corrupt(tokens, layout.target_start, min_rate, generator)
+    noisy, masked, m = corrupt(tokens, layout.target_start, min_rate, generator, full_mask_share)
     vis_logits, prog_logits = model(noisy)
     target = tokens[:, layout.target_start:]
     vis_y = target[:, :-1] - vocab.image0
     prog_y = target[:, -1] - vocab.progress0
     vis_ce = F.cross_entropy(vis_logits.transpose(1, 2), vis_y, reduction="none")  # (b, t-1)
+    if changed_cell_weight != 1.0:
+        vis_ce = vis_ce * changed_cell_weights(tokens, layout, changed_cell_weight)
     prog_ce = F.cross_entropy(prog_logits, prog_y, reduction="none")  # (b,)
     ce = torch.cat([w_visual * vis_ce, w_progress * prog_ce[:, None]], dim=1) * masked
     loss = (ce.sum(dim=1) / m).mean() / target.shape[1]
@@ -86,13 +130,30 @@ def masked_after_step(total: int, steps: int) -> list[int]:
     return out
 
 
+def guided_logits(model, tokens: torch.Tensor, guidance_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """(visual logits (b, t-1, c), progress logits (b, 11)) of ``tokens`` int64 (b, n) under classifier-free
+    guidance on the actions: ``l_uncond + s·(l_cond − l_uncond)``, the unconditional logits from the same
+    sequences with the action segment [PAD], both in one forward over the concatenated batch. ``s`` = 1 is
+    the plain conditional forward (no second half computed)."""
+    if guidance_scale == 1.0:
+        return model(tokens)
+    layout, b = model.layout, tokens.shape[0]
+    uncond = tokens.clone()
+    uncond[:, layout.action_start: layout.target_start] = PAD
+    vis, prog = model(torch.cat([tokens, uncond]))
+    s = float(guidance_scale)
+    return vis[b:] + s * (vis[:b] - vis[b:]), prog[b:] + s * (prog[:b] - prog[b:])
+
+
 @torch.inference_mode()
 def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
-           generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+           generator: torch.Generator | None = None,
+           guidance_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Iterative parallel decoding of the target segment of ``tokens`` int64 (b, n) (target = ``[MASK]``).
 
     Returns (image codes int64 (b, t-1), progress class int64 (b,), progress probabilities float (b, 11)).
     ``temperature`` 0 picks the most likely token at each position; > 0 samples from the tempered softmax.
+    ``guidance_scale`` != 1 decodes from the guided logits (``guided_logits``; twice the batch per forward).
     """
     layout, vocab = model.layout, model.vocab
     device = next(model.parameters()).device
@@ -104,7 +165,7 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
     schedule = masked_after_step(t, steps)
     prog_probs = None
     for keep_masked in schedule:
-        vis_logits, prog_logits = model(x)
+        vis_logits, prog_logits = guided_logits(model, x, guidance_scale)
         logits_v = vis_logits.float()
         probs_v = torch.softmax(logits_v / max(temperature, 1e-6), -1) if temperature > 0 else torch.softmax(logits_v, -1)
         probs_p = torch.softmax(prog_logits.float() / max(temperature, 1e-6), -1) if temperature > 0 \

@@ -50,7 +50,10 @@ class DWorldEvalModel:
                            action_size=action_tokenizer.vocab_size)
         self.digit_ids = [text_tokenizer.encode_frame_index(d)[-1] for d in range(10)]
         self.net = MaskedDiffusionTransformer(self.vocab, self.layout, cfg.d_model, cfg.layers, cfg.heads,
-                                              cfg.mlp_ratio, cfg.dropout, cfg.precision)
+                                              cfg.mlp_ratio, cfg.dropout, cfg.precision, copy_bias=cfg.copy_bias)
+        if cfg.ordinal_action_init:  # a loaded checkpoint overwrites these rows with its trained ones
+            self.net.init_ordinal_actions([self.vocab.action0 + i for i in action_tokenizer.base_symbol_ids()],
+                                          torch.Generator().manual_seed(cfg.seed))
         self.truncated_action_chunks = 0  # chunks whose FAST encoding exceeded action_len (tail dropped)
 
     # ---- sequences -------------------------------------------------------------------------------------

@@ -4,6 +4,10 @@ Every stage resumes: a stage whose output exists is skipped, the image tokenizer
 from their last checkpoint. Windows (App. A): Δ ~ U{chunk_min..chunk_max}, t ~ U{0..T−Δ}; history keyframes at
 t − kΔ, k = 1..K (the sliding window at stride Δ of Sec. 3.2.2; frames before 0 are absent), dropped as a whole
 with probability ``history_dropout`` so that K = 0 at inference (the "w/o memory" ablation) is in-distribution.
+
+Every ``diagnostic_every`` updates and once at the end the action diagnostic (``diagnostic.py``) scores the
+model teacher-forced on fixed validation windows at the suites' Δ; its curve is kept in the transformer
+checkpoint's meta (so it survives a resume) and written to ``train_summary.json`` as ``diagnostic_curve``.
 """
 
 from __future__ import annotations
@@ -15,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from adapters.dworldeval.action_tokenizer import FastActionTokenizer
+from adapters.dworldeval.action_tokenizer import FastActionTokenizer, unmerged_vocab_size
 from adapters.dworldeval.checkpoint import exists, load_checkpoint, save_checkpoint
 from adapters.dworldeval.config import DWorldEvalConfig
-from adapters.dworldeval.diffusion import mdd_loss
+from adapters.dworldeval.diagnostic import ActionDiagnostic, Window, fixed_windows
+from adapters.dworldeval.diffusion import drop_actions, mdd_loss
 from adapters.dworldeval.image_tokenizer import (ImageTokenizer, ImageTokenizerConfig, downsample_frames,
                                                  train_image_tokenizer)
 from adapters.dworldeval.model import IMAGE_DIR, MODEL_JSON, TRANSFORMER, DWorldEvalModel, read_model_meta
@@ -74,7 +79,11 @@ TRAIN_CONFIG = "train_config.json"
 # Keys a resumed training may change: budgets and inference settings. Every other key shapes a stage's output
 # (a tokenizer, the layout, the weights), so a checkpoint trained under other values is refused, never mixed.
 RESUMABLE_KEYS = frozenset({"steps", "seconds", "tokenizer_steps", "tokenizer_seconds", "checkpoint_every",
-                            "decode_steps", "decode_temperature", "precision"})
+                            "decode_steps", "decode_temperature", "precision", "guidance_scale", "diagnostic_every"})
+# Keys added after checkpoints were first recorded. Each defaults to the behaviour before it existed, so a
+# recorded config without one of them was trained under its default (and resumes under it).
+LATER_KEYS = frozenset({"copy_bias", "full_mask_share", "changed_cell_weight", "action_dropout", "guidance_scale",
+                        "ordinal_action_init", "diagnostic_every", "diagnostic_windows"})
 
 
 def check_resumable_config(cfg: DWorldEvalConfig, out: Path, resume: bool) -> None:
@@ -87,6 +96,8 @@ def check_resumable_config(cfg: DWorldEvalConfig, out: Path, resume: bool) -> No
             recorded = json.loads(path.read_text())
         except json.JSONDecodeError as e:
             raise CheckpointError(f"{path}: not valid JSON ({e})") from None
+        defaults = json.loads(json.dumps(DWorldEvalConfig().to_json()))
+        recorded = {**{k: defaults[k] for k in LATER_KEYS}, **recorded}
         changed = sorted(k for k in set(current) | set(recorded)
                          if k not in RESUMABLE_KEYS and current.get(k) != recorded.get(k))
         if changed:
@@ -97,35 +108,59 @@ def check_resumable_config(cfg: DWorldEvalConfig, out: Path, resume: bool) -> No
     path.write_text(json.dumps(current, indent=1) + "\n")
 
 
-def sample_batch(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict, rng: np.random.Generator,
-                 batch: int, history_dropout: float, chunk: int | None = None) -> torch.Tensor:
-    cfg, K, V = model.cfg, model.cfg.history_frames, len(model.views)
-    texts, chunks, hidx, hcodes, cur, tgt, prog, acts = [], [], [], [], [], [], [], []
+def sample_windows(cfg: DWorldEvalConfig, refs, rng: np.random.Generator, batch: int, history_dropout: float,
+                   chunk: int | None = None) -> list[Window]:
+    """``batch`` windows (module docstring): episode, Δ (``chunk``, or drawn from the training range), t, and
+    whether the history survives ``history_dropout``."""
+    out = []
     for _ in range(batch):
         ref = refs[rng.integers(len(refs))]
         d = int(chunk or rng.integers(cfg.chunk_min, cfg.chunk_max + 1))
         d = min(d, ref.length)
         t = int(rng.integers(0, ref.length - d + 1))
-        texts.append(instructions[ref.episode_id])
+        out.append(Window(ref.episode_id, d, t, history=not rng.random() < history_dropout))
+    return out
+
+
+def window_tokens(model: DWorldEvalModel, cache: TokenCache, instructions: dict, windows: list[Window]) -> torch.Tensor:
+    """The clean token sequences int64 (b, n) of ``windows``: history keyframes at t − kΔ, the current views,
+    the window's own actions, the target views and progress."""
+    K, V, batch = model.cfg.history_frames, len(model.views), len(windows)
+    texts, chunks, hidx, hcodes, cur, tgt, prog, acts = [], [], [], [], [], [], [], []
+    for w in windows:
+        ep, t, d = w.episode_id, w.t, w.chunk
+        texts.append(instructions[ep])
         chunks.append(d)
         idx = np.array([t - k * d for k in range(K, 0, -1)], dtype=np.int64)
-        if rng.random() < history_dropout:
+        if not w.history:
             idx[:] = -1
         idx[idx < 0] = -1
         hidx.append(idx)
-        hist = cache.get(ref.episode_id, "hist")
+        hist = cache.get(ep, "hist")
         hcodes.append(hist[np.maximum(idx, 0)] if K else np.zeros((0, hist.shape[1]), np.int16))
-        cur.append(np.stack([cache.get(ref.episode_id, f"cur{i}")[t] for i in range(V)]))
-        tgt.append(np.stack([cache.get(ref.episode_id, f"cur{i}")[t + d] for i in range(V)]))
-        prog.append(progress_to_token(float(cache.get(ref.episode_id, "progress")[t + d])))
-        acts.append(cache.get(ref.episode_id, "actions")[t: t + d])
+        cur.append(np.stack([cache.get(ep, f"cur{i}")[t] for i in range(V)]))
+        tgt.append(np.stack([cache.get(ep, f"cur{i}")[t + d] for i in range(V)]))
+        prog.append(progress_to_token(float(cache.get(ep, "progress")[t + d])))
+        acts.append(cache.get(ep, "actions")[t: t + d])
     return model.sequences(texts, np.array(chunks), np.stack(hidx) if K else np.zeros((batch, 0), np.int64),
                            np.stack(hcodes).astype(np.int64) if K else None, np.stack(cur).astype(np.int64),
                            model.action_tokens(acts), np.stack(tgt).astype(np.int64), np.array(prog))
 
 
+def sample_batch(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict, rng: np.random.Generator,
+                 batch: int, history_dropout: float, chunk: int | None = None) -> torch.Tensor:
+    """The token sequences of ``batch`` random windows (``sample_windows``)."""
+    windows = sample_windows(model.cfg, refs, rng, batch, history_dropout, chunk)
+    return window_tokens(model, cache, instructions, windows)
+
+
 def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str, resume: bool = True,
-          show_progress: bool = True, log=print) -> dict:
+          show_progress: bool = True, log=print, eval_chunk: int = 4) -> dict:
+    """Train every stage into ``out`` (each resumes); returns the summary written to ``train_summary.json``.
+
+    ``eval_chunk``: the Δ the suites roll out at (the profile's ``[eval] chunk``), clamped into
+    [chunk_min, chunk_max]; validation and the action diagnostic measure there.
+    """
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
@@ -148,10 +183,13 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     with make_env(reader.config["env"]) as env:
         both = chunks + [env.inverse_chunk(c) for c in chunks]
     if not (out / "action_tokenizer.json").exists():
-        fast = FastActionTokenizer().fit(both, vocab_size=cfg.fast_vocab_size, scale=cfg.fast_scale)
+        # fast_vocab_size 0: the alphabet alone, no merges (one token per quantised coefficient)
+        vocab_size = cfg.fast_vocab_size or unmerged_vocab_size(cfg.fast_scale, max(len(c) for c in both))
+        fast = FastActionTokenizer().fit(both, vocab_size=vocab_size, scale=cfg.fast_scale)
         fast.save(out)
         summary["fast_compression_ratio"] = float(fast.compression_ratio(chunks[:2000]))
     fast = FastActionTokenizer.load(out)
+    summary["fast_vocab_size"] = fast.vocab_size
     lengths = [len(x) for x in fast.encode_batch(both)]
     action_len = int(max(lengths))
     summary["fast_seconds"] = round(time.time() - t0, 1)
@@ -191,6 +229,12 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     summary["tokenize_seconds"] = round(time.time() - t0, 1)
     instructions = {r.episode_id: model.encode_instruction(reader.load_episode(r, views=()).instruction)
                     for r in train_refs + val_refs}
+    delta = min(max(int(eval_chunk), cfg.chunk_min), cfg.chunk_max)
+    windows = fixed_windows(val_refs, delta, cfg.diagnostic_windows) if cfg.diagnostic_every else []
+    diagnostic = None
+    if len(windows) >= 2:  # the shuffled condition needs another window to take actions from
+        diagnostic = ActionDiagnostic(model, windows, lambda ws: window_tokens(model, cache, instructions, ws),
+                                      cfg.guidance_scale)
 
     # 5. the transformer (Eq. 1), AdamW
     torch.manual_seed(cfg.seed)
@@ -198,14 +242,28 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     device = "cuda" if torch.cuda.is_available() else "cpu"  # the paper profile on a GPU; quick on the CPU
     net.to(device)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
-    step, losses, seconds_before = 0, [], 0.0
+    step, losses, seconds_before, curve, diag_seconds = 0, [], 0.0, [], 0.0
     if resume and exists(out, TRANSFORMER):
         meta = load_checkpoint(out, TRANSFORMER, net, opt)
         step, losses, seconds_before = meta["step"], meta.get("losses", []), meta.get("seconds", 0.0)
+        curve, diag_seconds = meta.get("diagnostic_curve", []), meta.get("diagnostic_seconds", 0.0)
         log(f"dworldeval: resuming the transformer at step {step}")
     rng = np.random.default_rng([cfg.seed, step])
     gen = torch.Generator().manual_seed(cfg.seed + step)
     t0, stop = time.time(), "steps"
+
+    def run_diagnostic() -> None:
+        # on the training clock (its time counts in the budget), and also totalled on its own
+        nonlocal diag_seconds
+        t1 = time.time()
+        curve.append(diagnostic(step, seconds_before + t1 - t0))
+        diag_seconds += time.time() - t1
+        log(diagnostic.summary_line(curve[-1]))
+
+    def checkpoint_meta() -> dict:
+        return {"losses": losses, "seconds": seconds_before + time.time() - t0, "diagnostic_curve": curve,
+                "diagnostic_seconds": diag_seconds}
+
     bar = tqdm(total=cfg.steps, initial=step, desc="dworldeval transformer", disable=not show_progress)
     net.train()
     while step < cfg.steps:
@@ -214,10 +272,12 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
             break
         tokens = sample_batch(model, cache, train_refs, instructions, rng, cfg.batch_size,
                               cfg.history_dropout).to(device)
+        tokens = drop_actions(tokens, model.layout, cfg.action_dropout, gen)
         frac = budget_fraction(step, cfg.steps, seconds_before + time.time() - t0, cfg.seconds)
         for g in opt.param_groups:
             g["lr"] = warmup_cosine(cfg.lr, step, 100, frac)
-        loss, stats = mdd_loss(net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)
+        loss, stats = mdd_loss(net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen,
+                               cfg.full_mask_share, cfg.changed_cell_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -226,17 +286,23 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
         losses.append(round(stats["loss"], 5))
         bar.update(1)
         bar.set_postfix(loss=f"{np.mean(losses[-50:]):.3f}", vis=f"{stats['visual_acc']:.2f}")
+        if diagnostic is not None and step % cfg.diagnostic_every == 0:
+            run_diagnostic()
         if step % cfg.checkpoint_every == 0:
-            save_checkpoint(out, TRANSFORMER, net, opt,
-                            {"losses": losses, "seconds": seconds_before + time.time() - t0}, step)
+            save_checkpoint(out, TRANSFORMER, net, opt, checkpoint_meta(), step)
     bar.close()
-    seconds = seconds_before + time.time() - t0
-    save_checkpoint(out, TRANSFORMER, net, opt, {"losses": losses, "seconds": seconds}, step)
+    if diagnostic is not None and (not curve or curve[-1]["step"] != step):
+        run_diagnostic()
+    final = checkpoint_meta()
+    seconds = final["seconds"]
+    save_checkpoint(out, TRANSFORMER, net, opt, final, step)
     net.eval()
     summary.update(transformer_steps=step, transformer_seconds=round(seconds, 1), transformer_stopped_by=stop,
                    transformer_params=net.parameter_count(), sequence_length=model.layout.length,
                    final_train_loss=float(np.mean(losses[-50:])) if losses else None,
-                   validation=validate(model, cache, val_refs, instructions, cfg),
+                   validation=validate(model, cache, val_refs, instructions, cfg, delta),
+                   diagnostic_chunk=delta, diagnostic_windows=len(windows) if diagnostic else 0,
+                   diagnostic_seconds=round(diag_seconds, 1), diagnostic_curve=curve,
                    total_seconds_this_call=round(time.time() - t_all, 1))
     (out / "train_summary.json").write_text(json.dumps(summary, indent=1, default=float) + "\n")
     return summary
@@ -244,8 +310,10 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
 
 @torch.no_grad()
 def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict, cfg: DWorldEvalConfig,
-             batches: int = 8) -> dict:
-    """Eq. 1 loss and masked-token accuracies on held-out windows (fixed seed, Δ the middle of the range).
+             chunk: int, batches: int = 8) -> dict:
+    """Eq. 1 loss and masked-token accuracies on held-out windows (fixed seed, Δ = ``chunk``, the suites' Δ
+    clamped into the training range). The loss is the paper's (uniform masking and weights) whatever levers
+    the training used, so variants compare on one measure.
 
     Two diagnostics say what the accuracies mean: ``copy_current_acc`` is the share of target tokens equal to
     the current frame's token at the same cell (what "predict no change" scores), and ``action_loss_gap`` is
@@ -257,7 +325,7 @@ def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict
     layout = model.layout
     rng, gen = np.random.default_rng(12345), torch.Generator().manual_seed(12345)
     device = next(model.net.parameters()).device
-    chunk = (cfg.chunk_min + cfg.chunk_max) // 2
+    chunk = min(max(int(chunk), cfg.chunk_min), cfg.chunk_max)
     acts = slice(layout.action_start, layout.target_start)
     frames = layout.views * layout.frame_tokens
     current = slice(layout.current_start, layout.current_start + frames)

@@ -8,6 +8,10 @@ head is tied to the image-code rows of the token embedding (as BERT/MaskGIT head
 attends to the unchanged code at its cell already scores that code highest. Actions enter as tokens only — no
 cross-attention, no AdaLN.
 
+Two opt-in levers (``DWorldEvalConfig``; off in the paper's recipe): ``copy_bias`` adds a learned per-view
+scalar times the one-hot of the current code at the same cell to the visual logits, and
+``init_ordinal_actions`` starts the FAST base symbols' embeddings in value order.
+
 Notation: b - batch, n - sequence, t - target positions, d - model width, c - codebook size.
 """
 
@@ -48,7 +52,8 @@ def encoder_block(layer: nn.TransformerEncoderLayer, x: torch.Tensor, attend: to
 
 class MaskedDiffusionTransformer(nn.Module):
     def __init__(self, vocab: Vocab, layout: SequenceLayout, d_model: int, layers: int, heads: int,
-                 mlp_ratio: float = 4.0, dropout: float = 0.0, precision: str = "fp32") -> None:
+                 mlp_ratio: float = 4.0, dropout: float = 0.0, precision: str = "fp32",
+                 copy_bias: bool = False) -> None:
         super().__init__()
         self.vocab, self.layout, self.precision = vocab, layout, precision
         self.token = nn.Embedding(vocab.size, d_model)
@@ -63,6 +68,8 @@ class MaskedDiffusionTransformer(nn.Module):
         self.norm = nn.LayerNorm(d_model)
         self.visual_bias = nn.Parameter(torch.zeros(vocab.codebook_size))
         self.progress_head = nn.Linear(d_model, vocab.progress_size)
+        # only registered when on, so the checkpoints of the paper's recipe keep exactly their parameters
+        self.copy_scale = nn.Parameter(torch.ones(layout.views)) if copy_bias else None
         self.register_buffer("modality_ids", torch.from_numpy(layout.modality_ids()), persistent=False)
         self.register_buffer("position_ids", torch.from_numpy(layout.position_ids()), persistent=False)
 
@@ -74,7 +81,45 @@ class MaskedDiffusionTransformer(nn.Module):
         dtype = autocast_dtype(self.precision, tokens.device.type)
         with torch.autocast(tokens.device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
             visual, progress = self._forward(tokens)
-        return visual.float(), progress.float()
+        visual = visual.float()
+        if self.copy_scale is not None:  # added in fp32: a bf16 logit would round the small learned scalar
+            visual = self._add_copy_bias(visual, tokens)
+        return visual, progress.float()
+
+    def _add_copy_bias(self, visual: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        """``visual`` (b, t-1, c) plus ``copy_scale[view]`` at the current frame's code of every target cell."""
+        layout = self.layout
+        frames = layout.views * layout.frame_tokens
+        current = tokens[:, layout.current_start: layout.current_start + frames] - self.vocab.image0  # (b, t-1)
+        if current.min() < 0 or current.max() >= self.vocab.codebook_size:
+            raise ValueError(f"tokens: the current-view segment must hold image codes (ids {self.vocab.image0}.."
+                             f"{self.vocab.image0 + self.vocab.codebook_size - 1}) for the copy bias")
+        scale = self.copy_scale.repeat_interleave(layout.frame_tokens)  # (t-1,): one scalar per view
+        return visual.scatter_add(-1, current[..., None], scale.expand(current.shape)[..., None])
+
+    @torch.no_grad()
+    def init_ordinal_actions(self, symbol_ids: list[int], generator: torch.Generator | None = None) -> torch.Tensor:
+        """Set the token embeddings of the action base symbols ``symbol_ids`` (unified ids, in value order:
+        entry i is the integer ``i - M`` with ``M = (len - 1) / 2``) to ``base + (k / M)·u + noise``; returns u.
+
+        ``base`` and the noise are drawn like the usual init (std 0.02 per entry), ``u`` is a random direction
+        with the norm of such a row (0.02·sqrt(d)), and the noise has its component along ``u`` removed, so the
+        rows are ordered exactly by value along ``u`` and otherwise as distinct as random rows are."""
+        if len(symbol_ids) < 3 or len(symbol_ids) % 2 != 1:
+            raise ValueError(f"symbol_ids: expected the 2M + 1 (odd, >= 3) base symbols, got {len(symbol_ids)}")
+        weight = self.token.weight
+        n, d = len(symbol_ids), weight.shape[1]
+        m = (n - 1) // 2
+        base = torch.randn(d, generator=generator) * 0.02
+        direction = torch.randn(d, generator=generator)
+        direction = direction / direction.norm()
+        noise = torch.randn(n, d, generator=generator) * 0.02
+        noise -= (noise @ direction)[:, None] * direction[None]
+        k = torch.arange(-m, m + 1, dtype=torch.float32)
+        u = direction * (0.02 * d ** 0.5)
+        rows = base[None] + (k / m)[:, None] * u[None] + noise
+        weight[torch.as_tensor(symbol_ids, dtype=torch.long)] = rows.to(weight.dtype).to(weight.device)
+        return u
 
     def _forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = self.token(tokens) + self.modality(self.modality_ids)[None] + self.position[self.position_ids][None]
