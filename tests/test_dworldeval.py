@@ -508,3 +508,19 @@ def test_diagnostic_scores_every_condition_and_shuffling_identical_actions_chang
     inputs, _ = condition_inputs(other, LAYOUT, VOCAB, [3])
     assert torch.equal(inputs["shuffled"][1:, acts], other[:-1, acts])
     assert torch.equal(inputs["shuffled"][0, acts], other[-1, acts])
+
+
+def test_the_transformer_init_follows_the_config_seed_alone(trained):
+    from adapters.dworldeval.model import DWorldEvalModel
+
+    ctx, _ = trained
+    m = DWorldEvalModel.load(ctx.checkpoint_dir, with_weights=False)
+
+    def init(seed):
+        torch.rand(7)  # whatever drew from the global RNG before must not matter
+        return DWorldEvalModel(dataclasses.replace(m.cfg, seed=seed), m.views, m.history_view, m.resolution, m.image,
+                               m.actions, m.text, m.layout.action_len).net.state_dict()
+
+    a, b, c = init(0), init(0), init(1)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert not torch.equal(a["token.weight"], c["token.weight"])

@@ -49,8 +49,12 @@ class DWorldEvalModel:
         self.vocab = Vocab(text_size=text_tokenizer.vocab_size, codebook_size=image_tokenizer.codebook_size,
                            action_size=action_tokenizer.vocab_size)
         self.digit_ids = [text_tokenizer.encode_frame_index(d)[-1] for d in range(10)]
-        self.net = MaskedDiffusionTransformer(self.vocab, self.layout, cfg.d_model, cfg.layers, cfg.heads,
-                                              cfg.mlp_ratio, cfg.dropout, cfg.precision, copy_bias=cfg.copy_bias)
+        # the init follows cfg.seed alone: without this it follows whatever drew from the global RNG earlier in
+        # the process, and two trainings of one config (or of two seeds) start from uncontrolled weights
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(cfg.seed)
+            self.net = MaskedDiffusionTransformer(self.vocab, self.layout, cfg.d_model, cfg.layers, cfg.heads,
+                                                  cfg.mlp_ratio, cfg.dropout, cfg.precision, copy_bias=cfg.copy_bias)
         if cfg.ordinal_action_init:  # a loaded checkpoint overwrites these rows with its trained ones
             self.net.init_ordinal_actions([self.vocab.action0 + i for i in action_tokenizer.base_symbol_ids()],
                                           torch.Generator().manual_seed(cfg.seed))
