@@ -40,14 +40,14 @@ def test_tokenized_oracle_frames_are_the_tokenizers_reconstruction_of_the_simula
     from adapters.oracle import OracleAdapter
     from harness.data.reader import DatasetReader
     from harness.rollout import imagine
-    from harness.suites.base import RolloutRequest, ground_truth_chunks
+    from harness.suites.base import RolloutRequest
 
     ctx, _ = dworldeval_smoke
     reader = DatasetReader(suite_dataset)
     (tok,) = DWorldEvalAdapter.load(ctx).reference_models()
     ref = sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[0]
-    req = RolloutRequest(key="t/x", ref=ref, chunks=ground_truth_chunks(reader.load_episode(ref, views=()), 4)[:2],
-                         start=4)
+    actions = reader.load_episode(ref, views=()).actions
+    req = RolloutRequest(key="t/x", ref=ref, chunks=actions[4:12].reshape(2, 4, -1), start=4)  # a[4:12] from o_4
     outs = {}
     for name, model in (("tok", tok), ("oracle", OracleAdapter())):
         (_, (o,), _), = list(imagine(model, [req], reader, reader.views, 4, 4, "metaworld"))
