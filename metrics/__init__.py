@@ -9,6 +9,7 @@ Definitions: ``docs/metrics.md``.
   (Sec. 4.2.2): perceptual distances on uint8 (N, H, W, 3) frames.
 - ``psnr``, ``ssim``: pixel metrics per image pair.
 - ``pearson_r``, ``mmrv``: ranking agreement ``f(real, imagined) -> float`` over policies.
+- ``progress_exact_match``: share of imagined steps whose progress equals the simulator's label (0.1 grid).
 - ``Aggregate``, ``bootstrap_ci``, ``bootstrap_paired``: every reported number with ``n`` and a 95% interval.
 - ``derangement``, ``shuffle_chunks``, ``corrupt_chunks``: action corruption (App. B).
 - ``LPIPS``, ``DeltaLPIPS``, ``PSNR``, ``SSIM``: stateful accumulators (``update``/``compute``/``reset``).
@@ -38,6 +39,7 @@ from metrics.perceptual import (
     round_trip,
 )
 from metrics.pixel import PSNR_CAP_DB, psnr, ssim
+from metrics.progress import PROGRESS_GRID, progress_exact_match
 from metrics.ranking import mmrv, pearson_r
 from metrics.shuffle import corrupt_chunks, derangement, shuffle_chunks
 
@@ -52,6 +54,7 @@ __all__ = [
     "LpipsUnavailableError",
     "MOTION_RMS_THRESHOLD",
     "PSNR",
+    "PROGRESS_GRID",
     "PSNR_CAP_DB",
     "RANDOM_BACKBONE_SEED",
     "SSIM",
@@ -70,6 +73,7 @@ __all__ = [
     "mmrv",
     "motion_rms",
     "pearson_r",
+    "progress_exact_match",
     "psnr",
     "round_trip",
     "shuffle_chunks",

@@ -18,6 +18,9 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     # the sensitivity suite: a wrong chunk's error minus the own chunk's (a model that follows actions is hurt
     # by wrong ones), and the distance between own- and other-chunk predictions (0 for one that ignores them)
     "action_gap": True,
+    # progress predictions against the simulator: exact matches per step, and imagined = real success per rollout
+    "progress_exact": True,
+    "success_accuracy": True,
     "action_response": True,
 }
 

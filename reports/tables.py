@@ -230,6 +230,17 @@ def controllability_tables(result: RunResult) -> list[Table]:
                              "Action controllability: every metric per subset (supplementary)", [METHOD],
                              [f.column for f in every], groups, "",
                              [f"Third-person view {view}. PSNR in dB."]))
+    progress = [Filler(ValueColumn(f"{metric}_{s}", f"{header} ({arrow(result, metric)})", subsets[s]), metric,
+                       {"subset": s})
+                for s in subsets for metric, header in (("progress_exact", "Progress = label"),
+                                                        ("success_accuracy", "Success = real"))]
+    if groups := method_groups(result, progress):
+        tables.append(make_table(
+            result, "controllability_progress", "Progress token against the simulator (supplementary)", [METHOD],
+            [f.column for f in progress], groups, "",
+            ["Progress = label: share of imagined steps whose predicted progress equals the simulator's label at "
+             "that step (0.1 grid). Success = real: share of rollouts whose imagined success (progress 1.0 at the "
+             "final step, Sec. 4.2.3) equals the simulator's verdict. Models without a progress output have no row."]))
     return tables
 
 

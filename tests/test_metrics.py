@@ -304,3 +304,17 @@ def test_corrupt_chunks_p0_p1_and_counts():
     for bad in (-0.1, 1.5, math.nan):
         with pytest.raises(ValueError, match="p: "):
             corrupt_chunks(chunks, bad, np.random.default_rng(0))
+
+
+def test_progress_exact_match_on_the_token_grid():
+    import numpy as np
+    import pytest
+
+    from metrics import progress_exact_match
+
+    assert progress_exact_match([0.2, 0.4, 1.0], [0.2, 0.4, 1.0]) == 1.0
+    assert progress_exact_match([0.3, 0.4], [0.25, 0.6]) == 0.5  # 0.25 rounds up to 0.3, as the progress token
+    assert progress_exact_match(np.array([0.0, 0.1]), np.array([0.04, 0.16])) == 0.5
+    assert np.isnan(progress_exact_match([], []))
+    with pytest.raises(ValueError, match="same length"):
+        progress_exact_match([0.1], [0.1, 0.2])

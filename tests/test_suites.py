@@ -47,6 +47,14 @@ def test_oracle_scores_zero_on_every_error_metric(runs):
                 assert m.value == pytest.approx(100.0), (suite, key)
 
 
+def test_progress_of_the_oracle_matches_the_simulator(runs):
+    m, c = runs["controllability"].models["oracle"].metrics, runs["controllability"].models["copy-last"].metrics
+    for subset in ("expert", "failure"):
+        assert m[f"progress_exact_{subset}"].value == pytest.approx(1.0) and m[f"progress_exact_{subset}"].n > 0
+        assert m[f"success_accuracy_{subset}"].value == pytest.approx(1.0)
+        assert f"progress_exact_{subset}" not in c  # no progress output, no entry
+
+
 def test_copy_last_worse_than_oracle_on_delta_lpips(runs):
     res = runs["controllability"]
     for subset in ("expert", "failure"):

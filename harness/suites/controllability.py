@@ -8,8 +8,11 @@ whether a model follows actions it rarely saw succeed.
 
 from __future__ import annotations
 
+import numpy as np
+
+import metrics
 from harness.suites.base import RolloutRequest, Suite, SuiteContext, capped, ground_truth_chunks, ground_truth_frames
-from harness.suites.scoring import VIDEO_METRICS, base_record, score_videos, view_metric
+from harness.suites.scoring import VIDEO_METRICS, base_record, mean_metric, score_videos, values_of, view_metric
 
 SUBSETS = {"expert": "test_success", "failure": "test_failure"}  # D_succ, D_fail by the simulator's verdict
 
@@ -28,10 +31,16 @@ def open_loop_requests(ctx: SuiteContext, subsets=SUBSETS) -> list[RolloutReques
 
 
 def score_open_loop(ctx, requests, outputs, episodes, views) -> list[dict]:
-    """Records with per-view video metrics against the episode's own ground truth."""
+    """Records with per-view video metrics against the episode's own ground truth; for a model with a progress
+    output also ``progress_exact``, the share of its steps whose progress equals the simulator's label at
+    t = kΔ (on the progress token's 0.1 grid)."""
     records = [base_record(r, o) for r, o in zip(requests, outputs)]
-    for rec in records:
+    for rec, r, o in zip(records, requests, outputs):
         rec["values"] = {}
+        if o.progress is not None and len(o.progress):
+            label = episodes[r.ref.episode_id].progress
+            steps = np.minimum(r.start + ctx.eval.chunk * np.arange(1, len(o.progress) + 1), len(label) - 1)
+            rec["progress_exact"] = metrics.progress_exact_match(o.progress, label[steps])
     for v in views:
         gts = [ground_truth_frames(episodes[r.ref.episode_id], v, r.n_chunks, ctx.eval.chunk) for r in requests]
         scored = score_videos(ctx.lpips, [o.frames[v] for o in outputs], gts)
@@ -59,4 +68,12 @@ class ControllabilitySuite(Suite):
             labels = {"subset": subset, "view": v}
             for metric in VIDEO_METRICS:
                 out[f"{metric}_{subset}"] = view_metric(metric, recs, v, labels, ev)
+            if has_progress:  # the progress token against the simulator (Sec. 3.3), per subset
+                exact = values_of(recs, ("progress_exact",))
+                hit = np.array([float(r["imagined_success"] == r["success"]) if "imagined_success" in r else np.nan
+                                for r in recs])
+                out[f"progress_exact_{subset}"] = mean_metric("progress_exact", exact, {"subset": subset},
+                                                              ev.bootstrap_resamples, ev.seed)
+                out[f"success_accuracy_{subset}"] = mean_metric("success_accuracy", hit, {"subset": subset},
+                                                                ev.bootstrap_resamples, ev.seed)
         return out
