@@ -524,3 +524,27 @@ def test_the_transformer_init_follows_the_config_seed_alone(trained):
     a, b, c = init(0), init(0), init(1)
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert not torch.equal(a["token.weight"], c["token.weight"])
+
+
+def test_action_broadcast_starts_as_the_paper_model_and_then_reads_the_actions():
+    """Zero at initialisation (the same outputs as without the lever), and once its output layer is non-zero
+    the target logits change with the action tokens even in a model whose attention never reaches them."""
+    torch.manual_seed(0)
+    plain = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2).eval()
+    torch.manual_seed(0)
+    net = MaskedDiffusionTransformer(VOCAB, LAYOUT, 32, 1, 2, action_broadcast=True).eval()
+    net.load_state_dict({**net.state_dict(), **plain.state_dict()})
+    tokens = _fixed_sequences(4)
+    assert torch.allclose(net(tokens)[0], plain(tokens)[0], atol=1e-6)
+    other = tokens.clone()
+    acts = slice(LAYOUT.action_start, LAYOUT.target_start)
+    other[:, acts] = tokens.roll(1, dims=0)[:, acts]
+    with torch.no_grad():
+        net.action_summary.weight.normal_(std=0.5)
+        for layer in net.blocks.layers:  # attention cannot carry the actions: only the summary can
+            layer.self_attn.out_proj.weight.zero_()
+    assert not torch.allclose(net(tokens)[0], net(other)[0])
+    with torch.no_grad():
+        net.action_summary.weight.zero_()
+    assert torch.allclose(net(tokens)[0], net(other)[0], atol=1e-6)  # with attention cut, nothing else reads them
+    assert "action_summary.weight" not in plain.state_dict()

@@ -73,6 +73,10 @@ class DWorldEvalConfig:
     # action-token embeddings of the FAST base symbols (integers k in [-M, M]) start in value order along a
     # random direction, so nearby coefficients start out alike instead of as unrelated random vectors
     ordinal_action_init: bool = False
+    # beyond the paper ("actions enter as tokens only"): a learned summary of the action segment added to every
+    # target slot's input (zero at initialisation), so each future cell reads the chunk without first having
+    # to learn where in the sequence it is
+    action_broadcast: bool = False
     # -- training diagnostic (teacher-forced, own / shuffled / zeroed actions; train.py) --
     diagnostic_every: int = 300  # updates between two diagnostics (and one at the end); 0 disables it
     diagnostic_windows: int = 128  # fixed validation windows it scores, chosen once with a fixed seed

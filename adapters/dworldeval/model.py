@@ -54,7 +54,8 @@ class DWorldEvalModel:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             self.net = MaskedDiffusionTransformer(self.vocab, self.layout, cfg.d_model, cfg.layers, cfg.heads,
-                                                  cfg.mlp_ratio, cfg.dropout, cfg.precision, copy_bias=cfg.copy_bias)
+                                                  cfg.mlp_ratio, cfg.dropout, cfg.precision, copy_bias=cfg.copy_bias,
+                                              action_broadcast=cfg.action_broadcast)
         if cfg.ordinal_action_init:  # a loaded checkpoint overwrites these rows with its trained ones
             self.net.init_ordinal_actions([self.vocab.action0 + i for i in action_tokenizer.base_symbol_ids()],
                                           torch.Generator().manual_seed(cfg.seed))

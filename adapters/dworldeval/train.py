@@ -83,7 +83,7 @@ RESUMABLE_KEYS = frozenset({"steps", "seconds", "tokenizer_steps", "tokenizer_se
 # Keys added after checkpoints were first recorded. Each defaults to the behaviour before it existed, so a
 # recorded config without one of them was trained under its default (and resumes under it).
 LATER_KEYS = frozenset({"copy_bias", "full_mask_share", "changed_cell_weight", "action_dropout", "guidance_scale",
-                        "ordinal_action_init", "diagnostic_every", "diagnostic_windows"})
+                        "ordinal_action_init", "diagnostic_every", "diagnostic_windows", "action_broadcast"})
 
 
 def check_resumable_config(cfg: DWorldEvalConfig, out: Path, resume: bool) -> None:

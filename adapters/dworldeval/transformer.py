@@ -10,7 +10,11 @@ cross-attention, no AdaLN.
 
 Two opt-in levers (``DWorldEvalConfig``; off in the paper's recipe): ``copy_bias`` adds a learned per-view
 scalar times the one-hot of the current code at the same cell to the visual logits, and
-``init_ordinal_actions`` starts the FAST base symbols' embeddings in value order.
+``init_ordinal_actions`` starts the FAST base symbols' embeddings in value order. A third,
+``action_broadcast``, departs from "actions as tokens only": a summary of the action segment (each slot
+projected to a few features, concatenated in slot order, one linear map to d; zero at initialisation) is
+added to the input of every target slot, so each future cell reads the chunk directly instead of having to
+learn an attention pattern for it first.
 
 Notation: b - batch, n - sequence, t - target positions, d - model width, c - codebook size.
 """
@@ -23,6 +27,8 @@ from torch import nn
 
 from adapters.dworldeval.sequence import N_MODALITIES, PAD, SequenceLayout, Vocab
 from harness.compute import bf16_matmuls_are_fast
+
+ACTION_SLOT_FEATURES = 16  # features per action slot in the action_broadcast summary
 
 
 def autocast_dtype(precision: str, device: str) -> torch.dtype | None:
@@ -53,7 +59,7 @@ def encoder_block(layer: nn.TransformerEncoderLayer, x: torch.Tensor, attend: to
 class MaskedDiffusionTransformer(nn.Module):
     def __init__(self, vocab: Vocab, layout: SequenceLayout, d_model: int, layers: int, heads: int,
                  mlp_ratio: float = 4.0, dropout: float = 0.0, precision: str = "fp32",
-                 copy_bias: bool = False) -> None:
+                 copy_bias: bool = False, action_broadcast: bool = False) -> None:
         super().__init__()
         self.vocab, self.layout, self.precision = vocab, layout, precision
         self.token = nn.Embedding(vocab.size, d_model)
@@ -70,6 +76,13 @@ class MaskedDiffusionTransformer(nn.Module):
         self.progress_head = nn.Linear(d_model, vocab.progress_size)
         # only registered when on, so the checkpoints of the paper's recipe keep exactly their parameters
         self.copy_scale = nn.Parameter(torch.ones(layout.views)) if copy_bias else None
+        if action_broadcast:  # slot order is kept (FAST without merges: slot = (frequency, dimension))
+            self.action_slot = nn.Linear(d_model, ACTION_SLOT_FEATURES)
+            self.action_summary = nn.Linear(layout.action_len * ACTION_SLOT_FEATURES, d_model)
+            nn.init.zeros_(self.action_summary.weight)  # starts as the paper's model; grows as it helps
+            nn.init.zeros_(self.action_summary.bias)
+        else:
+            self.action_slot = self.action_summary = None
         self.register_buffer("modality_ids", torch.from_numpy(layout.modality_ids()), persistent=False)
         self.register_buffer("position_ids", torch.from_numpy(layout.position_ids()), persistent=False)
 
@@ -123,6 +136,10 @@ class MaskedDiffusionTransformer(nn.Module):
 
     def _forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = self.token(tokens) + self.modality(self.modality_ids)[None] + self.position[self.position_ids][None]
+        if self.action_summary is not None:
+            lay = self.layout
+            summary = self.action_summary(self.action_slot(x[:, lay.action_start: lay.target_start]).flatten(1))
+            x = torch.cat([x[:, : lay.target_start], x[:, lay.target_start:] + summary[:, None]], dim=1)
         attend = (tokens != PAD)[:, None, None, :]  # (b, 1, 1, n): every query sees every non-[PAD] key
         for layer in self.blocks.layers:
             x = encoder_block(layer, x, attend)
