@@ -18,6 +18,8 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     # the sensitivity suite: a wrong chunk's error minus the own chunk's (a model that follows actions is hurt
     # by wrong ones), and the distance between own- and other-chunk predictions (0 for one that ignores them)
     "action_gap": True,
+    # ΔLPIPS of the change a model makes relative to its own no-op prediction, against the real change
+    "effect_delta_lpips": False,
     # progress predictions against the simulator: exact matches per step, and imagined = real success per rollout
     "progress_exact": True,
     "success_accuracy": True,

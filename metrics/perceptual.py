@@ -209,6 +209,28 @@ def delta_lpips_many(
     return results
 
 
+def delta_lpips_between(pred: np.ndarray, pred_reference: np.ndarray, gt: np.ndarray, gt_reference: np.ndarray,
+                        net: LpipsNet | None = None, batch_size: int = 64) -> np.ndarray:
+    """``d(norm(pred − pred_reference), norm(gt − gt_reference))`` per pair: ΔLPIPS's comparison of normalised
+    changes, for changes measured from any reference frames (``norm`` as in :func:`delta_lpips_many`).
+
+    The sensitivity suite's action effect: the change a model makes under a chunk relative to its own no-op
+    prediction, against the real change — the model's rendering of the static scene cancels, so a model whose
+    frames pass through a lossy tokenizer is judged on its response to the actions alone. All four: uint8
+    (N, H, W, 3). Returns float64 (N,); a pair with no predicted change scores ``d(0, norm(gt − gt_reference))``.
+    """
+    for name, a in (("pred_reference", pred_reference), ("gt", gt), ("gt_reference", gt_reference)):
+        check_pair("pred", pred, name, a)
+    bs, net = check_batch_size(batch_size), _net(net)
+    out = np.empty(len(pred), dtype=np.float64)
+    for s in range(0, len(pred), bs):
+        e = min(s + bs, len(pred))
+        d = net.distance(_normalised_diff(pred[s:e], pred_reference[s:e], net.device),
+                         _normalised_diff(gt[s:e], gt_reference[s:e], net.device))
+        out[s:e] = d.cpu().numpy()
+    return out
+
+
 def delta_lpips(
     pred: np.ndarray,
     gt: np.ndarray,

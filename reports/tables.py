@@ -346,13 +346,21 @@ def sensitivity_tables(result: RunResult) -> list[Table]:
                     "action_gap", {"condition": c, "of": "delta_lpips"}) for c in ("other", "noop")]
     main += [Filler(ValueColumn(f"response_{c}", f"own vs {SENSITIVITY_CONDITIONS[c]}", f"Response, LPIPS ({r})"),
                     "action_response", {"condition": c}) for c in ("other", "noop")]
+    e = arrow(result, "effect_delta_lpips")
+    main += [Filler(ValueColumn("effect_delta_lpips_own", "own", f"Effect vs own no-op, ΔLPIPS ({e})"),
+                    "effect_delta_lpips", {"condition": "own"}),
+             Filler(ValueColumn("gap_effect_delta_lpips_other", "other − own", f"Effect gap ({g})"),
+                    "action_gap", {"condition": "other", "of": "effect_delta_lpips"})]
     notes = ["Not in the paper: a one-chunk probe of this harness. Each test window (where the ground truth moves) "
              "starts from the real frames at t and takes one chunk: its own, another window's (a derangement), the "
              "platform's no-op (zero motion, grippers held) or the inverse of its own; every prediction is scored "
              f"against the real o_t+Δ on the third-person view ({view}).",
              "Gap: the condition's ΔLPIPS minus the own chunk's, paired per window (the oracle's gap is what "
              "following actions is worth; copy-last's is 0). Response: LPIPS between the model's own-chunk "
-             "prediction and its other-chunk (or no-op) prediction, 0 for a model that ignores actions."]
+             "prediction and its other-chunk (or no-op) prediction, 0 for a model that ignores actions.",
+             "Effect: ΔLPIPS between the change the model makes under the chunk relative to its own no-op prediction "
+             "and the real change o_t → o_t+Δ; a model that re-renders the static scene through a lossy tokenizer "
+             "is judged on its response to the actions alone (copy-last's effect gap is 0, as its other gaps)."]
     tables = [make_table(result, "sensitivity_main", "Action sensitivity, one chunk from real frames (not in the "
                          "paper)", [METHOD], [f.column for f in main], method_groups(result, main), "", notes)]
     every = [Filler(ValueColumn(f"{metric}_{c}", f"{header} ({arrow(result, metric)})", shown), metric,

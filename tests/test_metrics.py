@@ -318,3 +318,25 @@ def test_progress_exact_match_on_the_token_grid():
     assert np.isnan(progress_exact_match([], []))
     with pytest.raises(ValueError, match="same length"):
         progress_exact_match([0.1], [0.1, 0.2])
+
+
+def test_delta_lpips_between_compares_changes_from_any_reference():
+    import numpy as np
+
+    import metrics
+
+    rng = np.random.default_rng(0)
+    a, b = (rng.integers(20, 230, (3, 32, 32, 3), dtype=np.uint8) for _ in range(2))
+    still = metrics.delta_lpips_between(a, a, b, a)  # no predicted change: d(0, norm(b - a)) > 0
+    exact = metrics.delta_lpips_between(b, a, b, a)
+    assert np.all(still > 0.1) and np.allclose(exact, 0.0, atol=1e-6)
+    # a constant offset of both frames (a re-rendered scene) cancels in the difference
+    offset = rng.integers(-15, 15, (32, 32, 3))  # the same rendering error in the prediction and its reference
+    render = lambda x: (x.astype(int) + offset).astype(np.uint8)  # noqa: E731
+    assert np.allclose(metrics.delta_lpips_between(render(b), render(a), b, a), exact, atol=1e-6)
+    # the same as ΔLPIPS's first step, where the reference of both is o_0
+    (first,) = metrics.delta_lpips_many([b[:1]], [np.stack([a[0], b[0]])])
+    assert np.isclose(metrics.delta_lpips_between(b[:1], a[:1], b[:1], a[:1])[0], 0.0, atol=1e-6)
+    assert np.isclose(metrics.delta_lpips_between(a[:1], a[:1], b[:1], a[:1])[0],
+                      metrics.delta_lpips_many([a[:1]], [np.stack([a[0], b[0]])])[0].value)
+    assert first.value < 1e-6

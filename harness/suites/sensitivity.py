@@ -14,8 +14,12 @@ Every condition is scored against the real o_{t+Δ}: LPIPS and ΔLPIPS (referenc
 ``action_gap`` (condition − own, per window) say how much a wrong chunk hurts — the oracle's gap is what
 following actions is worth, copy-last's is exactly 0. ``action_response`` is the LPIPS between the model's
 own-chunk and other-chunk predictions (and own vs no-op): 0 for a model that ignores its actions, whatever
-the truth. One window's four sessions run in one batch (``RolloutRequest.group``) so that the response is
-computed in ``score``.
+the truth. ``effect_delta_lpips`` compares the change a model makes under a chunk *relative to its own no-op
+prediction* with the real change o_t → o_{t+Δ} (ΔLPIPS's normalised differences, ``metrics.delta_lpips_between``):
+a model whose frames pass through a lossy image tokenizer re-renders the whole static scene, which dominates
+ΔLPIPS against the real o_t and hides its response to the actions; relative to its own no-op frame that
+rendering cancels. One window's four sessions run in one batch (``RolloutRequest.group``) so that the response
+and the effect are computed in ``score``.
 
 Why one chunk: the open-loop suites compound errors over tens of steps, so a model that follows actions only
 a little is lost in its own drift; one step from real frames isolates the action's effect, and costs minutes.
@@ -35,6 +39,7 @@ from harness.suites.strips import pick_strips
 CONDITIONS = ("own", "other", "noop", "inverse")
 WRONG = CONDITIONS[1:]  # the conditions whose gap to "own" is reported
 RESPONSE = ("other", "noop")  # the conditions whose prediction is compared with the own-chunk prediction
+EFFECT = ("own", "other", "inverse")  # the conditions whose change is measured from the no-op prediction
 STRIP_CONDITIONS = ("own", "other", "noop")
 
 
@@ -113,6 +118,17 @@ class SensitivitySuite(Suite):
                                           np.stack([preds[j][1] for _, j, _ in pairs]), net=ctx.lpips)
             for (i, _, c), x in zip(pairs, dist):
                 records[i]["values"][v][f"response_{c}"] = float(x)
+        # the action effect: each condition's change relative to the model's own no-op prediction, against the
+        # real change o_t -> o_{t+Δ} (a tokenizer's rendering of the static scene cancels in the difference)
+        effect = [(i, by_window[(r.labels["window"], "noop")]) for i, r in enumerate(requests)
+                  if r.labels["condition"] in EFFECT and (r.labels["window"], "noop") in by_window]
+        if effect:
+            dist = metrics.delta_lpips_between(np.stack([preds[i][1] for i, _ in effect]),
+                                               np.stack([preds[j][1] for _, j in effect]),
+                                               np.stack([gts[i][1] for i, _ in effect]),
+                                               np.stack([gts[i][0] for i, _ in effect]), net=ctx.lpips)
+            for (i, _), x in zip(effect, dist):
+                records[i]["values"][v]["effect_delta_lpips"] = float(x)
         return records
 
     def aggregate(self, ctx, records, has_progress):
@@ -130,6 +146,16 @@ class SensitivitySuite(Suite):
                 b = values_of([p[1] for p in paired], ("values", v, metric))
                 out[f"gap_{metric}_{c}"] = mean_metric("action_gap", b - a, {"condition": c, "of": metric, "view": v},
                                                        ev.bootstrap_resamples, ev.seed)
+        for c in EFFECT:
+            out[f"effect_delta_lpips_{c}"] = view_metric("effect_delta_lpips", by_cond[c], v,
+                                                         {"condition": c, "view": v}, ev)
+            if c != "own":
+                paired = [(own[r["window"]], r) for r in by_cond[c] if r["window"] in own]
+                a = values_of([p[0] for p in paired], ("values", v, "effect_delta_lpips"))
+                b = values_of([p[1] for p in paired], ("values", v, "effect_delta_lpips"))
+                out[f"gap_effect_delta_lpips_{c}"] = mean_metric(
+                    "action_gap", b - a, {"condition": c, "of": "effect_delta_lpips", "view": v},
+                    ev.bootstrap_resamples, ev.seed)
         for c in RESPONSE:
             out[f"response_{c}"] = mean_metric("action_response", values_of(by_cond["own"], ("values", v, f"response_{c}")),
                                                {"condition": c, "view": v}, ev.bootstrap_resamples, ev.seed)
