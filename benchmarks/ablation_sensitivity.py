@@ -25,14 +25,15 @@ from harness.runner import run_suite
 
 ROOT = Path(__file__).resolve().parent
 KEYS = ("delta_lpips_own", "delta_lpips_other", "delta_lpips_noop", "lpips_own", "gap_delta_lpips_other",
-        "gap_delta_lpips_noop", "gap_lpips_other", "response_other", "response_noop")
+        "gap_delta_lpips_noop", "gap_lpips_other", "response_other", "response_noop", "effect_delta_lpips_own",
+        "effect_delta_lpips_other", "gap_effect_delta_lpips_other", "gap_effect_delta_lpips_inverse")
 
 
 def variant_dir(src: Path, guidance: float | None, steps: int | None) -> tuple[Path, str]:
     if guidance is None and steps is None:
         return src, ""
     tag = (f"_g{guidance:g}" if guidance is not None else "") + (f"_d{steps}" if steps is not None else "")
-    dst = src.parent / (src.name + tag)
+    dst = default_cache() / "ablation" / (src.name + tag)
     if dst.exists():
         shutil.rmtree(dst)
     shutil.copytree(src, dst, copy_function=os.link, ignore=shutil.ignore_patterns("*.optim.*", "token_cache.npz"))
@@ -52,8 +53,10 @@ def main() -> None:
     p.add_argument("--name", required=True)
     p.add_argument("--guidance", type=float)
     p.add_argument("--decode-steps", type=int)
+    p.add_argument("--checkpoint", metavar="DIR", help="score this checkpoint directory (default: the ablation's, "
+                   "$HARNESS_CACHE/ablation/NAME)")
     args = p.parse_args()
-    src = default_cache() / "ablation" / args.name
+    src = Path(args.checkpoint) if args.checkpoint else default_cache() / "ablation" / args.name
     ckpt, tag = variant_dir(src, args.guidance, args.decode_steps)
     from adapters.dworldeval.adapter import DWorldEvalAdapter
 

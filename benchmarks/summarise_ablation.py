@@ -32,7 +32,14 @@ def main() -> None:
     rows = []
     for f in sorted((ROOT / "dworldeval_ablation").glob("*_sensitivity.json")):
         sens = json.loads(f.read_text())
-        train = json.loads((f.parent / f"{sens['name']}.json").read_text())
+        own = f.parent / f"{sens['name']}.json"
+        if own.exists():
+            train = json.loads(own.read_text())
+        else:  # a checkpoint trained by harness train (the quick recipe itself): its own summary
+            summary = json.loads((Path(sens["checkpoint"]) / "train_summary.json").read_text())
+            train = {"overrides": {"(the committed quick recipe)": "harness train"},
+                     "steps": summary["transformer_steps"], "seconds": summary["transformer_seconds"],
+                     "diagnostic_curve": summary["diagnostic_curve"]}
         last = train["diagnostic_curve"][-1]
         m = sens["metrics"]
         gap = m["gap_delta_lpips_other"]

@@ -76,3 +76,26 @@ def test_an_altered_or_foreign_file_is_refused(shipped):
     (d / "extra.bin").write_bytes(b"x")
     with pytest.raises(CheckpointError, match="files not in provenance.json: extra.bin"):
         rc.verify(d)
+
+
+def test_the_shipped_quick_dworldeval_checkpoint_verifies_loads_and_is_the_quick_recipe():
+    """The checkpoint the repository ships for the README's main command: every hash, its size, its
+    provenance, and its config is the quick profile's (a changed recipe must ship a new checkpoint)."""
+    import dataclasses
+
+    from adapters.dworldeval.model import DWorldEvalModel
+    from adapters.dworldeval.train import RESUMABLE_KEYS
+    from harness.config import load_profile
+
+    (shipped,) = rc.shipped_for("dworldeval", "quick")
+    prov = rc.verify(shipped)
+    dataset_hash = shipped.name.split("-", 1)[1]
+    assert prov["dataset_hash"] == dataset_hash and prov["bytes"] <= 20e6
+    assert prov["command"] == "harness train --model dworldeval --profile quick"
+    assert prov["git_hash"] and prov["minutes"] > 0 and prov["machine"]
+    model = DWorldEvalModel.load(shipped)
+    quick = load_profile("quick").model_config("dworldeval")
+    differs = {f.name for f in dataclasses.fields(quick) if getattr(quick, f.name) != getattr(model.cfg, f.name)}
+    assert differs <= RESUMABLE_KEYS, differs
+    with pytest.raises(CheckpointError, match=f"trained on dataset {dataset_hash}, not on this run's dataset"):
+        rc.verify(shipped, "0" * 16)
