@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 from harness.results import RunResult
@@ -37,7 +38,8 @@ def main() -> None:
             train = json.loads(own.read_text())
         else:  # a checkpoint trained by harness train (the quick recipe itself): its own summary
             summary = json.loads((Path(sens["checkpoint"]) / "train_summary.json").read_text())
-            train = {"overrides": {"(the committed quick recipe)": "harness train"},
+            train = {"overrides": {"the quick recipe (a1 + action_broadcast + action_dropout=0.1), by harness "
+                                   "train": "1260 s"},
                      "steps": summary["transformer_steps"], "seconds": summary["transformer_seconds"],
                      "diagnostic_curve": summary["diagnostic_curve"]}
         last = train["diagnostic_curve"][-1]
@@ -46,17 +48,20 @@ def main() -> None:
         inference = ", ".join(x for x in (f"guidance {sens['guidance_scale']:g}" if sens.get("guidance_scale") else "",
                                           f"{sens['decode_steps']} decode steps" if sens.get("decode_steps") else "")
                               if x)
-        changes = ", ".join(f"{k}={v}" for k, v in train["overrides"].items()
-                            if k not in ("steps", "diagnostic_every")) or "quick profile as committed"
+        changes = ", ".join(f"{k}={v}" if not k.startswith("the quick") else f"{k} ({v})"
+                            for k, v in train["overrides"].items()
+                            if k not in ("steps", "diagnostic_every")) or \
+            "none: the quick profile before this change (FAST vocabulary 64, Δ ∈ [2, 8], no levers)"
         rows.append("| " + " | ".join([
             f.stem.removesuffix("_sensitivity"), changes + (f"; {inference}" if inference else ""),
             str(train["steps"]), f"{train['seconds'] / 60:.1f}",
             f"{last['own']['ce_changed']:.3f}", f"{last['gap_shuffled_ce_changed']:+.3f}",
             f"{last['own']['acc_changed']:.3f}", f"{last['own']['predicted_change_share']:.3f}",
-            ci(m["delta_lpips_own"]), ci(gap), f"{gap['value'] / oracle:.0%}", ci(m["response_other"], 4)]) + " |")
+            ci(m["delta_lpips_own"]), ci(gap), f"{gap['value'] / oracle:.0%}", ci(m["response_other"], 4),
+            ci(m.get("effect_delta_lpips_own")), ci(m.get("gap_effect_delta_lpips_other"))]) + " |")
     head = ("| variant | changes from the paper recipe | updates | train min | CE changed (own) | CE gap shuffled − own "
             "| acc changed (own) | predicted change share | ΔLPIPS own | ΔLPIPS gap other − own | share of oracle's gap "
-            "| response own vs other (LPIPS) |")
+            "| response own vs other (LPIPS) | effect vs own no-op, ΔLPIPS own | effect gap other − own |")
     sep = "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"
     text = ("# dWorldEval ablations at quick (Meta-World, lpips[alex])\n\n"
             "Every variant trains only the transformer, on one shared image tokenizer (300 s) and token cache, for the "
@@ -64,6 +69,34 @@ def main() -> None:
             "windows, whole target masked; CE and accuracy on cells whose code changes); the sensitivity numbers are "
             "the sensitivity suite (64 windows, 95% bootstrap intervals). The oracle's other − own ΔLPIPS gap is "
             f"{oracle:.3f}.\n\n" + head + "\n" + sep + "\n" + "\n".join(rows) + "\n")
+    # every variant's teacher-forced curve, including variants stopped before their sensitivity run (the curve
+    # is in the checkpoint's meta, so a partial run still says where it was going)
+    from harness.paths import default_cache
+
+    curves = []
+    for d in sorted((default_cache() / "ablation").glob("*/transformer.json")):
+        if re.search(r"_[gd][\d.]+$", d.parent.name) or d.parent.name.startswith("quick-"):
+            continue  # an inference-setting copy of another checkpoint (benchmarks/ablation_sensitivity.py)
+        meta = json.loads(d.read_text())
+        for pt in meta.get("diagnostic_curve", []):
+            curves.append(f"| {d.parent.name} | {pt['step']} | {pt['seconds'] / 60:.1f} | {pt['own']['ce_changed']:.3f} | "
+                          f"{pt['gap_shuffled_ce_changed']:+.3f} | {pt['gap_zeroed_ce_changed']:+.3f} | "
+                          f"{pt['own']['acc_changed']:.3f} | {pt['own']['predicted_change_share']:.3f} |")
+    for f in sorted((ROOT / "dworldeval_ablation").glob("*_sensitivity.json")):
+        sens = json.loads(f.read_text())
+        ck = Path(sens["checkpoint"])
+        if (ck / "train_summary.json").exists() and not (ck.parent.name == "ablation"):
+            for pt in json.loads((ck / "train_summary.json").read_text()).get("diagnostic_curve", []):
+                curves.append(f"| {sens['name']} (harness train) | {pt['step']} | {pt['seconds'] / 60:.1f} | "
+                              f"{pt['own']['ce_changed']:.3f} | {pt['gap_shuffled_ce_changed']:+.3f} | "
+                              f"{pt['gap_zeroed_ce_changed']:+.3f} | {pt['own']['acc_changed']:.3f} | "
+                              f"{pt['own']['predicted_change_share']:.3f} |")
+            break
+    text += ("\n## Teacher-forced curves (every diagnostic point of every variant)\n\n"
+             "Minutes are training seconds (contention from other jobs on the machine stretches them; the updates "
+             "are the fair axis).\n\n| variant | update | train min | CE changed (own) | CE gap shuffled − own | "
+             "CE gap zeroed − own | acc changed (own) | predicted change share |\n|---|---|---|---|---|---|---|---|\n"
+             + "\n".join(curves) + "\n")
     (ROOT / "dworldeval_ablation.md").write_text(text)
     print(text)
 
