@@ -23,9 +23,9 @@ NOT_SHIPPED = ("*.optim.safetensors", "token_cache.npz", "*.tmp*", "complete.jso
 
 
 def reference_root() -> Path:
-    import adapters
-
-    return Path(adapters.__file__).parent / "reference_checkpoints"
+    # the adapters package sits beside harness (a checkout, or site-packages); found by path, not imported, since
+    # the harness reaches world models only through the registry
+    return Path(__file__).resolve().parent.parent / "adapters" / "reference_checkpoints"
 
 
 def reference_dir(model: str, profile: str, dataset_hash: str) -> Path:
