@@ -183,7 +183,9 @@ def test_report_in_headless_chromium(smoke_run):
         assert path.resolve().is_relative_to(run_dir), f"{url} leaves the run directory {run_dir}"
         assert path.is_file(), f"{url}: no such file"
     assert page_width <= VIEWPORT, f"the page is {page_width} px wide at a {VIEWPORT}-px viewport"
-    assert {b["id"] for b in boxes} == {"controllability_main", "controllability_all_metrics"}
+    # (the progress table: the oracle predicts progress; copy-last has none)
+    assert {b["id"] for b in boxes} == {"controllability_main", "controllability_all_metrics",
+                                        "controllability_progress"}
     for b in boxes:
         assert b["box"] == "auto" and b["right"] <= VIEWPORT, b
         assert b["nowrap"] and set(b["nowrap"]) == {"nowrap"}, b

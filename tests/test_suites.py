@@ -242,7 +242,7 @@ def test_sensitivity_oracle_follows_actions_copy_last_does_not(runs, smoke_profi
     # the effect (change relative to the model's own no-op frame): the oracle's own chunk matches the real change
     # best; copy-last makes no change under any chunk, so every condition scores the same
     assert o["gap_effect_delta_lpips_other"].value > 0.01 and o["gap_effect_delta_lpips_other"].n == windows
-    assert c["gap_effect_delta_lpips_other"].value == pytest.approx(0.0, abs=1e-9)
+    assert c["gap_effect_delta_lpips_other"].value == pytest.approx(0.0, abs=1e-6)  # (LPIPS batches: float noise)
     assert c["effect_delta_lpips_own"].value == pytest.approx(c["delta_lpips_own"].value, abs=1e-6)
     for cond in ("other", "noop"):
         # raw LPIPS between two frames Δ apart is small (most of the scene stands still), but never 0
