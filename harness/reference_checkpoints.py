@@ -10,11 +10,11 @@ other dataset it is not used (the message names both hashes) and the model is tr
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
 
+from harness.data.shards import sha256_file as sha256  # the one file digest of the harness
 from harness.errors import CheckpointError
 
 PROVENANCE = "provenance.json"
@@ -36,14 +36,6 @@ def shipped_for(model: str, profile: str) -> list[Path]:
     """Every shipped checkpoint of ``model`` under ``profile`` (any dataset)."""
     d = reference_root() / model
     return sorted(p for p in d.glob(f"{profile}-*") if (p / PROVENANCE).exists()) if d.is_dir() else []
-
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def read_provenance(directory: Path) -> dict:
@@ -73,8 +65,9 @@ def verify(directory: Path, dataset_hash: str | None = None) -> dict:
         f = directory / name
         if not f.is_file():
             raise CheckpointError(f"{f}: listed in {PROVENANCE} but missing")
-        if sha256(f) != digest:
-            raise CheckpointError(f"{f}: sha256 {sha256(f)[:12]}… differs from {digest[:12]}… in {PROVENANCE} "
+        found = sha256(f)
+        if found != digest:
+            raise CheckpointError(f"{f}: sha256 {found[:12]}… differs from {digest[:12]}… in {PROVENANCE} "
                                   "(altered or truncated)")
     listed = set(prov["files"]) | {PROVENANCE}
     extra = sorted(str(p.relative_to(directory)) for p in directory.rglob("*") if p.is_file()

@@ -173,17 +173,9 @@ def test_lr_schedule_warms_up_decays_and_ends_on_the_clock():
 
 # ---- the whole pipeline on the smoke data ------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory, suite_dataset, smoke_profile):
-    from adapters.dworldeval.adapter import DWorldEvalAdapter
-    from harness.data.reader import DatasetReader
-    from harness.world_model import LoadContext
-
-    reader = DatasetReader(suite_dataset)
-    ctx = LoadContext(profile=smoke_profile, dataset_dir=suite_dataset, dataset_hash=reader.dataset_hash,
-                      resolution=reader.resolution, views=reader.views,
-                      checkpoint_dir=tmp_path_factory.mktemp("dworldeval_ckpt"))
-    summary = DWorldEvalAdapter.train(ctx, show_progress=False)
-    return ctx, summary
+def trained(dworldeval_smoke):
+    """The session's smoke dworldeval (conftest), trained once for every test file that needs one."""
+    return dworldeval_smoke
 
 
 def test_training_runs_every_stage(trained):

@@ -57,7 +57,10 @@ def test_tokenized_oracle_frames_are_the_tokenizers_reconstruction_of_the_simula
     m = tok.model
     for v in reader.views:
         assert np.array_equal(outs["oracle"].frames[v], ep.frames[v][4:13:4])  # started at t = 4, exact
-        expected = m.decode_frames(m.encode_frames(outs["oracle"].frames[v][1:]), m.resolution)
+        # one frame per call, as the adapter's sessions (a batch of one here): LFQ's sign at a code boundary may
+        # differ in the last float bit between batch sizes
+        expected = np.concatenate([m.decode_frames(m.encode_frames(f[None]), m.resolution)
+                                   for f in outs["oracle"].frames[v][1:]])
         assert np.array_equal(outs["tok"].frames[v][1:], expected)
     assert np.array_equal(outs["tok"].progress, outs["oracle"].progress)
     assert DWorldEvalAdapter.load(ctx).without_memory().reference_models() == []  # one row per checkpoint

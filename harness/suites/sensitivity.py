@@ -139,23 +139,23 @@ class SensitivitySuite(Suite):
             for metric in VIDEO_METRICS:
                 out[f"{metric}_{c}"] = view_metric(metric, by_cond[c], v, {"condition": c, "view": v}, ev)
         own = {r["window"]: r for r in by_cond["own"]}
-        for c in WRONG:
+
+        def gap(c: str, metric: str):
+            """The condition's value minus the own chunk's, paired per window (``action_gap``)."""
             paired = [(own[r["window"]], r) for r in by_cond[c] if r["window"] in own]
+            a = values_of([p[0] for p in paired], ("values", v, metric))
+            b = values_of([p[1] for p in paired], ("values", v, metric))
+            return mean_metric("action_gap", b - a, {"condition": c, "of": metric, "view": v},
+                               ev.bootstrap_resamples, ev.seed)
+
+        for c in WRONG:
             for metric in ("lpips", "delta_lpips"):
-                a = values_of([p[0] for p in paired], ("values", v, metric))
-                b = values_of([p[1] for p in paired], ("values", v, metric))
-                out[f"gap_{metric}_{c}"] = mean_metric("action_gap", b - a, {"condition": c, "of": metric, "view": v},
-                                                       ev.bootstrap_resamples, ev.seed)
+                out[f"gap_{metric}_{c}"] = gap(c, metric)
         for c in EFFECT:
             out[f"effect_delta_lpips_{c}"] = view_metric("effect_delta_lpips", by_cond[c], v,
                                                          {"condition": c, "view": v}, ev)
             if c != "own":
-                paired = [(own[r["window"]], r) for r in by_cond[c] if r["window"] in own]
-                a = values_of([p[0] for p in paired], ("values", v, "effect_delta_lpips"))
-                b = values_of([p[1] for p in paired], ("values", v, "effect_delta_lpips"))
-                out[f"gap_effect_delta_lpips_{c}"] = mean_metric(
-                    "action_gap", b - a, {"condition": c, "of": "effect_delta_lpips", "view": v},
-                    ev.bootstrap_resamples, ev.seed)
+                out[f"gap_effect_delta_lpips_{c}"] = gap(c, "effect_delta_lpips")
         for c in RESPONSE:
             out[f"response_{c}"] = mean_metric("action_response", values_of(by_cond["own"], ("values", v, f"response_{c}")),
                                                {"condition": c, "view": v}, ev.bootstrap_resamples, ev.seed)
