@@ -1,7 +1,7 @@
 """The ``harness`` command line.
 
-Subcommands: ``run`` · ``report`` · ``train`` · ``models`` · ``suites`` · ``data generate|verify|info`` · ``envs``
-· ``doctor`` · ``lpips``.
+Subcommands: ``run`` · ``report`` · ``train`` · ``judge`` · ``models`` · ``suites`` · ``data generate|verify|info``
+· ``envs`` · ``doctor`` · ``lpips``.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ EPILOG = """examples:
   harness run --suite shuffle --require-pretrained-lpips  # fail instead of using a random AlexNet backbone
   harness report runs/controllability-metaworld-quick
   harness train --model dworldeval --profile quick
+  harness judge --profile quick --out judge.json          # the success judge: trained when missing, then tested
   harness models
   harness suites
   harness data generate                                   # quick profile, default tasks, default cache dir
@@ -155,6 +156,48 @@ def cmd_train(args) -> int:
     reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
     ctx = load_context(prof, reader, checkpoint_dir(args.model, prof.name, reader.dataset_hash))
     train_model(cls, ctx, resume=not args.restart, show_progress=not args.quiet, say=_say)
+    return 0
+
+
+def cmd_judge(args) -> int:
+    import os
+    import platform
+    import time
+
+    from harness.data.reader import DatasetReader
+    from harness.judges.classifier import CALIBRATION, ensure_success_judge
+    from harness.judges.evaluation import evaluate_judge
+    from harness.runner import ensure_dataset, third_person_view
+    from harness.training import COMPLETE
+
+    prof = _profile(args)
+    reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
+    view = third_person_view(reader)
+    t0 = time.time()
+    judge = ensure_success_judge(prof, reader, view, show_progress=not args.quiet, say=_say, restart=args.restart)
+    seconds = time.time() - t0
+    _say(f"success judge {judge.name}: evaluating on the test split of {reader.root}")
+    training = {k: v for k, v in json.loads((judge.directory / COMPLETE).read_text()).items() if k != "calibration"}
+    report = {"judge": judge.identity(), "checkpoint": str(judge.directory), "profile": prof.name,
+              "judge_config": prof.judge.to_json(),
+              "dataset": {"path": str(reader.root), "dataset_hash": reader.dataset_hash, "env": reader.config["env"],
+                          "resolution": reader.resolution, "view": view},
+              "training": training, "seconds_to_train_or_load_this_call": round(seconds, 1),
+              "calibration": json.loads((judge.directory / CALIBRATION).read_text()),
+              "machine": {"system": platform.platform(), "cpus": os.cpu_count()},
+              "test": evaluate_judge(judge, reader, "test", view)}
+    text = json.dumps(report, indent=1) + "\n"
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text)
+        _say(f"wrote {args.out}")
+    print(text, end="")
+    overall = report["test"]["overall"]
+    for scope in ("all_frames", "final_frames"):
+        m = overall[scope]
+        if m.get("n"):
+            _say(f"test {scope.replace('_', ' ')}: accuracy {m['accuracy']:.3f} (majority {m['majority_accuracy']:.3f}), "
+                 f"Brier {m['brier']:.3f}, ECE {m['ece']:.3f}, n = {m['n']}")
     return 0
 
 
@@ -302,6 +345,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--restart", action="store_true", help="ignore an unfinished checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.set_defaults(func=cmd_train)
+
+    j = sub.add_parser("judge", help="the success judge of models without a progress output: train it when missing, "
+                       "then print its held-out accuracy and calibration per task (JSON)")
+    _add_data_args(j)
+    j.add_argument("--out", metavar="FILE", help="also write the JSON to FILE")
+    j.add_argument("--restart", action="store_true", help="discard its checkpoint (finished or not) and train anew")
+    j.add_argument("--quiet", action="store_true", help="no progress bars")
+    j.set_defaults(func=cmd_judge)
 
     m = sub.add_parser("models", help="list registered world models (built-ins and entry points)")
     m.set_defaults(func=cmd_models)

@@ -125,6 +125,54 @@ class EvalConfig:
 
 
 @dataclass(frozen=True)
+class JudgeConfig:
+    """The success judge (``harness.judges.classifier``): a frame classifier of the third-person view that decides
+    imagined success for world models without a progress output (``docs/protocols.md#success-judge``). Every
+    field has a default, so a profile without a ``[judge]`` table still reads."""
+
+    channels: tuple[int, ...] = (16, 32, 64, 64)  # conv stages, each halving the frame (then pooled to 4x4)
+    embedding_dim: int = 32  # the learned instruction embedding that modulates every stage (FiLM)
+    hidden: int = 128  # width of the classifier head
+    batch_size: int = 64
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    steps: int = 2000  # update cap
+    seconds: float = 150.0  # wall-clock cap of training (the schedule decays on time when it binds)
+    # share of each batch drawn from the episodes' final frames (class-balanced among them): an imagined
+    # rollout is judged on its final frame, so those frames weigh more than their count in the data
+    final_frame_share: float = 0.25
+    shift_pixels: int = 2  # random translation of training frames, up to this many pixels
+    checkpoint_every: int = 200  # updates between resumable checkpoints
+    seed: int = 0
+    # torch CPU threads while the judge trains or judges (0: torch's default). Its convolutions are small: on a
+    # 2-core machine that another job also uses, 2 threads took 870 ms an update at 64² against 50 ms for 1
+    threads: int = 0
+
+    def __post_init__(self) -> None:
+        checks = [
+            (len(self.channels) >= 1 and all(c >= 1 for c in self.channels), "channels",
+             "a non-empty list of integers >= 1"),
+            (self.embedding_dim >= 1, "embedding_dim", ">= 1"),
+            (self.hidden >= 1, "hidden", ">= 1"),
+            (self.batch_size >= 2, "batch_size", ">= 2 (a batch holds both classes)"),
+            (self.lr > 0, "lr", "> 0"),
+            (self.weight_decay >= 0, "weight_decay", ">= 0"),
+            (self.steps >= 1, "steps", ">= 1"),
+            (self.seconds > 0, "seconds", "> 0"),
+            (0.0 <= self.final_frame_share <= 1.0, "final_frame_share", "in [0, 1]"),
+            (self.shift_pixels >= 0, "shift_pixels", ">= 0"),
+            (self.checkpoint_every >= 1, "checkpoint_every", ">= 1"),
+            (self.threads >= 0, "threads", ">= 0 (0: torch's default)"),
+        ]
+        for ok, key, expected in checks:
+            if not ok:
+                raise ConfigError(f"judge config: {key} must be {expected}, got {getattr(self, key, None)!r}")
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
 class Profile:
     name: str
     data: DataConfig
@@ -137,6 +185,8 @@ class Profile:
     #: with an ``env`` key is a dataset of its own on that platform (``maniskill-bimanual``: the bimanual task,
     #: whose 16-dim actions cannot share a dataset with the single-arm tasks): a row group of its own in Table 4.
     platforms: dict = dataclasses.field(default_factory=dict)
+    #: ``[judge]``: the success judge of models without a progress output (its defaults without the table)
+    judge: JudgeConfig = dataclasses.field(default_factory=JudgeConfig)
 
     def model_config(self, name: str):
         """World model ``name``'s options in this profile: its ``[models.<name>]`` table as the adapter's
@@ -234,9 +284,12 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
     for table in ("data", "eval"):
         if table not in raw:
             raise ConfigError(f"{where}: missing table [{table}]")
-    unknown = set(raw) - {"data", "eval"} - set(_EXTRA_TABLES)
+    unknown = set(raw) - {"data", "eval", "judge"} - set(_EXTRA_TABLES)
     if unknown:
-        raise ConfigError(f"{where}: unknown table(s) {sorted(unknown)}; known: data, eval, {', '.join(_EXTRA_TABLES)}")
+        raise ConfigError(f"{where}: unknown table(s) {sorted(unknown)}; known: data, eval, judge, "
+                          f"{', '.join(_EXTRA_TABLES)}")
+    if not isinstance(raw.get("judge", {}), dict):
+        raise ConfigError(f"{where}: [judge] must be a table of the success judge's options, got {raw['judge']!r}")
     data = _coerce(DataConfig, raw["data"], f"{where} [data]")
     platforms = {}
     for key, table in dict(raw.get("platforms", {})).items():
@@ -249,7 +302,8 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
     models = {str(key): _model_config(str(key), table, f"{where} [models.{key}]")
               for key, table in dict(raw.get("models", {})).items()}
     return Profile(name=name, data=data, eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]", defaults=True),
-                   models=models, platforms=platforms)
+                   models=models, platforms=platforms,
+                   judge=_coerce(JudgeConfig, raw.get("judge", {}), f"{where} [judge]", defaults=True))
 
 
 #: ``[models.<name>]``: a registered world model's options; ``[platforms.<name>]``: data on another platform

@@ -24,7 +24,10 @@ Layout (``schema_version`` 1)::
           "adapter": "oracle",                     # registry name of the adapter class
           "variant": null,                         # e.g. "no-memory"
           "capabilities": {...},
-          "progress_judge": "model progress token" | null,
+          "progress_judge": "progress token" | "classifier (corner)" | null,
+                                                   # what decided its imagined success: its own progress token
+                                                   # (harness.judges.PROGRESS_TOKEN_JUDGE), the success judge's
+                                                   # name, or null where the suite scores none for it
           "metrics": {
             "<metric key>": {"metric": "delta_lpips", "labels": {"subset": "expert"},
                              "value": 0.31, "ci_low": 0.29, "ci_high": 0.33, "n": 63,
@@ -98,6 +101,9 @@ class MetricValue:
 
 @dataclass
 class ModelResult:
+    """One model's entry. ``progress_judge`` names what judged its imagined success (the field keeps the name it
+    had when only the progress token could), so files written before the success judge still read."""
+
     display_name: str
     adapter: str
     variant: str | None = None

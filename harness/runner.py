@@ -30,6 +30,7 @@ import numpy as np
 from harness.config import Profile, data_config_for, load_profile
 from harness.data.reader import DatasetReader
 from harness.errors import ConfigError
+from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD, SuccessJudge
 from harness.models import ADAPTERS
 from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
 from harness.reference_checkpoints import use_shipped
@@ -187,7 +188,17 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
     return planned, skipped
 
 
-def _check_run_dir(run_dir: Path, fingerprint: dict, overwrite: bool) -> None:
+#: run.json's record of the success judge: written when a model first needs it (a run of models with a progress
+#: output trains no judge), then every later call that judges must use the same one
+JUDGE_KEY = "success_judge"
+
+
+def _check_run_dir(run_dir: Path, fingerprint: dict, overwrite: bool, judge: dict | None = None) -> None:
+    """Create the run directory's ``run.json``, or check that the one there describes the same run.
+
+    ``judge``: the identity of the success judge this call uses (None when no model of it needs one). The first
+    call that judges records it; a later call with another judge is refused, so one run never mixes two.
+    """
     path = run_dir / RUN_CONFIG
     if overwrite and run_dir.exists():
         import shutil
@@ -196,13 +207,55 @@ def _check_run_dir(run_dir: Path, fingerprint: dict, overwrite: bool) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     if path.exists():
         old = json.loads(path.read_text())
-        diff = sorted(k for k in set(old) | set(fingerprint) if old.get(k) != fingerprint.get(k))
+        diff = sorted(k for k in set(old) | set(fingerprint)
+                      if k != JUDGE_KEY and old.get(k) != fingerprint.get(k))
         if diff:
             raise ConfigError(f"{run_dir} holds a run with different {', '.join(diff)} "
                               f"(was {[old.get(k) for k in diff]}, now {[fingerprint.get(k) for k in diff]}); "
                               "use another --out, or --overwrite to discard it")
+        if judge is not None and JUDGE_KEY in old and old[JUDGE_KEY] != judge:
+            raise ConfigError(f"{run_dir} holds imagined successes judged by {old[JUDGE_KEY]}, not by this call's "
+                              f"judge {judge} (retrained?); use another --out, or --overwrite to discard the run")
+        if judge is not None and JUDGE_KEY not in old:
+            path.write_text(json.dumps({**old, JUDGE_KEY: judge}, indent=1) + "\n")
     else:
-        path.write_text(json.dumps(fingerprint, indent=1) + "\n")
+        path.write_text(json.dumps({**fingerprint, **({JUDGE_KEY: judge} if judge is not None else {})},
+                                   indent=1) + "\n")
+
+
+def third_person_view(reader: DatasetReader) -> str:
+    """The dataset's third-person view: its platform's (``EnvBackend.third_person_view``), else its first view."""
+    from harness.envs import env_backend_class
+
+    env_name = reader.config["env"]
+    third = env_backend_class(env_name).third_person_view or reader.views[0]
+    if third not in reader.views:
+        raise ConfigError(f"dataset {reader.root} has no {third!r} view (the {env_name} third-person view); it has "
+                          f"{', '.join(reader.views)}")
+    return third
+
+
+def judge_records(judge: SuccessJudge, requests, records: list[dict], outputs, episodes, view: str) -> None:
+    """Set ``imagined_success``, ``success_probability`` and ``success_judge`` on each record from ``judge``'s
+    verdict on the rollout's final imagined frame of ``view`` (requests, records and outputs in the same order),
+    given the episode's instruction."""
+    if not records:
+        return
+    final = {view: np.stack([o.frames[view][-1] for o in outputs])}
+    instructions = [episodes[r.ref.episode_id].instruction for r in requests]
+    probability = judge.success_probability(final, instructions)
+    for rec, p in zip(records, probability):
+        rec["success_probability"] = float(p)
+        rec["imagined_success"] = bool(p >= SUCCESS_THRESHOLD)
+        rec["success_judge"] = judge.name
+
+
+def _judged_keys(suite: Suite, planned: list[PlannedModel]) -> set[str]:
+    """The models whose imagined success the success judge decides: none unless the suite scores imagined
+    success, then those without a progress output (the others judge themselves by their progress token)."""
+    if not suite.uses_imagined_success:
+        return set()
+    return {pm.key for pm in planned if not pm.model.capabilities().progress}
 
 
 def _save_strip(run_dir: Path, key: str, req, output, gt: np.ndarray, view: str, chunk: int) -> None:
@@ -238,15 +291,17 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     if env is not None and dataset is not None and data_config_for(prof, env=env).env != env_name:
         raise ConfigError(f"--env {env!r} but the dataset {data_dir} is from {env_name!r}")
     label = env or env_name  # the platform, or the profile's dataset of that name on it (Table 4's row group)
-    from harness.envs import env_backend_class
-
-    third = env_backend_class(env_name).third_person_view or reader.views[0]
-    if third not in reader.views:
-        raise ConfigError(f"dataset {data_dir} has no {third!r} view (the {env_name} third-person view); it has "
-                          f"{', '.join(reader.views)}")
+    third = third_person_view(reader)
     views = suite_obj.views(reader.views, third)
     net = metrics.lpips_net(require_pretrained=require_pretrained)
     planned, skipped = _load_models(models, suite_obj, prof, reader, views, show_progress, say, checkpoints)
+    judged = _judged_keys(suite_obj, planned)
+    judge = None
+    if judged:  # models without a progress output: the success judge decides their imagined success
+        from harness.judges.classifier import ensure_success_judge
+
+        judge = ensure_success_judge(prof, reader, third, show_progress=show_progress, say=say)
+        say(f"imagined success of {', '.join(sorted(judged))}: judged by {judge.name} on the final imagined frame")
 
     run_dir = Path(out) if out is not None else default_run_dir(suite, label, prof.name)
     # what changes the numbers (not the batch size or how many strips are saved), JSON-normalised
@@ -259,8 +314,13 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                                          "dataset_hash": reader.dataset_hash, "metric_backbone": net.name,
                                          # which trunk file: a resume never mixes two
                                          "metric_trunk": {k: net.provenance.get(k) for k in ("source", "sha256")}}))
-    _check_run_dir(run_dir, fingerprint, overwrite)
+    _check_run_dir(run_dir, fingerprint, overwrite, judge.identity() if judge is not None else None)
     log = EpisodeLog(run_dir / EPISODES)
+    for key in sorted(judged):  # records a run scored before the judge existed cannot be judged now
+        unjudged = [r["key"] for r in log.of(key) if "success_judge" not in r]
+        if unjudged:
+            raise ConfigError(f"{run_dir}: {len(unjudged)} records of {key} were scored without a success judge "
+                              f"(e.g. {unjudged[0]}); use another --out, or --overwrite to score them again")
     ctx = SuiteContext(reader=reader, eval=prof.eval, env=env_name, third_person_view=third, views=views,
                        lpips=net, run_dir=run_dir, show_progress=show_progress)
     requests = suite_obj.requests(ctx)
@@ -291,6 +351,8 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
             for batch, outputs, episodes in imagine(pm.model, todo, reader, views, prof.eval.chunk,
                                                     prof.eval.batch_size, env_name):
                 records = suite_obj.score(ctx, batch, outputs, episodes)
+                if pm.key in judged:
+                    judge_records(judge, batch, records, outputs, episodes, third)
                 for req, o, rec in zip(batch, outputs, records):
                     rec["model"] = pm.key
                     if req.key in strip_keys:
@@ -300,10 +362,12 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                 bar.update(len(batch))
             bar.close()
         caps = pm.model.capabilities()
+        # what decided this model's imagined success (results.json keeps the field's first name, progress_judge)
+        success_judge = judge.name if pm.key in judged else PROGRESS_TOKEN_JUDGE if caps.progress else None
         result.models[pm.key] = ModelResult(
             display_name=pm.model.display_name, adapter=pm.model.name, variant=pm.model.variant,
-            capabilities=caps.to_json(), progress_judge="model progress output" if caps.progress else None,
-            metrics=suite_obj.aggregate(ctx, log.of(pm.key), caps.progress))
+            capabilities=caps.to_json(), progress_judge=success_judge,
+            metrics=suite_obj.aggregate(ctx, log.of(pm.key), success_judge is not None))
         result.rollouts = _strip_entries(run_dir, result.models, third, strip_refs)
         result.save(run_dir / RESULTS)
     for pm in planned:

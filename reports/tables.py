@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any, Callable, Iterable
 
+from harness.judges import PROGRESS_TOKEN_JUDGE
 from harness.results import MetricValue, ModelResult, RunResult
 from reports.errors import ReportError
 from reports.render import to_csv, to_html, to_latex, to_markdown  # noqa: F401  (re-exported API)
@@ -234,14 +235,40 @@ def controllability_tables(result: RunResult) -> list[Table]:
                        {"subset": s})
                 for s in subsets for metric, header in (("progress_exact", "Progress = label"),
                                                         ("success_accuracy", "Success = real"))]
-    if groups := method_groups(result, progress):
+    if groups := judged_groups(result, progress):
+        judges = sorted({m.progress_judge for m in result.models.values() if m.progress_judge} - {PROGRESS_TOKEN_JUDGE})
         tables.append(make_table(
-            result, "controllability_progress", "Progress token against the simulator (supplementary)", [METHOD],
-            [f.column for f in progress], groups, "",
+            result, "controllability_progress", "Imagined success and progress against the simulator (supplementary)",
+            [METHOD, JUDGE], [f.column for f in progress], groups, "",
             ["Progress = label: share of imagined steps whose predicted progress equals the simulator's label at "
-             "that step (0.1 grid). Success = real: share of rollouts whose imagined success (progress 1.0 at the "
-             "final step, Sec. 4.2.3) equals the simulator's verdict. Models without a progress output have no row."]))
+             "that step (0.1 grid; models with a progress output only). Success = real: share of rollouts whose "
+             "imagined success equals the simulator's verdict.",
+             f"Judge: what decided a row's imagined success. {PROGRESS_TOKEN_JUDGE}: the model's own progress output, "
+             "success when it predicts 1.0 after the final chunk (Sec. 4.2.3)."
+             + "".join(f" {j}: {judge_description(j)}" for j in judges)]))
     return tables
+
+
+def judge_description(name: str) -> str:
+    """What a success judge named ``name`` is, for a table's note (results.json records only its name)."""
+    if name.startswith("classifier ("):  # harness.judges.classifier.FrameSuccessClassifier
+        return ("the harness's success judge, a classifier trained on this dataset's train-split frames of that view "
+                "with the simulator's success flag, applied to the final imagined frame (its held-out accuracy and "
+                "calibration: `harness judge`).")
+    return "a success judge applied to the final imagined frame, for a model without a progress output."
+
+
+#: the column that names what judged each row's imagined success (``ModelResult.progress_judge``)
+JUDGE = LabelColumn("judge", "Judge")
+
+
+def judged_groups(result: RunResult, fillers: list[Filler]) -> list[RowGroup]:
+    """As ``method_groups``, each row also labelled with what judged the model's imagined success."""
+    rows = [r for k in ordered_keys(result)
+            if (r := measured_row(result, k, (method_label(result.models[k]), result.models[k].progress_judge or "—"),
+                                  fillers))]
+    baselines, models = [r for r in rows if not r.contends], [r for r in rows if r.contends]
+    return [RowGroup.of(rs) for rs in (baselines, models) if rs]
 
 
 # ---------------------------------------------------------------- consistency (Tables 2 and 5)

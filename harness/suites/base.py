@@ -5,7 +5,8 @@ a suite is three pure-ish methods over plain records:
 
     requests(ctx)                  -> [RolloutRequest]   which rollouts (episode, action chunks, condition)
     score(ctx, requests, outputs)  -> [record dict]      per-rollout metric values (one JSON line each)
-    aggregate(ctx, records)        -> {key: MetricValue} the results.json entries, bootstrap CI and n on each
+    aggregate(ctx, records, has_imagined_success) -> {key: MetricValue}   the results.json entries, bootstrap CI
+                                                                          and n on each
 
 Every rollout starts from the real frames of its episode at ``RolloutRequest.start`` (o_0 unless a suite says
 otherwise; all views) and is open-loop on the request's chunks; ``RolloutOutput.frames[v][k]`` is
@@ -109,6 +110,11 @@ class Suite(abc.ABC):
     need_progress: ClassVar[bool] = False
     #: whether models with a no-memory variant also run it (Table 2's ablation rows)
     runs_no_memory_variant: ClassVar[bool] = False
+    #: whether it scores imagined success for every model: then the runner has the success judge
+    #: (``harness.judges``) decide it for models without a progress output, on their final imagined frame of the
+    #: third-person view, and sets ``imagined_success``, ``success_probability`` and ``success_judge`` on their
+    #: records after ``score`` (training the judge first when it has no checkpoint). Other suites never need one.
+    uses_imagined_success: ClassVar[bool] = False
 
     def __init_subclass__(cls, abstract: bool = False, **kwargs):
         # as WorldModel: a suite that forgot its registry key or its tables is refused where it is defined
@@ -144,8 +150,11 @@ class Suite(abc.ABC):
         """One JSON-serialisable record of per-rollout values per request (same order)."""
 
     @abc.abstractmethod
-    def aggregate(self, ctx: SuiteContext, records: list[dict], has_progress: bool) -> dict[str, MetricValue]:
-        """results.json entries from the records of one model."""
+    def aggregate(self, ctx: SuiteContext, records: list[dict], has_imagined_success: bool
+                  ) -> dict[str, MetricValue]:
+        """results.json entries from the records of one model. ``has_imagined_success``: its records carry
+        ``imagined_success``, from its progress token or, where the suite ``uses_imagined_success``, from the
+        success judge."""
 
     def strip_requests(self, requests: list[RolloutRequest], count: int) -> list[str]:
         """Keys of the rollouts saved for the report's strips and videos: D_succ and D_fail episodes in turn,

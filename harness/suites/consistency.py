@@ -116,7 +116,7 @@ class ConsistencySuite(Suite):
             records.append(rec)
         return records
 
-    def aggregate(self, ctx, records, has_progress):
+    def aggregate(self, ctx, records, has_imagined_success):
         ev = ctx.eval
         out = {}
         for H in ev.round_trip_horizons:

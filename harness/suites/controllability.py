@@ -53,6 +53,8 @@ class ControllabilitySuite(Suite):
     name = "controllability"
     paper_tables = ("Table 1",)
     report_tables = "reports.tables:controllability_tables"
+    # success accuracy for every model: the progress token's, else the success judge's on the final frame
+    uses_imagined_success = True
 
     def requests(self, ctx):
         return open_loop_requests(ctx)
@@ -60,20 +62,22 @@ class ControllabilitySuite(Suite):
     def score(self, ctx, requests, outputs, episodes):
         return score_open_loop(ctx, requests, outputs, episodes, (ctx.third_person_view,))
 
-    def aggregate(self, ctx, records, has_progress):
+    def aggregate(self, ctx, records, has_imagined_success):
         v, ev = ctx.third_person_view, ctx.eval
+        # the progress token against the simulator's labels (Sec. 3.3): only a model with a progress output has it
+        has_progress = any("progress_exact" in r for r in records)
         out = {}
         for subset in SUBSETS:
             recs = [r for r in records if r["subset"] == subset]
             labels = {"subset": subset, "view": v}
             for metric in VIDEO_METRICS:
                 out[f"{metric}_{subset}"] = view_metric(metric, recs, v, labels, ev)
-            if has_progress:  # the progress token against the simulator (Sec. 3.3), per subset
-                exact = values_of(recs, ("progress_exact",))
+            if has_progress:
+                out[f"progress_exact_{subset}"] = mean_metric("progress_exact", values_of(recs, ("progress_exact",)),
+                                                              {"subset": subset}, ev.bootstrap_resamples, ev.seed)
+            if has_imagined_success:  # by the progress token or the success judge, per subset
                 hit = np.array([float(r["imagined_success"] == r["success"]) if "imagined_success" in r else np.nan
                                 for r in recs])
-                out[f"progress_exact_{subset}"] = mean_metric("progress_exact", exact, {"subset": subset},
-                                                              ev.bootstrap_resamples, ev.seed)
                 out[f"success_accuracy_{subset}"] = mean_metric("success_accuracy", hit, {"subset": subset},
                                                                 ev.bootstrap_resamples, ev.seed)
         return out

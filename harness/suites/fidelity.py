@@ -27,7 +27,7 @@ class FidelitySuite(Suite):
     def score(self, ctx, requests, outputs, episodes):
         return score_open_loop(ctx, requests, outputs, episodes, ctx.views)
 
-    def aggregate(self, ctx, records, has_progress):
+    def aggregate(self, ctx, records, has_imagined_success):
         ev = ctx.eval
         out = {}
         for v in ctx.views:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 import metrics
+from harness.judges import PROGRESS_TOKEN_JUDGE
 from harness.results import MetricValue
 
 #: what ``score_videos`` gives per rollout and view, the metrics of the open-loop suites' aggregates
@@ -81,7 +82,8 @@ def ranking_metrics(records: list[dict], label: dict, resamples: int, seed: int)
     """Pearson r and MMRV between real and imagined success rates over policies (Sec. 4.2.3, docs/metrics.md).
 
     Real rate of a policy: the share of its episodes the simulator judged successful; imagined: the share whose
-    predicted progress at the final step is 1.0. Intervals resample policies.
+    ``imagined_success`` is true (predicted progress 1.0 at the final step, or the success judge's verdict).
+    Intervals resample policies.
     """
     policies = sorted({r["policy"] for r in records})
     real = np.array([np.mean([r["success"] for r in records if r["policy"] == p]) for p in policies])
@@ -106,4 +108,5 @@ def base_record(req, output) -> dict:
         rec["final_progress"] = float(progress[-1])
         # Sec. 4.2.3: an imagined rollout succeeds when the predicted progress at the final step is 1.0
         rec["imagined_success"] = bool(np.isclose(progress[-1], 1.0))
+        rec["success_judge"] = PROGRESS_TOKEN_JUDGE
     return rec

@@ -131,7 +131,7 @@ class SensitivitySuite(Suite):
                 records[i]["values"][v]["effect_delta_lpips"] = float(x)
         return records
 
-    def aggregate(self, ctx, records, has_progress):
+    def aggregate(self, ctx, records, has_imagined_success):
         v, ev = ctx.third_person_view, ctx.eval
         out = {}
         by_cond = {c: [r for r in records if r["condition"] == c] for c in CONDITIONS}

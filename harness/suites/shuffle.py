@@ -59,7 +59,7 @@ class ShuffleSuite(Suite):
     def score(self, ctx, requests, outputs, episodes):
         return score_open_loop(ctx, requests, outputs, episodes, (ctx.third_person_view,))
 
-    def aggregate(self, ctx, records, has_progress):
+    def aggregate(self, ctx, records, has_imagined_success):
         v, ev = ctx.third_person_view, ctx.eval
         out = {}
 
@@ -74,7 +74,7 @@ class ShuffleSuite(Suite):
             recs = [r for r in records if r.get("p") == float(p) and r["condition"] in ("aligned", "corrupted")]
             for metric in ("lpips", "delta_lpips"):
                 add(f"{metric}_{p_label(p)}", metric, recs, {"p": float(p)})
-            if has_progress and recs:
+            if has_imagined_success and recs:
                 for name, mv in ranking_metrics(recs, {"p": float(p)}, ev.bootstrap_resamples, ev.seed).items():
                     out[f"{name}_{p_label(p)}"] = mv
         return out

@@ -34,7 +34,7 @@ class FinalFrameSuite(Suite):
         return [{**base_record(r, o), "final": {m: float(values[m][i]) for m in FINAL_METRICS}}
                 for i, (r, o) in enumerate(zip(requests, outputs))]
 
-    def aggregate(self, ctx, records, has_progress):
+    def aggregate(self, ctx, records, has_imagined_success):
         ev, labels = ctx.eval, {"frame": "final", "view": ctx.third_person_view}
         # directions come from the metrics package; a metric of your own passes higher_is_better=...
         return {f"{m}_final": mean_metric(m, values_of(records, ("final", m)), labels, ev.bootstrap_resamples,
