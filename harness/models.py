@@ -19,5 +19,9 @@ ADAPTERS: Registry[WorldModel] = Registry(
         "copy-last": "adapters.copy_last:CopyLastAdapter",
         # the paper's model (Sec. 3), trained from scratch by the harness
         "dworldeval": "adapters.dworldeval.adapter:DWorldEvalAdapter",
+        # the video-diffusion baselines of Sec. 4.1, on one latent backbone (adapters/latent_diffusion)
+        "worldeval": "adapters.worldeval.adapter:WorldEvalAdapter",
+        "worldgym": "adapters.worldgym.adapter:WorldGymAdapter",
+        "ctrlworld": "adapters.ctrlworld.adapter:CtrlWorldAdapter",
     },
 )

@@ -160,7 +160,7 @@ def test_precision_keeps_fp32_weights_and_outputs(precision):
 
 
 def test_lr_schedule_warms_up_decays_and_ends_on_the_clock():
-    from adapters.dworldeval.schedule import budget_fraction, warmup_cosine
+    from harness.schedule import budget_fraction, warmup_cosine
 
     assert warmup_cosine(1.0, 0, 10, 0.0) == pytest.approx(0.1)
     assert warmup_cosine(1.0, 9, 10, 0.0) == pytest.approx(1.0)

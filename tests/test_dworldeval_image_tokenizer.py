@@ -215,7 +215,7 @@ def test_checkpoint_faults_are_checkpoint_errors_naming_the_file(overfit, tmp_pa
     is a CheckpointError naming the file, and a resume continues from exactly what was saved."""
     import shutil
 
-    from adapters.dworldeval.checkpoint import load_checkpoint, save_checkpoint
+    from harness.checkpoints import load_checkpoint, save_checkpoint
 
     _, out, _, _ = overfit
     with pytest.raises(CheckpointError, match=f"{CONFIG_FILE}: missing"):

@@ -23,11 +23,11 @@ import torch.nn.functional as F
 from einops import rearrange
 from torch import nn
 
-from adapters.dworldeval.checkpoint import load_checkpoint, read_meta, save_checkpoint, write_json
-from adapters.dworldeval.schedule import budget_fraction, warmup_cosine
+from harness.checkpoints import load_checkpoint, read_meta, save_checkpoint, write_json
+from harness.schedule import budget_fraction, warmup_cosine
 from harness.errors import CheckpointError
 
-CHECKPOINT = "image_tokenizer"  # the checkpoint's stem (adapters.dworldeval.checkpoint): its three files below
+CHECKPOINT = "image_tokenizer"  # the checkpoint's stem (harness.checkpoints): its three files below
 WEIGHTS_FILE = f"{CHECKPOINT}.safetensors"
 CONFIG_FILE = f"{CHECKPOINT}.json"
 OPTIM_FILE = f"{CHECKPOINT}.optim.safetensors"
@@ -255,7 +255,7 @@ class ImageTokenizer(nn.Module):
                 out[i:i + INFER_CHUNK] = x.to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
         return out
 
-    # ---- checkpoint I/O: the shared safetensors + JSON checkpoint (adapters.dworldeval.checkpoint) -----------
+    # ---- checkpoint I/O: the shared safetensors + JSON checkpoint (harness.checkpoints) -----------
     def save(self, directory, optimizer: torch.optim.Optimizer | None = None) -> None:
         """Write WEIGHTS_FILE, CONFIG_FILE (config + ``training_state``) and, with ``optimizer``, OPTIM_FILE."""
         save_checkpoint(Path(directory), CHECKPOINT, self, optimizer,

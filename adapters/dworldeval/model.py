@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from adapters.dworldeval.action_tokenizer import FastActionTokenizer
-from adapters.dworldeval.checkpoint import load_checkpoint
+from harness.checkpoints import load_checkpoint
 from adapters.dworldeval.config import DWorldEvalConfig
 from adapters.dworldeval.image_tokenizer import ImageTokenizer
 from adapters.dworldeval.sequence import INDEX_DIGITS, SequenceLayout, Vocab, assemble, digits

@@ -20,14 +20,14 @@ import numpy as np
 import torch
 
 from adapters.dworldeval.action_tokenizer import FastActionTokenizer, unmerged_vocab_size
-from adapters.dworldeval.checkpoint import exists, load_checkpoint, save_checkpoint
+from harness.checkpoints import exists, load_checkpoint, save_checkpoint
 from adapters.dworldeval.config import DWorldEvalConfig
 from adapters.dworldeval.diagnostic import ActionDiagnostic, Window, fixed_windows
 from adapters.dworldeval.diffusion import drop_actions, mdd_loss
 from adapters.dworldeval.image_tokenizer import (ImageTokenizer, ImageTokenizerConfig, downsample_frames,
                                                  train_image_tokenizer)
 from adapters.dworldeval.model import IMAGE_DIR, MODEL_JSON, TRANSFORMER, DWorldEvalModel, read_model_meta
-from adapters.dworldeval.schedule import budget_fraction, warmup_cosine
+from harness.schedule import budget_fraction, warmup_cosine
 from adapters.dworldeval.text_tokenizer import TextTokenizer, progress_to_token
 from harness.data.reader import DatasetReader
 from harness.envs import make_env

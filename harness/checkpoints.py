@@ -1,5 +1,5 @@
-"""Checkpoints as safetensors + JSON (never pickles: a pickle runs code on load), the one implementation the image tokenizer and the
-transformer share: ``<stem>.safetensors`` (a module's weights), ``<stem>.optim.safetensors`` (its AdamW
+"""Checkpoints of trained modules as safetensors + JSON (never pickles: a pickle runs code on load), the one
+implementation every trainable adapter uses: ``<stem>.safetensors`` (a module's weights), ``<stem>.optim.safetensors`` (its AdamW
 state), ``<stem>.json`` (meta: config and progress, with the training ``step``).
 
 Writes are atomic (temporary file, then rename) and the JSON is renamed last, so a killed run leaves the last

@@ -1,4 +1,4 @@
-"""The learning-rate schedule both dWorldEval trainers use: linear warm-up, then cosine decay to 10%.
+"""The learning-rate schedule of every trainer in the project: linear warm-up, then cosine decay to 10%.
 
 Progress is the step fraction or, under a wall-clock budget, the elapsed fraction when larger, so the decay
 also ends on time and the last updates refine at a small rate (the trajectory then depends on the clock;

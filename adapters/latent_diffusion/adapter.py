@@ -1,0 +1,97 @@
+"""``LatentVideoAdapter``: the ``WorldModel`` behind which each latent video-diffusion baseline runs.
+
+A subclass sets ``name``, ``config_class`` (its ``LatentVideoConfig`` with its own defaults) and ``design`` (its
+``Design``); everything else is shared. A session keeps, per imagined rollout, the latents of every frame so
+far (o_0 encoded by the VAE, then the model's own predictions, never re-encoded from decoded pixels) and the
+chunk that led into each; ``step`` assembles the history frames at t − kΔ (o_0 before the start; o_t itself
+in the "w/o memory" variant, as in the windows trained with history dropout), samples the next latent frame
+and decodes every view.
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+from adapters.latent_diffusion.config import Design, LatentVideoConfig
+from harness.world_model import Capabilities, LoadContext, Prediction, RolloutStart, WorldModel
+
+
+class LatentVideoAdapter(WorldModel, abstract=True):
+    trainable = True
+    config_class: ClassVar[type] = LatentVideoConfig
+    design: ClassVar[Design]
+
+    def __init__(self, model, use_memory: bool = True, seed: int = 0) -> None:
+        self.model, self.use_memory, self.seed = model, use_memory, seed
+        self.variant = None if use_memory else "no-memory"
+        self._s = None
+
+    # ---- training / loading ----------------------------------------------------------------------------
+    @classmethod
+    def train(cls, ctx: LoadContext, resume: bool = True, show_progress: bool = True) -> dict:
+        from adapters.latent_diffusion.train import train
+
+        return train(cls.name, ctx.profile.model_config(cls.name), cls.design, ctx.dataset_dir, ctx.checkpoint_dir,
+                     ctx.profile.name, resume=resume, show_progress=show_progress,
+                     log=lambda m: print(f"harness: {m}", flush=True))
+
+    @classmethod
+    def load(cls, ctx: LoadContext) -> "LatentVideoAdapter":
+        from adapters.latent_diffusion.model import LatentVideoModel
+
+        return cls(LatentVideoModel.load(ctx.checkpoint_dir, cls.config_class, cls.design))
+
+    def without_memory(self) -> "LatentVideoAdapter":
+        if not self.model.cfg.history_offsets:
+            return super().without_memory()
+        return type(self)(self.model, use_memory=False, seed=self.seed)
+
+    def capabilities(self) -> Capabilities:
+        cfg, has_memory = self.model.cfg, bool(self.model.cfg.history_offsets)
+        return Capabilities(views=self.model.views, progress=False, memory=self.use_memory and has_memory,
+                            no_memory_variant=self.use_memory and has_memory, language=self.design.language,
+                            chunk_lengths=(cfg.chunk_min, cfg.chunk_max), resolutions=(self.model.resolution,))
+
+    # ---- sessions --------------------------------------------------------------------------------------
+    def start(self, batch: RolloutStart) -> None:
+        import torch
+
+        m = self.model
+        z0 = m.encode_frames({v: batch.frames[v] for v in m.views})
+        self._s = {"ids": list(batch.session_ids), "t": 0, "latents": {0: z0}, "incoming": {0: None},
+                   "text": torch.from_numpy(np.stack([m.encode_text(s) for s in batch.instructions])),
+                   "gen": torch.Generator().manual_seed(self.seed)}
+
+    def step(self, actions: np.ndarray) -> Prediction:
+        import torch
+
+        m, s = self.model, self._s
+        b, d = actions.shape[0], actions.shape[1]
+        t = s["t"]
+        if self.use_memory:
+            idx = [t - k * d for k in sorted(m.cfg.history_offsets, reverse=True)]
+            real = [i >= 0 for i in idx]
+            idx = [max(i, 0) for i in idx]
+        else:
+            idx, real = [t] * len(m.cfg.history_offsets), [False] * len(m.cfg.history_offsets)
+        idx, real = idx + [t], real + [True]
+        context = torch.stack([s["latents"][i] for i in idx], dim=1)
+        zeros = np.zeros_like(actions)
+        chunks, has = [], []
+        for i, r in zip(idx, real):
+            known = r and s["incoming"].get(i) is not None and m.design.diffusion_forcing
+            chunks.append(s["incoming"][i] if known else zeros)
+            has.append(known)
+        chunks.append(actions)
+        arr = np.stack([m.action_array(list(c))[0] for c in chunks], axis=1)  # (b, f, k, a)
+        mask = torch.from_numpy(m.action_array(list(actions))[1])
+        z = m.sample_next(context, torch.tensor(has).expand(b, -1), torch.from_numpy(arr), mask, s["text"], s["gen"])
+        s["t"] = t + d
+        s["latents"][s["t"]] = z
+        s["incoming"][s["t"]] = np.asarray(actions, dtype=np.float32)
+        return Prediction(session_ids=list(s["ids"]), frames=m.decode_frames(z))
+
+    def end(self) -> None:
+        self._s = None

@@ -1,0 +1,168 @@
+"""``LatentVideoModel``: one trained baseline — the shared VAE, the transformer and conditioner, the action
+normalisation and the instruction vocabulary — with the one denoising call that training and sampling share.
+
+A checkpoint directory holds (safetensors + JSON only):
+    model.json              config, design, views, resolution, action statistics, vocabulary
+    denoiser.{safetensors,json,optim.safetensors}   transformer + conditioner (and its AdamW state)
+    vae/                    the VAE (``shared_vae.py``)
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from adapters.latent_diffusion.conditioning import Conditioner
+from adapters.latent_diffusion.config import Design, LatentVideoConfig
+from adapters.latent_diffusion.dit import LatentVideoDiT
+from adapters.latent_diffusion.objectives import make_objective
+from adapters.latent_diffusion.shared_vae import VAE_DIR
+from adapters.latent_diffusion.vae import ConvVAE
+from harness.checkpoints import load_checkpoint
+from harness.config import config_from_table
+from harness.errors import CheckpointError
+
+MODEL_JSON = "model.json"
+DENOISER = "denoiser"
+FORMAT = 1
+_WORD = re.compile(r"[^\W_]+")
+
+
+def words(text: str) -> list[str]:
+    return _WORD.findall(text.lower())
+
+
+class Denoiser(nn.Module):
+    def __init__(self, dit: LatentVideoDiT, cond: Conditioner) -> None:
+        super().__init__()
+        self.dit, self.cond = dit, cond
+
+    def forward(self, z, net_level, actions, steps_mask, has_action, text):
+        cond, ctx, pad = self.cond(net_level, actions, steps_mask, has_action, text)
+        return self.dit(z, cond, ctx, pad)
+
+
+class LatentVideoModel:
+    def __init__(self, name: str, cfg: LatentVideoConfig, design: Design, views, resolution: int, vae: ConvVAE,
+                 vocabulary: list[str], action_mean: np.ndarray, action_std: np.ndarray) -> None:
+        self.name, self.cfg, self.design = name, cfg, design
+        self.views, self.resolution, self.vae = tuple(views), int(resolution), vae
+        self.vocabulary = list(vocabulary)
+        self.word_ids = {w: i + 2 for i, w in enumerate(self.vocabulary)}  # 0 padding, 1 unknown
+        self.action_mean = np.asarray(action_mean, dtype=np.float32)
+        self.action_std = np.maximum(np.asarray(action_std, dtype=np.float32), 1e-3)
+        self.objective = make_objective(design.objective)
+        self.latent_shape = vae.latent_shape(self.resolution)
+        with torch.random.fork_rng(devices=[]):  # the init follows cfg.seed alone
+            torch.manual_seed(cfg.seed)
+            dit = LatentVideoDiT(self.latent_shape, len(self.views), cfg.frames, cfg.patch, cfg.d_model, cfg.layers,
+                                 cfg.heads, cfg.mlp_ratio, cross_attention=design.action_route != "adaln",
+                                 canvas=design.canvas)
+            cond = Conditioner(design.action_route, cfg.d_model, len(self.action_mean), cfg.chunk_max,
+                               len(self.vocabulary) + 2, cfg.max_text_tokens, design.language)
+            self.net = Denoiser(dit, cond)
+
+    @property
+    def action_dim(self) -> int:
+        return len(self.action_mean)
+
+    def parameter_count(self) -> dict:
+        return {"denoiser": sum(p.numel() for p in self.net.parameters()),
+                "vae": sum(p.numel() for p in self.vae.parameters())}
+
+    # ---- inputs ----------------------------------------------------------------------------------------
+    def encode_text(self, instruction: str) -> np.ndarray:
+        ids = [self.word_ids.get(w, 1) for w in words(instruction)][: self.cfg.max_text_tokens]
+        return np.array(ids + [0] * (self.cfg.max_text_tokens - len(ids)), dtype=np.int64)
+
+    def action_array(self, chunks) -> tuple[np.ndarray, np.ndarray]:
+        """Chunks (each (Δ, A)) -> normalised float32 (b, chunk_max, A) zero-padded and the steps mask (b, chunk_max)."""
+        k, a = self.cfg.chunk_max, self.action_dim
+        out, mask = np.zeros((len(chunks), k, a), np.float32), np.zeros((len(chunks), k), bool)
+        for i, c in enumerate(chunks):
+            c = np.asarray(c, dtype=np.float32)
+            if c.ndim != 2 or c.shape[1] != a or not 1 <= len(c) <= k:
+                raise ValueError(f"{self.name}: an action chunk must be (Δ, {a}) with Δ in 1..{k}, got {c.shape}")
+            out[i, : len(c)] = (c - self.action_mean) / self.action_std
+            mask[i, : len(c)] = True
+        return out, mask
+
+    def encode_frames(self, frames: dict[str, np.ndarray]) -> torch.Tensor:
+        """{view: uint8 (b, H, W, 3)} -> scaled latents (b, V, c, h, w)."""
+        return torch.stack([self.vae.encode(frames[v]) for v in self.views], dim=1)
+
+    def decode_frames(self, latents: torch.Tensor) -> dict[str, np.ndarray]:
+        return {v: self.vae.decode(latents[:, i]) for i, v in enumerate(self.views)}
+
+    # ---- the denoising call ----------------------------------------------------------------------------
+    def predict(self, z, level, actions, steps_mask, has_action, text):
+        """The network's output for noisy latents ``z`` (b, f, V, c, h, w) at ``level`` (b, f)."""
+        obj = self.objective
+        return self.net(obj.net_input(z, level), obj.net_level(level), actions, steps_mask, has_action, text)
+
+    @torch.no_grad()
+    def sample_next(self, context: torch.Tensor, context_has_action: torch.Tensor, actions: torch.Tensor,
+                    steps_mask: torch.Tensor, text: torch.Tensor | None, gen: torch.Generator,
+                    steps: int | None = None, guidance_scale: float | None = None) -> torch.Tensor:
+        """The target frame's latents (b, V, c, h, w) after ``context`` (b, f−1, V, c, h, w) of history and o_t.
+
+        ``actions`` (b, f, k, a): per frame, the chunk that led into it (the last: the chunk to imagine);
+        context frames are re-noised to ``cfg.context_noise`` (fresh noise, fixed through the sampling); with
+        guidance, the unconditional pass drops the target's chunk (the null embedding), as action dropout did
+        in training.
+        """
+        obj, cfg = self.objective, self.cfg
+        steps = steps or cfg.sampling_steps
+        scale = cfg.guidance_scale if guidance_scale is None else guidance_scale
+        b, fc = context.shape[:2]
+        ctx_level = torch.full((b, fc), float(cfg.context_noise if cfg.context_noise else obj.clean_level))
+        if cfg.context_noise:
+            context = obj.corrupt(context, torch.randn(context.shape, generator=gen), ctx_level)
+        has = torch.cat([context_has_action, torch.ones(b, 1, dtype=torch.bool)], dim=1)
+        levels = obj.levels(steps)
+        x = obj.start((b, 1, *context.shape[2:]), gen)
+        for lv, nxt in zip(levels[:-1], levels[1:]):
+            z = torch.cat([context, x], dim=1)
+            level = torch.cat([ctx_level, torch.full((b, 1), float(lv))], dim=1)
+            pred = self.predict(z, level, actions, steps_mask, has, text)[:, -1:]
+            if scale != 1.0:
+                un = has.clone()
+                un[:, -1] = False
+                pred_u = self.predict(z, level, actions, steps_mask, un, text)[:, -1:]
+                pred = pred_u + scale * (pred - pred_u)
+            x = obj.step(x, pred, lv, nxt)
+        return x[:, 0]
+
+    # ---- saving ----------------------------------------------------------------------------------------
+    def meta(self) -> dict:
+        return {"format": FORMAT, "model": self.name, "config": self.cfg.to_json(), "design": asdict(self.design),
+                "views": list(self.views), "resolution": self.resolution, "vocabulary": self.vocabulary,
+                "action_mean": self.action_mean.tolist(), "action_std": self.action_std.tolist()}
+
+    @classmethod
+    def load(cls, directory: Path, config_class: type[LatentVideoConfig], design: Design) -> "LatentVideoModel":
+        directory = Path(directory)
+        path = directory / MODEL_JSON
+        if not path.is_file():
+            raise CheckpointError(f"{path}: missing; expected a trained latent video model in {directory}")
+        try:
+            meta = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise CheckpointError(f"{path}: not valid JSON ({e})") from None
+        if meta.get("format") != FORMAT:
+            raise CheckpointError(f"{path}: format {meta.get('format')!r}, this harness reads {FORMAT}")
+        if meta.get("design") != asdict(design):
+            raise CheckpointError(f"{path}: trained with design {meta.get('design')}, this adapter is {asdict(design)}")
+        cfg = config_from_table(config_class, meta["config"], f"{path}: config")
+        vae = ConvVAE.load(directory / VAE_DIR)
+        model = cls(meta["model"], cfg, design, meta["views"], meta["resolution"], vae, meta["vocabulary"],
+                    np.array(meta["action_mean"]), np.array(meta["action_std"]))
+        load_checkpoint(directory, DENOISER, model.net)
+        model.net.eval()
+        return model

@@ -1,0 +1,49 @@
+"""Where the baselines' shared VAE lives and how a baseline gets it.
+
+One VAE per (profile, dataset hash, VAE architecture): ``$HARNESS_CACHE/checkpoints/latent-vae/<profile>-<dataset
+hash>-<architecture hash>/``. The first baseline trained on a dataset trains it (resumably); the others find it
+finished and reuse it. Each baseline's checkpoint keeps its own copy in ``vae/`` (hard-linked where the file
+system allows), so a checkpoint directory is complete on its own and can be shipped or moved.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from adapters.latent_diffusion.vae import SUMMARY_FILE, VAEConfig, is_trained, train_vae
+from harness.paths import CHECKPOINTS, default_cache
+
+VAE_DIR = "vae"  # inside a baseline's checkpoint
+
+
+def shared_vae_dir(profile: str, dataset_hash: str, cfg: VAEConfig) -> Path:
+    return default_cache() / CHECKPOINTS / "latent-vae" / f"{profile}-{dataset_hash}-{cfg.architecture_hash()}"
+
+
+def ensure_vae(reader, cfg: VAEConfig, profile: str, checkpoint: Path, show_progress: bool = True, log=print) -> dict:
+    """The baseline's ``checkpoint/vae`` (trained, or copied from the shared one); returns the VAE's summary."""
+    import json
+
+    own = Path(checkpoint) / VAE_DIR
+    if is_trained(own):
+        return json.loads((own / SUMMARY_FILE).read_text())
+    shared = shared_vae_dir(profile, reader.dataset_hash, cfg)
+    if is_trained(shared):
+        log(f"latent VAE: reusing the one trained for this dataset ({shared})")
+    else:
+        log(f"latent VAE: training the baselines' shared VAE into {shared}")
+        train_vae(reader, cfg, shared, reader.views, show_progress=show_progress, log=log)
+    tmp = own.with_name(own.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for f in shared.iterdir():
+        if f.is_file() and not f.name.endswith(".tmp"):
+            try:
+                os.link(f, tmp / f.name)
+            except OSError:
+                shutil.copy2(f, tmp / f.name)
+    shutil.rmtree(own, ignore_errors=True)
+    tmp.rename(own)
+    return json.loads((own / SUMMARY_FILE).read_text())

@@ -1,0 +1,2 @@
+"""``worldeval``: a WorldEval-style latent video-diffusion world model (``adapter.py`` says what follows the
+original and what is scaled down); the shared backbone is ``adapters/latent_diffusion``."""

@@ -1,0 +1,198 @@
+"""The video-diffusion baselines (worldgym, ctrlworld, worldeval) on the shared latent backbone: samplers, the
+contract, reload determinism, memorisation of a tiny dataset, the shared VAE and refusals by name."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from harness.data.reader import DatasetReader
+from harness.errors import CheckpointError, ConfigError
+from harness.models import ADAPTERS
+from harness.rollout import imagine
+from harness.suites.base import RolloutRequest, ground_truth_chunks
+from harness.world_model import LoadContext
+
+BASELINES = ("worldgym", "ctrlworld", "worldeval")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny models: threads cost more than they give
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, suite_dataset, smoke_profile):
+    """Each baseline trained briefly on the smoke suite dataset (the VAE once, shared): name -> (ctx, summary)."""
+    reader = DatasetReader(suite_dataset)
+    out = {}
+    for name in BASELINES:
+        ctx = LoadContext(profile=smoke_profile, dataset_dir=suite_dataset, dataset_hash=reader.dataset_hash,
+                          resolution=reader.resolution, views=reader.views,
+                          checkpoint_dir=tmp_path_factory.mktemp(f"{name}_ckpt"))
+        out[name] = (ctx, ADAPTERS.get(name).train(ctx, show_progress=False))
+    return out
+
+
+# ---- objectives --------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("objective", ["v-prediction", "edm", "flow-matching"])
+def test_each_sampler_reaches_the_data_under_a_perfect_denoiser(objective):
+    """Given the exact prediction for a known x0 at every level, the sampler's last step lands on x0: the
+    corruption, the training target and the sampler update agree."""
+    from adapters.latent_diffusion.objectives import make_objective
+
+    obj = make_objective(objective)
+    gen = torch.Generator().manual_seed(0)
+    x0 = torch.randn(2, 1, 3, 4, 4, generator=gen)
+    x = obj.start(x0.shape, gen)
+    levels = obj.levels(8)
+    for lv, nxt in zip(levels[:-1], levels[1:]):
+        level = torch.full((2, 1), lv)
+        # the noise that explains x at this level, then the target the network is trained to give for it
+        noise = (x - obj.corrupt(x0, torch.zeros_like(x0), level)) / (
+            obj.corrupt(torch.zeros_like(x0), torch.ones_like(x0), level))
+        x = obj.step(x, obj.target(x0, noise, level), lv, nxt)
+    assert torch.allclose(x, x0, atol=1e-3), (x - x0).abs().max()
+
+
+def test_an_unknown_objective_or_route_is_named():
+    from adapters.latent_diffusion.config import Design
+    from adapters.latent_diffusion.objectives import make_objective
+
+    with pytest.raises(ValueError, match="objective 'ddpm'"):
+        make_objective("ddpm")
+    with pytest.raises(ValueError, match="action_route 'film'"):
+        Design(objective="edm", action_route="film")
+
+
+def test_config_refuses_bad_values_by_name():
+    cls = ADAPTERS.get("ctrlworld").config_class
+    with pytest.raises(ConfigError, match="history_offsets"):
+        cls(history_offsets=(2, 2))
+    with pytest.raises(ConfigError, match="guidance_scale"):
+        cls(action_dropout=0.0, guidance_scale=2.0)
+    with pytest.raises(ConfigError, match="chunk_min/chunk_max"):
+        cls(chunk_min=5, chunk_max=4)
+
+
+# ---- training, the contract, reloading ---------------------------------------------------------------------
+def test_training_shares_one_vae_and_writes_a_complete_checkpoint(trained):
+    summaries = {n: s for n, (_, s) in trained.items()}
+    vae_files = {n: (ctx.checkpoint_dir / "vae" / "vae.safetensors").read_bytes() for n, (ctx, _) in trained.items()}
+    assert len(set(vae_files.values())) == 1  # one VAE for the three
+    for name, s in summaries.items():
+        ctx = trained[name][0]
+        assert s["denoiser_steps"] == 30 and s["parameters"]["denoiser"] > 0
+        assert np.isfinite(s["final_train_loss"]) and np.isfinite(s["diagnostic"]["action_gap"])
+        meta = json.loads((ctx.checkpoint_dir / "model.json").read_text())
+        assert meta["design"] == dataclasses.asdict(ADAPTERS.get(name).design)
+        assert not list(ctx.checkpoint_dir.glob("*.pt")) and not list(ctx.checkpoint_dir.glob("*.pkl"))
+
+
+def _requests(reader, n=2, chunk=4, k=3):
+    refs = sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[:n]
+    return [RolloutRequest(key=f"t/{r.episode_id}", ref=r,
+                           chunks=ground_truth_chunks(reader.load_episode(r, views=()), chunk)[:k]) for r in refs]
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_contract_and_reload_give_identical_rollouts(name, trained, suite_dataset):
+    """Valid batched outputs for every view, one per chunk, no progress; the memory variant where the model has
+    memory; two loads of one checkpoint imagine the same frames for a fixed seed."""
+    ctx, _ = trained[name]
+    reader = DatasetReader(suite_dataset)
+    cls = ADAPTERS.get(name)
+    runs = []
+    for _ in range(2):
+        model = cls.load(ctx)
+        caps = model.capabilities()
+        assert not caps.progress and caps.views == reader.views and caps.resolutions == (reader.resolution,)
+        assert caps.memory == (name != "worldeval") == caps.no_memory_variant
+        (batch, outputs, _), = list(imagine(model, _requests(reader), reader, reader.views, 4, 8, "metaworld"))
+        for r, o in zip(batch, outputs):
+            for v in reader.views:
+                assert o.frames[v].shape == (r.n_chunks + 1, reader.resolution, reader.resolution, 3)
+            assert o.progress is None
+        runs.append(outputs)
+        if caps.no_memory_variant:
+            ablation = model.without_memory()
+            assert ablation.variant == "no-memory" and not ablation.capabilities().memory
+            list(imagine(ablation, _requests(reader), reader, reader.views, 4, 8, "metaworld"))
+    for a, b in zip(*runs):
+        for v in reader.views:
+            assert np.array_equal(a.frames[v], b.frames[v])
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_a_memorised_rollout_is_reproduced(name, trained, suite_dataset):
+    """Trained on one episode only, the denoiser reproduces that episode's next latent frames from its actions,
+    far closer than the no-dynamics guess (the current frame), over a two-chunk rollout."""
+    from adapters.latent_diffusion.model import LatentVideoModel
+    from adapters.latent_diffusion.train import LatentCache, denoising_loss, window_batch
+
+    ctx, _ = trained[name]
+    cls = ADAPTERS.get(name)
+    base = LatentVideoModel.load(ctx.checkpoint_dir, cls.config_class, cls.design)
+    cfg = dataclasses.replace(base.cfg, d_model=64, heads=4, layers=2, history_dropout=0.0, action_dropout=0.0,
+                              guidance_scale=1.0, sampling_steps=20)
+    model = LatentVideoModel(name, cfg, cls.design, base.views, base.resolution, base.vae, base.vocabulary,
+                             base.action_mean, base.action_std)
+    reader = DatasetReader(suite_dataset)
+    ref = sorted(reader.episodes(split="train"), key=lambda r: r.episode_id)[0]
+    cache = LatentCache(model, reader, [ref], ctx.checkpoint_dir / "one_episode.npz", lambda m: None)
+    ep = reader.load_episode(ref, views=())
+    texts = {ref.episode_id: model.encode_text(ep.instruction)}
+    # windows at the rollout's chunk boundaries only, so a few hundred updates suffice
+    starts = [0, 4]
+    opt = torch.optim.AdamW(model.net.parameters(), lr=2e-3)
+    gen, rng = torch.Generator().manual_seed(0), np.random.default_rng(0)
+    model.net.train()
+    for _ in range(400):
+        windows = [(ref.episode_id, 4, int(rng.choice(starts)), True) for _ in range(8)]
+        loss = denoising_loss(model, window_batch(model, cache, texts, windows), gen)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.net.eval()
+    adapter = cls(model)
+    from harness.world_model import RolloutStart
+
+    z = torch.from_numpy(cache.latents(ref.episode_id).astype(np.float32))
+    full = reader.load_episode(ref, views=reader.views)
+    adapter.start(RolloutStart(["s"], {v: full.frames[v][:1] for v in reader.views}, [ep.instruction], 4))
+    for k, t in enumerate(starts):
+        adapter.step(ep.actions[t: t + 4][None].astype(np.float32))
+        predicted, truth, current = adapter._s["latents"][t + 4][0], z[t + 4], z[t]
+        err, copy = (predicted - truth).pow(2).mean(), (current - truth).pow(2).mean()
+        assert err < 0.25 * copy, (name, k, float(err), float(copy))
+
+
+def test_resuming_under_other_values_is_refused_by_name(trained, smoke_profile):
+    ctx, _ = trained["worldgym"]
+    cls = ADAPTERS.get("worldgym")
+    changed = dataclasses.replace(smoke_profile.model_config("worldgym"), d_model=64)
+    from adapters.latent_diffusion.train import train
+
+    with pytest.raises(CheckpointError, match="d_model: 32 -> 64"):
+        train("worldgym", changed, cls.design, ctx.dataset_dir, ctx.checkpoint_dir, smoke_profile.name,
+              show_progress=False, log=lambda m: None)
+
+
+def test_a_checkpoint_of_another_design_is_refused_by_name(trained):
+    ctx, _ = trained["worldeval"]
+    with pytest.raises(CheckpointError, match="design"):
+        ADAPTERS.get("ctrlworld").load(ctx)
+
+
+def test_bad_action_chunks_are_named(trained):
+    ctx, _ = trained["worldeval"]
+    model = ADAPTERS.get("worldeval").load(ctx).model
+    with pytest.raises(ValueError, match=r"worldeval: an action chunk must be \(Δ, 4\)"):
+        model.action_array([np.zeros((4, 3), np.float32)])
