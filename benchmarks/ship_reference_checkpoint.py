@@ -48,16 +48,31 @@ def main() -> None:
     if not is_trained(ckpt):
         raise SystemExit(f"{ckpt}: no finished checkpoint (run harness train --model {args.model} --profile {prof.name})")
     summary = json.loads((ckpt / "train_summary.json").read_text())
-    tok = summary.get("image_tokenizer", {})
-    stages = json.loads((Path(args.tokenizer_from) / "train_summary.json").read_text()) if args.tokenizer_from \
-        else summary
-    minutes = {"image_tokenizer": round(tok.get("seconds", 0.0) / 60, 2),
-               "token_cache": round(stages.get("tokenize_seconds", 0.0) / 60, 2),
-               "transformer": round(summary.get("transformer_seconds", 0.0) / 60, 2)}
-    about = {"command": f"harness train --model {args.model} --profile {prof.name}",
+    if "denoiser_seconds" in summary:  # a video-diffusion baseline: the shared VAE counts a third to each of three
+        vae = summary.get("vae", {}).get("seconds", 0.0)
+        minutes = {"shared_vae": round(vae / 60, 2), "shared_vae_share": round(vae / 3 / 60, 2),
+                   "latents": round(summary.get("encode_seconds", 0.0) / 60, 2),
+                   "denoiser": round(summary["denoiser_seconds"] / 60, 2)}
+        total = minutes["shared_vae_share"] + minutes["latents"] + minutes["denoiser"]
+        updates = {"denoiser_updates": summary.get("denoiser_steps")}
+    elif "train_seconds" in summary:  # the success judge
+        minutes = {"judge": round(summary["train_seconds"] / 60, 2)}
+        total = minutes["judge"]
+        updates = {"judge_updates": summary.get("steps")}
+    else:
+        tok = summary.get("image_tokenizer", {})
+        stages = json.loads((Path(args.tokenizer_from) / "train_summary.json").read_text()) if args.tokenizer_from \
+            else summary
+        minutes = {"image_tokenizer": round(tok.get("seconds", 0.0) / 60, 2),
+                   "token_cache": round(stages.get("tokenize_seconds", 0.0) / 60, 2),
+                   "transformer": round(summary.get("transformer_seconds", 0.0) / 60, 2)}
+        total = sum(minutes.values())
+        updates = {"transformer_updates": summary.get("transformer_steps")}
+    command = f"harness judge --profile {prof.name}" if "train_seconds" in summary else \
+        f"harness train --model {args.model} --profile {prof.name}"
+    about = {"command": command,
              "git_hash": args.git_hash or summary.get("git_hash"),
-             "minutes": round(sum(minutes.values()), 1), "minutes_per_stage": minutes,
-             "transformer_updates": summary.get("transformer_steps"),
+             "minutes": round(total, 1), "minutes_per_stage": minutes, **updates,
              "machine": f"{os.cpu_count()} CPU cores ({cpu_model()}), {platform.system()} {platform.machine()}, no GPU",
              "complete": json.loads((ckpt / COMPLETE).read_text()).get("seconds_this_call"),
              "note": args.note}

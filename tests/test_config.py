@@ -74,7 +74,7 @@ def test_model_tables_are_each_models_config_class(tmp_path):
     where = re.escape(str(path))
     path.write_text(base.replace("[models.dworldeval]", "[models.dworldevl]"))
     with pytest.raises(ConfigError, match=rf"{where} \[models.dworldevl\]: unknown world model 'dworldevl'. "
-                                          r"Did you mean: dworldeval.*Registered: copy-last, dworldeval, oracle"):
+                                          r"Did you mean: dworldeval.*Registered: copy-last, ctrlworld, dworldeval, oracle, worldeval, worldgym"):
         load_profile("mine", path)
     path.write_text(base.replace("d_model = 32", "d_modle = 32"))
     with pytest.raises(ConfigError, match=rf"{where} \[models.dworldeval\]: unknown key 'd_modle'. "

@@ -99,3 +99,39 @@ def test_the_shipped_quick_dworldeval_checkpoint_verifies_loads_and_is_the_quick
     assert differs <= RESUMABLE_KEYS, differs
     with pytest.raises(CheckpointError, match=f"trained on dataset {dataset_hash}, not on this run's dataset"):
         rc.verify(shipped, "0" * 16)
+
+
+@pytest.mark.parametrize("name", ["worldgym", "ctrlworld", "worldeval"])
+def test_the_shipped_quick_baseline_checkpoints_verify_load_and_are_the_quick_recipe(name):
+    """The three video-diffusion baselines' shipped checkpoints: every hash, size, provenance, one shared VAE,
+    and a config that is the quick profile's (a changed recipe must ship new checkpoints)."""
+    import dataclasses
+
+    from adapters.latent_diffusion.config import RESUMABLE_KEYS
+    from adapters.latent_diffusion.model import LatentVideoModel
+    from harness.config import load_profile
+    from harness.models import ADAPTERS
+
+    (shipped,) = rc.shipped_for(name, "quick")
+    prov = rc.verify(shipped)
+    assert prov["dataset_hash"] == shipped.name.split("-", 1)[1] and prov["bytes"] <= 12e6
+    assert prov["command"] == f"harness train --model {name} --profile quick"
+    assert prov["git_hash"] and 0 < prov["minutes"] <= 30 and prov["machine"]
+    cls = ADAPTERS.get(name)
+    model = LatentVideoModel.load(shipped, cls.config_class, cls.design)
+    quick = load_profile("quick").model_config(name)
+    differs = {f.name for f in dataclasses.fields(quick) if getattr(quick, f.name) != getattr(model.cfg, f.name)}
+    assert differs <= RESUMABLE_KEYS, differs
+    vae = {rc.sha256(d / "vae" / "vae.safetensors") for d in (rc.shipped_for(n, "quick")[0]
+                                                              for n in ("worldgym", "ctrlworld", "worldeval"))}
+    assert len(vae) == 1  # one VAE for the three
+
+
+def test_the_shipped_quick_success_judge_verifies_and_loads():
+    from harness.judges.classifier import FrameSuccessClassifier
+
+    (shipped,) = rc.shipped_for("success-judge", "quick")
+    prov = rc.verify(shipped)
+    assert prov["command"] == "harness judge --profile quick" and prov["git_hash"] and prov["minutes"] > 0
+    judge = FrameSuccessClassifier.load(shipped)
+    assert judge.name
