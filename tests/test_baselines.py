@@ -196,3 +196,20 @@ def test_bad_action_chunks_are_named(trained):
     model = ADAPTERS.get("worldeval").load(ctx).model
     with pytest.raises(ValueError, match=r"worldeval: an action chunk must be \(Δ, 4\)"):
         model.action_array([np.zeros((4, 3), np.float32)])
+
+
+def test_a_session_keeps_only_the_frames_its_history_can_reach(trained, suite_dataset):
+    """Long rollouts stay bounded: after each step a session holds o_0 (the stand-in before the start) and the
+    frames at t − kΔ a later step can still ask for, never every frame so far."""
+    from harness.world_model import RolloutStart
+
+    ctx, _ = trained["ctrlworld"]  # history offsets 4 and 2
+    model = ADAPTERS.get("ctrlworld").load(ctx)
+    reader = DatasetReader(suite_dataset)
+    ref = sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[0]
+    ep = reader.load_episode(ref, views=reader.views)
+    model.start(RolloutStart(["s"], {v: ep.frames[v][:1] for v in reader.views}, [ep.instruction], 4))
+    for k in range(1, 8):
+        model.step(np.zeros((1, 4, ep.actions.shape[1]), np.float32))
+        t = 4 * k
+        assert sorted(model._s["latents"]) == sorted({0} | {i for i in range(4, t + 1, 4) if i >= t - 16})

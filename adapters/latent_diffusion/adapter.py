@@ -91,6 +91,10 @@ class LatentVideoAdapter(WorldModel, abstract=True):
         s["t"] = t + d
         s["latents"][s["t"]] = z
         s["incoming"][s["t"]] = np.asarray(actions, dtype=np.float32)
+        # keep o_0 (the stand-in before the start) and the frames a later step can still reach
+        oldest = s["t"] - max(m.cfg.history_offsets, default=0) * d
+        for i in [i for i in s["latents"] if 0 < i < oldest]:
+            del s["latents"][i], s["incoming"][i]
         return Prediction(session_ids=list(s["ids"]), frames=m.decode_frames(z))
 
     def end(self) -> None:
