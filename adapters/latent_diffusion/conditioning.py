@@ -34,7 +34,15 @@ class Conditioner(nn.Module):
             self.pool_proj = nn.Linear(d, d)
         if language and route != "adaln":
             self.words = nn.Embedding(vocab_size, d, padding_idx=0)
+            # small, as the action embeddings: at nn.Embedding's N(0, 1) the word tokens' keys dwarf the action
+            # tokens' and the cross-attention never looks at the actions (measured: no action gap after 1500
+            # updates)
+            nn.init.normal_(self.words.weight, std=0.02)
+            with torch.no_grad():
+                self.words.weight[0].zero_()
             self.word_pos = nn.Parameter(torch.randn(text_len, d) * 0.02)
+        if route != "adaln":  # one scale for every context token, whatever produced it
+            self.context_norm = nn.LayerNorm(d)
 
     def forward(self, net_level: torch.Tensor, actions: torch.Tensor, steps_mask: torch.Tensor,
                 has_action: torch.Tensor, text: torch.Tensor | None):
@@ -56,9 +64,9 @@ class Conditioner(nn.Module):
             step = torch.where(has_action[..., None, None], step, self.null_action)
             pad = (~steps_mask)[:, None, :].expand(b, f, -1)
             if text_tok is None:
-                return cond, step, pad
+                return cond, self.context_norm(step), pad
             ctx = torch.cat([step, text_tok[:, None].expand(b, f, -1, -1)], dim=2)
-            return cond, ctx, torch.cat([pad, text_pad[:, None].expand(b, f, -1)], dim=2)
+            return cond, self.context_norm(ctx), torch.cat([pad, text_pad[:, None].expand(b, f, -1)], dim=2)
         # WorldEval: the target's chunk, mean-pooled over its steps, projected and added to every instruction
         # token; all frames attend to that one context
         target = step[:, -1]  # (b, k, d): the chunk into the target frame
@@ -72,4 +80,4 @@ class Conditioner(nn.Module):
             # a pooled-action token as well, so the action still reaches frames whose instruction is padding
             ctx = torch.cat([lat, text_tok + lat], dim=1)
             pad = torch.cat([torch.zeros(b, 1, dtype=torch.bool, device=lat.device), text_pad], dim=1)
-        return cond, ctx[:, None].expand(b, f, -1, -1), pad[:, None].expand(b, f, -1)
+        return cond, self.context_norm(ctx)[:, None].expand(b, f, -1, -1), pad[:, None].expand(b, f, -1)
