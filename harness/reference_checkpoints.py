@@ -19,7 +19,7 @@ from harness.errors import CheckpointError
 
 PROVENANCE = "provenance.json"
 #: files of a training directory that inference does not read, never shipped
-NOT_SHIPPED = ("*.optim.safetensors", "token_cache.npz", "*.tmp*", "complete.json")
+NOT_SHIPPED = ("*.optim.safetensors", "token_cache.npz", "latent_cache.npz", "*.tmp*", "complete.json")
 
 
 def reference_root() -> Path:

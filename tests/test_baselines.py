@@ -94,6 +94,9 @@ def test_training_shares_one_vae_and_writes_a_complete_checkpoint(trained):
         meta = json.loads((ctx.checkpoint_dir / "model.json").read_text())
         assert meta["design"] == dataclasses.asdict(ADAPTERS.get(name).design)
         assert not list(ctx.checkpoint_dir.glob("*.pt")) and not list(ctx.checkpoint_dir.glob("*.pkl"))
+        # the checkpoint's VAE copy is the VAE alone (the latent cache and optimizer state stay shared)
+        assert sorted(f.name for f in (ctx.checkpoint_dir / "vae").iterdir()) == \
+            ["vae.json", "vae.safetensors", "vae_summary.json"]
 
 
 def _requests(reader, n=2, chunk=4, k=3):

@@ -12,10 +12,11 @@ import os
 import shutil
 from pathlib import Path
 
-from adapters.latent_diffusion.vae import SUMMARY_FILE, VAEConfig, is_trained, train_vae
+from adapters.latent_diffusion.vae import CHECKPOINT, SUMMARY_FILE, VAEConfig, is_trained, train_vae
 from harness.paths import CHECKPOINTS, default_cache
 
 VAE_DIR = "vae"  # inside a baseline's checkpoint
+VAE_FILES = (f"{CHECKPOINT}.json", f"{CHECKPOINT}.safetensors", SUMMARY_FILE)
 
 
 def shared_vae_dir(profile: str, dataset_hash: str, cfg: VAEConfig) -> Path:
@@ -38,8 +39,8 @@ def ensure_vae(reader, cfg: VAEConfig, profile: str, checkpoint: Path, show_prog
     tmp = own.with_name(own.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
-    for f in shared.iterdir():
-        if f.is_file() and not f.name.endswith(".tmp"):
+    for f in shared.iterdir():  # the VAE itself: not its optimizer state, not the latent cache beside it
+        if f.name in VAE_FILES:
             try:
                 os.link(f, tmp / f.name)
             except OSError:
