@@ -6,7 +6,7 @@ is told (``net_level``, fed to its sinusoidal embedding). A frame at ``clean_lev
 | objective | corruption x_t | network predicts | sampler | used by |
 |---|---|---|---|---|
 | ``VPrediction`` | α x0 + σ ε, α = cos(πu/2), σ = sin(πu/2), u ∈ [0, 1] | v = α ε − σ x0 | DDIM (deterministic) | WorldGym |
-| ``EDM`` | x0 + σ ε, ln σ ~ N(−1.2, 1.2²) | F with D = c_skip x + c_out F(c_in x) | Euler on Karras σ's, CFG | Ctrl-World |
+| ``EDM`` | x0 + σ ε, ln σ ~ N(0.7, 1.6²) (SVD's) | F with D = c_skip x + c_out F(c_in x) | Euler on Karras σ's, CFG | Ctrl-World |
 | ``FlowMatching`` | (1 − t) x0 + t ε, t ~ logit-N(0, 1) | velocity ε − x0 | Euler from t = 1 to 0 | WorldEval |
 
 Latents are scaled to unit variance (``vae.py``), so EDM's σ_data is 1.
@@ -94,7 +94,10 @@ class EDM(Objective):
     """Karras et al. 2022: preconditioned denoiser, log-normal σ in training, Euler steps on the ρ = 7 grid."""
 
     name = "EDM (preconditioned), Euler"
-    sigma_data, p_mean, p_std = 1.0, -1.2, 1.2
+    # ln σ ~ N(0.7, 1.6²): Stable Video Diffusion's schedule (which Ctrl-World fine-tunes), shifted towards more
+    # noise than EDM's image default N(−1.2, 1.2²). Under the image default only ~3% of windows have σ > 3, the
+    # regime where the actions decide the frame, and Ctrl-World learnt no action gap in 2100 updates.
+    sigma_data, p_mean, p_std = 1.0, 0.7, 1.6
     sigma_min, sigma_max, rho = 0.002, 80.0, 7.0
     clean_level = 0.0
 
