@@ -216,3 +216,22 @@ def test_a_session_keeps_only_the_frames_its_history_can_reach(trained, suite_da
         model.step(np.zeros((1, 4, ep.actions.shape[1]), np.float32))
         t = 4 * k
         assert sorted(model._s["latents"]) == sorted({0} | {i for i in range(4, t + 1, 4) if i >= t - 16})
+
+
+def test_training_resumes_from_its_last_checkpoint(trained, smoke_profile, tmp_path):
+    """A longer budget continues the denoiser from the step it stopped at (weights, AdamW state, curve), and
+    the VAE is not trained again."""
+    import shutil
+
+    from adapters.latent_diffusion.train import train
+
+    ctx, first = trained["worldeval"]
+    ckpt = tmp_path / "resumed"
+    shutil.copytree(ctx.checkpoint_dir, ckpt)
+    cfg = dataclasses.replace(smoke_profile.model_config("worldeval"), steps=40)
+    said = []
+    summary = train("worldeval", cfg, ADAPTERS.get("worldeval").design, ctx.dataset_dir, ckpt, smoke_profile.name,
+                    show_progress=False, log=said.append)
+    assert any("resuming the denoiser at step 30" in m for m in said)
+    assert not any("training the baselines' shared VAE" in m for m in said)
+    assert summary["denoiser_steps"] == 40 and [p["step"] for p in summary["diagnostic_curve"]][-2:] == [30, 40]
