@@ -89,7 +89,6 @@ def controllability(run: str, out: list[str], findings: list[str]) -> None:
 def consistency(run: str, out: list[str], findings: list[str]) -> None:
     r = RunResult.load(run)
     eps = read_episodes(run)
-    v = r.dataset["third_person_view"]
     hs = sorted({int(k.split("_h")[1]) for m in r.models.values() for k in m.metrics if k.startswith("round_trip_h")})
     out += ["## Table 5: round-trip consistency against H (forward H chunks, then their inverses)", "",
             provenance(r, run), "", "| model | " + " | ".join(f"H = {h}" for h in hs) + " |",
@@ -97,17 +96,19 @@ def consistency(run: str, out: list[str], findings: list[str]) -> None:
     for k in rows(r):
         m = r.models[k].metrics
         out.append(f"| {r.models[k].display_name} | " + " | ".join(cell(m.get(f"round_trip_h{h}")) for h in hs) + " |")
-    out += ["", "Memory ablation: round-trip error without memory minus with memory, paired by episode "
-            "(above 0: memory lowers the drift).", "", "| model | " + " | ".join(f"H = {h}" for h in hs) + " |",
+    out += ["", "Memory ablation: round-trip error (mean over the scored views, as above) without memory minus with "
+            "memory, paired by episode (above 0: memory lowers the drift).", "", "| model | " + " | ".join(f"H = {h}" for h in hs) + " |",
             "|---|" + "---|" * len(hs)]
     for k in LEARNED:
         ablation = f"{k}[no-memory]"
         if k not in r.models or ablation not in r.models:
             continue
         cells, signs = [], []
+        # Table 5's round trip is the mean over every view the suite scores, per rollout
+        cols = [c for c in eps.columns if c.startswith("values.") and c.endswith(".round_trip")]
         for h in hs:
-            a = eps[(eps.model == k) & (eps.H == h)].set_index("episode_id")[f"values.{v}.round_trip"]
-            b = eps[(eps.model == ablation) & (eps.H == h)].set_index("episode_id")[f"values.{v}.round_trip"]
+            a = eps[(eps.model == k) & (eps.H == h)].set_index("episode_id")[cols].mean(axis=1)
+            b = eps[(eps.model == ablation) & (eps.H == h)].set_index("episode_id")[cols].mean(axis=1)
             d = (b - a.reindex(b.index)).to_numpy(float)
             cells.append(interval(d))
             signs.append(np.nanmean(d))
