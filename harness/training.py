@@ -18,6 +18,15 @@ from harness.world_model import LoadContext, WorldModel
 COMPLETE = "complete.json"
 
 
+def config_changes(current: dict, recorded: dict, resumable) -> str:
+    """The keys outside ``resumable`` whose values differ between a recorded training config and the current
+    one (both as JSON reads them back), as ``"key: recorded -> current, ..."``; "" when none differ. Every
+    trainer refuses a resume under such changes, naming them with this."""
+    changed = sorted(k for k in set(current) | set(recorded)
+                     if k not in resumable and current.get(k) != recorded.get(k))
+    return ", ".join(f"{k}: {recorded.get(k)!r} -> {current.get(k)!r}" for k in changed)
+
+
 def is_trained(checkpoint_dir: Path | None) -> bool:
     return checkpoint_dir is not None and (Path(checkpoint_dir) / COMPLETE).exists()
 

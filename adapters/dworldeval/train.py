@@ -32,6 +32,7 @@ from adapters.dworldeval.text_tokenizer import TextTokenizer, progress_to_token
 from harness.data.reader import DatasetReader
 from harness.envs import make_env
 from harness.errors import CheckpointError
+from harness.training import config_changes
 
 TOKEN_CACHE = "token_cache.npz"
 
@@ -98,10 +99,8 @@ def check_resumable_config(cfg: DWorldEvalConfig, out: Path, resume: bool) -> No
             raise CheckpointError(f"{path}: not valid JSON ({e})") from None
         defaults = json.loads(json.dumps(DWorldEvalConfig().to_json()))
         recorded = {**{k: defaults[k] for k in LATER_KEYS}, **recorded}
-        changed = sorted(k for k in set(current) | set(recorded)
-                         if k not in RESUMABLE_KEYS and current.get(k) != recorded.get(k))
-        if changed:
-            detail = ", ".join(f"{k}: {recorded.get(k)!r} -> {current.get(k)!r}" for k in changed)
+        detail = config_changes(current, recorded, RESUMABLE_KEYS)
+        if detail:
             raise CheckpointError(f"{out}: this checkpoint was trained with other [models.dworldeval] values "
                                   f"({detail}); delete the directory to train under the new ones")
         return

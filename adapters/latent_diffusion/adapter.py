@@ -84,9 +84,9 @@ class LatentVideoAdapter(WorldModel, abstract=True):
             known = r and s["incoming"].get(i) is not None and m.design.diffusion_forcing
             chunks.append(s["incoming"][i] if known else zeros)
             has.append(known)
-        chunks.append(actions)
-        arr = np.stack([m.action_array(list(c))[0] for c in chunks], axis=1)  # (b, f, k, a)
-        mask = torch.from_numpy(m.action_array(list(actions))[1])
+        target, mask = m.action_array(list(actions))
+        arr = np.stack([m.action_array(list(c))[0] for c in chunks] + [target], axis=1)  # (b, f, k, a)
+        mask = torch.from_numpy(mask)
         z = m.sample_next(context, torch.tensor(has).expand(b, -1), torch.from_numpy(arr), mask, s["text"], s["gen"])
         s["t"] = t + d
         s["latents"][s["t"]] = z

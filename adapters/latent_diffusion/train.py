@@ -34,6 +34,7 @@ from harness.checkpoints import exists, load_checkpoint, save_checkpoint, write_
 from harness.data.reader import DatasetReader
 from harness.errors import CheckpointError, ConfigError
 from harness.schedule import budget_fraction, warmup_cosine
+from harness.training import config_changes
 
 LATENT_CACHE = "latent_cache.npz"
 TRAIN_CONFIG = "train_config.json"
@@ -178,10 +179,8 @@ def check_resumable_config(cfg: LatentVideoConfig, out: Path, resume: bool, name
     current = json.loads(json.dumps(cfg.to_json()))
     if resume and path.exists():
         recorded = json.loads(path.read_text())
-        changed = sorted(k for k in set(current) | set(recorded)
-                         if k not in RESUMABLE_KEYS and current.get(k) != recorded.get(k))
-        if changed:
-            detail = ", ".join(f"{k}: {recorded.get(k)!r} -> {current.get(k)!r}" for k in changed)
+        detail = config_changes(current, recorded, RESUMABLE_KEYS)
+        if detail:
             raise CheckpointError(f"{out}: this checkpoint was trained with other [models.{name}] values ({detail}); "
                                   "delete the directory to train under the new ones")
         return

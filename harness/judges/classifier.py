@@ -40,6 +40,7 @@ from harness.data.reader import DatasetReader
 from harness.errors import CheckpointError
 from harness.judges import JudgeError, SuccessJudge
 from harness.judges.evaluation import SplitFrames, binary_summary, fit_temperature, load_split_frames
+from harness.training import config_changes
 
 #: the checkpoint directory's model key: ``checkpoint_dir(JUDGE_MODEL, profile, dataset_hash)``
 JUDGE_MODEL = "success-judge"
@@ -184,10 +185,8 @@ def check_recorded_config(cfg: JudgeConfig, directory: Path) -> None:
     path = Path(directory) / TRAIN_CONFIG
     recorded = _read_json(path)
     current = json.loads(json.dumps(cfg.to_json()))  # as JSON reads it back (tuples become lists)
-    changed = sorted(k for k in set(current) | set(recorded)
-                     if k not in RESUMABLE_KEYS and current.get(k) != recorded.get(k))
-    if changed:
-        detail = ", ".join(f"{k}: {recorded.get(k)!r} -> {current.get(k)!r}" for k in changed)
+    detail = config_changes(current, recorded, RESUMABLE_KEYS)
+    if detail:
         raise CheckpointError(f"{directory}: this success judge was trained with other [judge] values ({detail}); "
                               "train it again under the new ones with `harness judge --restart` (same --profile)")
 
