@@ -111,6 +111,23 @@ def cmd_run(args) -> int:
         # and the profile's own datasets on them
         envs = common["profile"].platform_datasets(usable_platforms())
         _say(f"{args.suite} over the platforms present: {', '.join(envs)} (choose with --env A,B)")
+    from harness.suites.policy_eval import ClosedLoopSuite
+
+    closed_loop = {"policies": list(_csv(args.policies)) if args.policies else None, "executor": args.executor,
+                   "address": args.address, "workers": args.workers}
+    if issubclass(suite, ClosedLoopSuite):
+        from harness.policy_eval.runner import run_policy_suite
+
+        if len(envs) > 1:
+            raise ConfigError(f"suite {args.suite}: one platform at a time (--env {envs[0]})")
+        run_dir = run_policy_suite(args.suite, env=envs[0] if envs else None, dataset=args.dataset, **closed_loop,
+                                   **common)
+        print(to_markdown(tables_for(RunResult.load(run_dir))[0]))
+        return 0
+    given = [f"--{k}" for k, v in closed_loop.items() if v not in (None, "local")]
+    if given:
+        raise ConfigError(f"{', '.join(given)}: only the policy-evaluation suites take these "
+                          f"({', '.join(n for n in SUITES.names() if issubclass(SUITES.get(n), ClosedLoopSuite))})")
     if len(envs) > 1:
         if args.dataset is not None:
             raise ConfigError("--dataset names one platform's dataset; it cannot be combined with several --env")
@@ -322,7 +339,16 @@ def build_parser() -> argparse.ArgumentParser:
     what.add_argument("--models", metavar="A,B", help="comma-separated world models (default: every registered "
                       "model that can run the suite; see `harness models`)")
     _add_data_args(what, several_envs=True)
+    what.add_argument("--policies", metavar="A,B", help="policy-evaluation suites: the policies to rank (default: "
+                      "every learned policy trained for the profile, see `harness policies list`; policy-replay also "
+                      "takes state-based ones: expert, noise-<sigma>, random-<p>, stall, early-release)")
     how = r.add_argument_group("how")
+    how.add_argument("--executor", default="local", choices=("local", "ray"),
+                     help="policy-evaluation suites: where the episodes run (ray: one actor per worker)")
+    how.add_argument("--address", metavar="ADDR", help="with --executor ray: a running Ray cluster (default: start a "
+                     "local one)")
+    how.add_argument("--workers", type=int, metavar="N", help="with --executor ray: the number of actors (default: "
+                     "the cluster's CPUs, or its GPUs when it has any)")
     how.add_argument("--out", metavar="DIR", help="run directory (default runs/<suite>-<env>-<profile>); an "
                      "existing one is resumed")
     how.add_argument("--checkpoint", action="append", default=[], metavar="MODEL=DIR",

@@ -173,6 +173,66 @@ class JudgeConfig:
 
 
 @dataclass(frozen=True)
+class PolicyConfig:
+    """The learned image-based policies that the policy-evaluation suites rank (``harness.policies.learned``,
+    ``harness policies train``), and how each one is evaluated (``docs/protocols.md#policy-evaluation``). Every
+    field has a default, so a profile without a ``[policies]`` table still reads.
+
+    Two architectures make the family: ``bc-cnn`` (a FiLM CNN trained end to end by behaviour cloning on action
+    chunks) saved at each of ``cnn_snapshots`` updates, and trained again on ``small_data_fraction`` of the
+    demonstrations; ``alexnet-mlp`` (an MLP on frozen ImageNet AlexNet features, the LPIPS trunk) saved at each
+    of ``mlp_snapshots``. Each snapshot is a policy id (``bc-cnn@1000``)."""
+
+    views: tuple[str, ...] = ("corner",)  # the views a policy sees (a world model must imagine them)
+    cnn_channels: tuple[int, ...] = (32, 64, 128, 128)
+    embedding_dim: int = 32  # the learned instruction embedding (FiLM on every stage)
+    hidden: int = 256
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    shift_pixels: int = 4  # random translation of training frames (the augmentation of visual BC)
+    cnn_snapshots: tuple[int, ...] = (150, 600, 2400)
+    small_data_fraction: float = 0.2  # bc-cnn-small: this share of each task's demonstrations, final snapshot
+    mlp_snapshots: tuple[int, ...] = (300, 3000)
+    seconds: float = 600.0  # wall-clock cap of each training (the last snapshot is saved when it binds)
+    seed: int = 0
+    threads: int = 1  # torch CPU threads while a policy trains or acts (0: torch's default)
+    # evaluation: the first ``episodes_per_task`` test seeds of every task of the dataset, each run for the task's
+    # horizon capped at ``max_steps`` (in whole chunks), real and imagined alike
+    episodes_per_task: int = 3
+    max_steps: int = 120
+
+    def __post_init__(self) -> None:
+        checks = [
+            (len(self.views) >= 1, "views", "a non-empty list of view names"),
+            (len(self.cnn_channels) >= 1 and all(c >= 1 for c in self.cnn_channels), "cnn_channels",
+             "a non-empty list of integers >= 1"),
+            (self.embedding_dim >= 1, "embedding_dim", ">= 1"),
+            (self.hidden >= 1, "hidden", ">= 1"),
+            (self.batch_size >= 1, "batch_size", ">= 1"),
+            (self.lr > 0, "lr", "> 0"),
+            (self.weight_decay >= 0, "weight_decay", ">= 0"),
+            (self.shift_pixels >= 0, "shift_pixels", ">= 0"),
+            (len(self.cnn_snapshots) >= 1 and all(s >= 1 for s in self.cnn_snapshots)
+             and list(self.cnn_snapshots) == sorted(set(self.cnn_snapshots)), "cnn_snapshots",
+             "a non-empty increasing list of update counts >= 1"),
+            (0.0 <= self.small_data_fraction < 1.0, "small_data_fraction", "in [0, 1) (0: no bc-cnn-small)"),
+            (list(self.mlp_snapshots) == sorted(set(self.mlp_snapshots)) and all(s >= 1 for s in self.mlp_snapshots),
+             "mlp_snapshots", "an increasing list of update counts >= 1 (empty: no alexnet-mlp)"),
+            (self.seconds > 0, "seconds", "> 0"),
+            (self.threads >= 0, "threads", ">= 0 (0: torch's default)"),
+            (self.episodes_per_task >= 1, "episodes_per_task", ">= 1"),
+            (self.max_steps >= 1, "max_steps", ">= 1"),
+        ]
+        for ok, key, expected in checks:
+            if not ok:
+                raise ConfigError(f"policies config: {key} must be {expected}, got {getattr(self, key, None)!r}")
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
 class Profile:
     name: str
     data: DataConfig
@@ -187,6 +247,8 @@ class Profile:
     platforms: dict = dataclasses.field(default_factory=dict)
     #: ``[judge]``: the success judge of models without a progress output (its defaults without the table)
     judge: JudgeConfig = dataclasses.field(default_factory=JudgeConfig)
+    #: ``[policies]``: the learned policies the policy-evaluation suites rank, and how they are evaluated
+    policies: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
 
     def model_config(self, name: str):
         """World model ``name``'s options in this profile: its ``[models.<name>]`` table as the adapter's
@@ -284,12 +346,13 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
     for table in ("data", "eval"):
         if table not in raw:
             raise ConfigError(f"{where}: missing table [{table}]")
-    unknown = set(raw) - {"data", "eval", "judge"} - set(_EXTRA_TABLES)
+    unknown = set(raw) - {"data", "eval", "judge", "policies"} - set(_EXTRA_TABLES)
     if unknown:
-        raise ConfigError(f"{where}: unknown table(s) {sorted(unknown)}; known: data, eval, judge, "
+        raise ConfigError(f"{where}: unknown table(s) {sorted(unknown)}; known: data, eval, judge, policies, "
                           f"{', '.join(_EXTRA_TABLES)}")
-    if not isinstance(raw.get("judge", {}), dict):
-        raise ConfigError(f"{where}: [judge] must be a table of the success judge's options, got {raw['judge']!r}")
+    for table, what in (("judge", "the success judge's options"), ("policies", "the learned policies' options")):
+        if not isinstance(raw.get(table, {}), dict):
+            raise ConfigError(f"{where}: [{table}] must be a table of {what}, got {raw[table]!r}")
     data = _coerce(DataConfig, raw["data"], f"{where} [data]")
     platforms = {}
     for key, table in dict(raw.get("platforms", {})).items():
@@ -303,7 +366,8 @@ def load_profile(name: str, path: Path | None = None) -> Profile:
               for key, table in dict(raw.get("models", {})).items()}
     return Profile(name=name, data=data, eval=_coerce(EvalConfig, raw["eval"], f"{where} [eval]", defaults=True),
                    models=models, platforms=platforms,
-                   judge=_coerce(JudgeConfig, raw.get("judge", {}), f"{where} [judge]", defaults=True))
+                   judge=_coerce(JudgeConfig, raw.get("judge", {}), f"{where} [judge]", defaults=True),
+                   policies=_coerce(PolicyConfig, raw.get("policies", {}), f"{where} [policies]", defaults=True))
 
 
 #: ``[models.<name>]``: a registered world model's options; ``[platforms.<name>]``: data on another platform

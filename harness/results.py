@@ -144,6 +144,9 @@ class RunResult:
     # source, file, sha256 and reference-check distances of the LPIPS trunk (``LpipsNet.provenance``); empty in
     # files written before it was recorded
     metric_provenance: dict[str, Any] = field(default_factory=dict)
+    # the policies a policy-evaluation suite ranked: id -> identity (architecture, views, weights sha256) and where
+    # its simulator results are stored; empty for the other suites
+    policies: dict[str, Any] = field(default_factory=dict)
     schema_version: int = SCHEMA_VERSION
 
     def to_json(self) -> dict:
@@ -153,7 +156,8 @@ class RunResult:
                 "metric_backbone": self.metric_backbone, "metric_provenance": self.metric_provenance,
                 "dataset": self.dataset,
                 "models": {k: m.to_json() for k, m in self.models.items()},
-                "skipped_models": self.skipped_models, "rollouts": self.rollouts}
+                "skipped_models": self.skipped_models, "rollouts": self.rollouts,
+                **({"policies": self.policies} if self.policies else {})}
 
     def save(self, path: str | Path) -> None:
         path = Path(path)
@@ -179,7 +183,8 @@ class RunResult:
                    dataset=dict(d["dataset"]),
                    models={k: ModelResult.from_json(m, f"{where}: models.{k}") for k, m in d["models"].items()},
                    skipped_models=dict(d.get("skipped_models", {})), rollouts=list(d.get("rollouts", [])),
-                   metric_provenance=dict(d.get("metric_provenance") or {}))
+                   metric_provenance=dict(d.get("metric_provenance") or {}),
+                   policies=dict(d.get("policies") or {}))
 
     @classmethod
     def load(cls, path: str | Path) -> "RunResult":

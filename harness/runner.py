@@ -105,6 +105,9 @@ def platform_info(env: str) -> dict:
 class PlannedModel:
     model: WorldModel
     key: str
+    #: what the model was loaded from (None for the reference rows another model brings along): a worker in
+    #: another process builds it again from this (``harness.policy_eval``)
+    context: LoadContext | None = None
 
 
 def ensure_dataset(profile: Profile, env: str | None, dataset: str | Path | None, show_progress: bool,
@@ -175,14 +178,14 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
         if why:
             skipped[name] = "; ".join(why)
             continue
-        planned.append(PlannedModel(model, model.result_key))
+        planned.append(PlannedModel(model, model.result_key, ctx))
         for reference in model.reference_models():  # e.g. tokenized-oracle beside dworldeval
             if not reference.capabilities().problems(views, ev.chunk, reader.resolution,
                                                      need_progress=suite.need_progress):
                 planned.append(PlannedModel(reference, reference.result_key))
         if suite.runs_no_memory_variant and caps.no_memory_variant:
             ablation = model.without_memory()
-            planned.append(PlannedModel(ablation, ablation.result_key))
+            planned.append(PlannedModel(ablation, ablation.result_key, ctx))
     if problems:
         raise CapabilityError(f"suite {suite.name!r} cannot run: " + " | ".join(problems))
     return planned, skipped

@@ -55,6 +55,9 @@ class Capabilities:
     chunk_lengths: tuple[int, int] = (1, 1024)  # smallest and largest Δ it accepts
     resolutions: tuple[int, ...] | None = None
     privileged: bool = False  # reads ``RolloutStart.context`` (simulator task/seed): reference adapters only
+    # returns its own success verdict with each frame (``Prediction.success``; the oracle: the simulator's flag),
+    # which then decides its imagined success instead of the progress token or the success judge
+    success: bool = False
 
     def problems(self, views, chunk: int, resolution: int, need_progress: bool = False,
                  need_no_memory: bool = False) -> list[str]:
@@ -120,6 +123,8 @@ class Prediction:
     session_ids: list[str]
     frames: dict[str, np.ndarray]
     progress: np.ndarray | None = None
+    #: bool (B,): the model's own verdict that the task is done after this step (``Capabilities.success``)
+    success: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -268,5 +273,11 @@ def validate_prediction(adapter: str, pred: Any, session_ids: list[str], views, 
         if (p < 0).any() or (p > 1).any():
             raise AdapterOutputError(f"{where}: progress {p.min():.3g}..{p.max():.3g} outside [0, 1]")
         pred = Prediction(session_ids=list(pred.session_ids), frames=pred.frames,
-                          progress=p.astype(np.float64))
+                          progress=p.astype(np.float64), success=pred.success)
+    if pred.success is not None:
+        s = np.asarray(pred.success)
+        if s.shape != (B,) or not (s.dtype == bool or np.issubdtype(s.dtype, np.integer)):
+            raise AdapterOutputError(f"{where}: success has shape {s.shape} and dtype {s.dtype}, expected bool ({B},)")
+        pred = Prediction(session_ids=pred.session_ids, frames=pred.frames, progress=pred.progress,
+                          success=s.astype(bool))
     return pred

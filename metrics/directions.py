@@ -24,6 +24,14 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     "progress_exact": True,
     "success_accuracy": True,
     "action_response": True,
+    # policy evaluation: success rates (a policy's real or imagined rate: higher is a better policy, not a better
+    # world model; the world model is judged by pearson_r, mmrv and the replay's accuracy), seconds per policy
+    "real_success": True,
+    "imagined_success": True,
+    "replay_accuracy": True,
+    "confusion": True,
+    "imagined_seconds_per_policy": False,
+    "simulator_seconds_per_policy": False,
 }
 
 

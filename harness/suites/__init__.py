@@ -7,6 +7,9 @@
 | ``shuffle`` | Table 6, App. B figure | aligned vs shuffled actions; ΔLPIPS (and r, MMRV) against p |
 | ``fidelity`` | Table 4 | LPIPS, ΔLPIPS per view |
 | ``sensitivity`` | (not in the paper) | one chunk from real frames under own / other / no-op / inverse actions |
+| ``policy-eval`` | Fig. 6 | learned policies in closed loop on imagined frames: real vs imagined success, r, MMRV |
+| ``policy-replay`` | (not in the paper) | policies' simulator actions replayed open loop: confusion matrix, accuracy |
+| ``progress`` | Fig. 5 | Real vs Auto success per policy checkpoint, predicted progress curves |
 
 This registry is the one list of suites: ``harness run --suite``, ``results.json`` and the reports read it (each
 ``Suite`` names its own report tables), so a suite of another package registers through the entry-point group
@@ -26,6 +29,9 @@ SUITES: Registry[Suite] = Registry(
         "shuffle": "harness.suites.shuffle:ShuffleSuite",
         "fidelity": "harness.suites.fidelity:FidelitySuite",
         "sensitivity": "harness.suites.sensitivity:SensitivitySuite",
+        "policy-eval": "harness.suites.policy_eval:PolicyEvalSuite",
+        "policy-replay": "harness.suites.policy_eval:PolicyReplaySuite",
+        "progress": "harness.suites.policy_eval:ProgressSuite",
     },
 )
 

@@ -1,0 +1,258 @@
+"""``harness policies train``: the learned policy family, by behaviour cloning on the dataset's demonstrations.
+
+Data: the **train** split's expert episodes (the scripted experts' successful demonstrations); a sample is the
+frame of every policy view at step t and the chunk of the next Δ actions (the last action repeated past the
+episode's end), so a policy that acts every Δ steps emits what the expert did over them. Loss: mean squared error
+on the chunk. Frames are translated by up to ``shift_pixels`` (the standard augmentation of visual BC on few
+demonstrations); the frozen-feature MLP trains on features computed once, without it.
+
+Families (``PolicyConfig``), each its own training, saved as policies at the listed update counts:
+
+    bc-cnn         all demonstrations               snapshots cnn_snapshots      (spread by training length)
+    bc-cnn-small   small_data_fraction of each task  snapshot max(cnn_snapshots)  (spread by data size)
+    alexnet-mlp    all demonstrations               snapshots mlp_snapshots      (another architecture)
+
+Budget: a family stops at its last snapshot or after ``seconds``; when the clock binds, the last state is saved
+as a policy under the update count it reached (its id says so) and the summary records ``stopped_by``. A family
+saves a resumable state (weights + AdamW, ``harness.checkpoints``) every ``RESUME_EVERY`` updates into
+``<root>/.train/<family>/``, so a killed training resumes; ``<root>/.train/<family>/complete.json`` marks a
+finished one, which is never retrained (``--restart`` discards them).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from harness.config import PolicyConfig, Profile
+from harness.data.reader import DatasetReader
+from harness.errors import CheckpointError, ConfigError
+from harness.policies.learned import WEIGHTS, build_network, policy_root
+
+RESUME_EVERY = 200
+TRAIN_DIR = ".train"
+COMPLETE = "complete.json"
+SUMMARY = "summary.json"
+
+
+@dataclass(frozen=True)
+class Family:
+    name: str
+    architecture: str
+    data_fraction: float
+    snapshots: tuple[int, ...]
+
+
+def families(cfg: PolicyConfig) -> list[Family]:
+    out = [Family("bc-cnn", "bc-cnn", 1.0, tuple(cfg.cnn_snapshots))]
+    if cfg.small_data_fraction > 0:
+        out.append(Family("bc-cnn-small", "bc-cnn", cfg.small_data_fraction, (max(cfg.cnn_snapshots),)))
+    if cfg.mlp_snapshots:
+        out.append(Family("alexnet-mlp", "alexnet-mlp", 1.0, tuple(cfg.mlp_snapshots)))
+    return out
+
+
+@dataclass
+class Demonstrations:
+    frames: dict[str, np.ndarray]  # view -> uint8 (N, H, W, 3)
+    chunks: np.ndarray  # float32 (N, Δ, A)
+    instruction_ids: np.ndarray  # int64 (N,)
+    vocabulary: list[str]
+    episodes: int
+
+
+def demonstration_refs(reader: DatasetReader, fraction: float) -> list:
+    """The train split's expert episodes; with ``fraction`` < 1 the first ``ceil(fraction * n)`` of each task."""
+    refs = sorted((r for r in reader.episodes(split="train") if r.policy == "expert"), key=lambda r: r.episode_id)
+    if fraction >= 1.0:
+        return refs
+    out = []
+    for task in sorted({r.task for r in refs}):
+        mine = [r for r in refs if r.task == task]
+        out += mine[:max(1, int(np.ceil(fraction * len(mine))))]
+    return out
+
+
+def load_demonstrations(reader: DatasetReader, refs: list, views: tuple[str, ...], chunk: int,
+                        vocabulary: list[str]) -> Demonstrations:
+    index = {s: i for i, s in enumerate(vocabulary)}
+    frames = {v: [] for v in views}
+    chunks, ids = [], []
+    for ref in refs:
+        ep = reader.load_episode(ref, views=views)
+        T = len(ep.actions)
+        if T == 0:
+            continue
+        padded = np.concatenate([ep.actions, np.repeat(ep.actions[-1:], chunk - 1, axis=0)]).astype(np.float32)
+        for v in views:
+            frames[v].append(ep.frames[v][:T])  # the frame after the last action has no chunk to follow it
+        chunks.append(np.stack([padded[t:t + chunk] for t in range(T)]))
+        ids.append(np.full(T, index[ep.instruction], dtype=np.int64))
+    if not chunks:
+        raise ConfigError(f"{reader.root}: no expert episodes with actions in the train split to learn policies from")
+    return Demonstrations({v: np.concatenate(f) for v, f in frames.items()}, np.concatenate(chunks),
+                          np.concatenate(ids), vocabulary, len(refs))
+
+
+def check_views(cfg: PolicyConfig, reader: DatasetReader) -> None:
+    missing = [v for v in cfg.views if v not in reader.views]
+    if missing:
+        raise ConfigError(f"[policies] views {missing}: the dataset {reader.root} has views {list(reader.views)}")
+
+
+def train_policies(profile: Profile, reader: DatasetReader, chunk: int | None = None, restart: bool = False,
+                   show_progress: bool = True, say=print, root: Path | None = None) -> dict:
+    """Train every family of ``profile.policies`` that is not finished yet (resuming unfinished ones); returns
+    ``{family: summary}``. Policies land in ``root`` (default ``policy_root(profile, dataset hash)``)."""
+    from harness.judges.classifier import torch_threads
+
+    cfg = profile.policies
+    check_views(cfg, reader)
+    chunk = profile.eval.chunk if chunk is None else chunk
+    root = policy_root(profile.name, reader.dataset_hash) if root is None else Path(root)
+    vocabulary = sorted({r_instruction for r_instruction in _instructions(reader)})
+    out = {}
+    for fam in families(cfg):
+        state_dir = root / TRAIN_DIR / fam.name
+        if restart and state_dir.exists():
+            shutil.rmtree(state_dir)
+            for d in root.glob(f"{fam.name}@*"):
+                shutil.rmtree(d)
+        if (state_dir / COMPLETE).is_file():
+            _check_recorded(cfg, state_dir)
+            out[fam.name] = json.loads((state_dir / SUMMARY).read_text())
+            say(f"policies: {fam.name} already trained ({', '.join(out[fam.name]['policies'])})")
+            continue
+        with torch_threads(cfg.threads):
+            out[fam.name] = _train_family(fam, cfg, reader, chunk, vocabulary, root, state_dir, show_progress, say)
+    return out
+
+
+def _instructions(reader: DatasetReader) -> list[str]:
+    seen = {}
+    for ref in reader.episodes(split="train"):
+        if ref.task not in seen:
+            seen[ref.task] = reader.load_episode(ref, views=()).instruction
+    return list(seen.values())
+
+
+def _check_recorded(cfg: PolicyConfig, state_dir: Path) -> None:
+    from harness.training import config_changes
+
+    path = state_dir / "train_config.json"
+    if not path.is_file():
+        return
+    detail = config_changes(json.loads(json.dumps(cfg.to_json())), json.loads(path.read_text()),
+                            {"seconds", "threads", "episodes_per_task", "max_steps"})
+    if detail:
+        raise CheckpointError(f"{state_dir}: these policies were trained under other [policies] values ({detail}); "
+                              "train them again with `harness policies train --restart`")
+
+
+def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, chunk: int, vocabulary: list[str],
+                  root: Path, state_dir: Path, show_progress: bool, say) -> dict:
+    import torch
+    from tqdm import tqdm
+
+    from harness.checkpoints import exists, load_checkpoint, save_checkpoint, write_json
+    from harness.judges.classifier import random_shift
+    from harness.schedule import warmup_cosine
+
+    t_all = time.time()
+    state_dir.mkdir(parents=True, exist_ok=True)
+    resuming = exists(state_dir, WEIGHTS)
+    if resuming:
+        _check_recorded(cfg, state_dir)
+    else:
+        write_json(state_dir / "train_config.json", cfg.to_json())
+    refs = demonstration_refs(reader, fam.data_fraction)
+    demos = load_demonstrations(reader, refs, tuple(cfg.views), chunk, vocabulary)
+    action_dim = demos.chunks.shape[-1]
+    torch.manual_seed(cfg.seed)
+    net = build_network(fam.architecture, cfg, len(cfg.views), len(vocabulary), chunk, action_dim)
+    features, backbone = None, None
+    if fam.architecture == "alexnet-mlp":  # the frozen trunk's features of every frame, once
+        from harness.policies.networks import AlexNetFeatures
+
+        trunk = AlexNetFeatures()
+        backbone = trunk.backbone
+        with torch.inference_mode():
+            features = torch.cat([torch.cat([trunk(torch.from_numpy(demos.frames[v][i:i + 256]))
+                                             for i in range(0, len(demos.chunks), 256)]) for v in cfg.views], dim=1)
+        say(f"policies: {fam.name}: frozen {backbone} features of {len(demos.chunks)} frames in "
+            f"{time.time() - t_all:.0f} s")
+    opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=cfg.lr,
+                            weight_decay=cfg.weight_decay)
+    step, seconds_before, losses = 0, 0.0, []
+    if resuming:
+        meta = load_checkpoint(state_dir, WEIGHTS, net, opt)
+        step, seconds_before, losses = int(meta["step"]), float(meta["seconds"]), list(meta.get("losses", []))
+        say(f"policies: {fam.name}: resuming at update {step}")
+    total = max(fam.snapshots)
+    rng = np.random.default_rng([cfg.seed, step, len(fam.name)])
+    t0, stopped_by = time.time(), "snapshots"
+    saved = sorted(d.name for d in root.glob(f"{fam.name}@*") if (d / f"{WEIGHTS}.json").is_file())
+
+    def meta(policy_id: str | None = None) -> dict:
+        return {"policy_id": policy_id, "family": fam.name, "architecture": fam.architecture,
+                "vocabulary": vocabulary, "views": list(cfg.views), "resolution": reader.resolution, "chunk": chunk,
+                "action_dim": int(action_dim), "config": cfg.to_json(), "dataset_hash": reader.dataset_hash,
+                "data_fraction": fam.data_fraction, "demonstrations": demos.episodes,
+                "samples": int(len(demos.chunks)), "seconds": seconds_before + time.time() - t0,
+                "losses": losses[-100:], "feature_backbone": backbone}
+
+    def snapshot(at: int) -> None:
+        policy_id = f"{fam.name}@{at}"
+        save_checkpoint(root / policy_id, WEIGHTS, net, None, meta(policy_id), at)
+        saved.append(policy_id)
+        say(f"policies: saved {policy_id} (train loss {np.mean(losses[-50:]):.4f})")
+
+    bar = tqdm(total=total, initial=step, desc=f"policy {fam.name}", unit="update", disable=not show_progress)
+    net.train()
+    while step < total:
+        elapsed = seconds_before + time.time() - t0
+        if elapsed > cfg.seconds:
+            stopped_by = "seconds"
+            break
+        pick = rng.integers(0, len(demos.chunks), size=cfg.batch_size)
+        ids = torch.from_numpy(demos.instruction_ids[pick])
+        target = torch.from_numpy(demos.chunks[pick])
+        for g in opt.param_groups:
+            g["lr"] = warmup_cosine(cfg.lr, step, max(1, min(100, total // 10)), step / total)
+        if features is not None:
+            pred = net.forward_features(features[torch.from_numpy(pick)], ids)
+        else:
+            pred = net([torch.from_numpy(random_shift(demos.frames[v][pick], cfg.shift_pixels, rng))
+                        for v in cfg.views], ids)
+        loss = torch.nn.functional.mse_loss(pred, target)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        losses.append(round(float(loss.item()), 6))
+        bar.update(1)
+        if step in fam.snapshots:
+            net.eval()
+            snapshot(step)
+            net.train()
+        if step % RESUME_EVERY == 0:
+            save_checkpoint(state_dir, WEIGHTS, net, opt, meta(), step)
+    bar.close()
+    net.eval()
+    if stopped_by == "seconds" and f"{fam.name}@{step}" not in saved and step > 0:
+        snapshot(step)  # the clock bound: the last state is a policy under the update count it reached
+    summary = {"family": fam.name, "architecture": fam.architecture, "policies": sorted(set(saved)),
+               "updates": step, "stopped_by": stopped_by, "demonstrations": demos.episodes,
+               "samples": int(len(demos.chunks)), "train_seconds": round(seconds_before + time.time() - t0, 1),
+               "final_train_loss": float(np.mean(losses[-50:])) if losses else None,
+               "parameters": int(sum(p.numel() for p in net.parameters() if p.requires_grad)),
+               "feature_backbone": backbone, "seconds_this_call": round(time.time() - t_all, 1)}
+    save_checkpoint(state_dir, WEIGHTS, net, opt, meta(), step)
+    write_json(state_dir / SUMMARY, summary)
+    write_json(state_dir / COMPLETE, {"updates": step})
+    return summary

@@ -1,0 +1,389 @@
+"""``harness run --suite policy-eval|policy-replay|progress``: policies through the simulator and world models.
+
+Two phases, both cut into jobs (``harness.policy_eval.episodes``) that an executor runs (``executors``):
+
+1. **Real.** Every policy in the simulator on the evaluation episodes. The results are stored in a cache keyed by
+   the policy's weights and the evaluation settings (``real_store_dir``) and reused by every later run, of any
+   of the three suites: the actions replayed, the o_0 frames imagined from and the real success rates all come
+   from there.
+2. **Imagined.** Every world model × policy: closed loop, or replay of the stored actions.
+
+Run directory: ``run.json`` (what the run is: a resumed run must match), ``episodes.jsonl`` (one record per model,
+policy and episode, appended as each job's result arrives: a killed run recomputes no finished job),
+``results.json``, ``report/``. Imagined success of a model: its own success output, else its progress token at
+the final step, else the success judge on the final imagined third-person frame (the records and tables name it).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from harness.config import Profile, load_profile
+from harness.data.reader import DatasetReader
+from harness.errors import ConfigError
+from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD
+from harness.paths import default_cache, default_run_dir
+from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, EvalEpisode, Job, cut_jobs, evaluation_episodes
+from harness.policy_eval.executors import Executor, make_executor
+from harness.policy_eval.worker import ModelSpec, WorkerSpec
+from harness.results import ModelResult, RunResult
+
+#: what decided the oracle's (any model with a success output's) imagined success
+MODEL_VERDICT_JUDGE = "own success output"
+SIMULATOR = "simulator"
+
+
+# ---- policies --------------------------------------------------------------------------------------------------
+def resolve_policies(names: list[str] | None, profile: Profile, reader: DatasetReader, learned_only: bool,
+                     show_progress: bool, say) -> dict[str, str]:
+    """Policy id -> checkpoint folder (learned) or spec (state-based, replay only). Default: every trained learned
+    policy of the profile and dataset, training the family first when there is none."""
+    from harness.policies import parse_policy_spec
+    from harness.policies.learned import is_learned_policy_id, policy_root, trained_policy_ids
+    from harness.policies.training import train_policies
+
+    root = policy_root(profile.name, reader.dataset_hash)
+    trained = trained_policy_ids(root)
+    if names is None:
+        if not trained:
+            say(f"no learned policies for profile {profile.name} and dataset {reader.dataset_hash}; training them "
+                "first (`harness policies train`)")
+            train_policies(profile, reader, show_progress=show_progress, say=say)
+            trained = trained_policy_ids(root)
+        names = trained
+    out = {}
+    for name in names:
+        if is_learned_policy_id(name):
+            if name not in trained:
+                raise ConfigError(f"--policies {name}: no such trained policy under {root} (trained: "
+                                  f"{', '.join(trained) or 'none'}; `harness policies train` trains them)")
+            out[name] = str(root / name)
+        else:
+            parse_policy_spec(name)  # a state-based spec (expert, noise-1.0, ...), or a clear error
+            if learned_only:
+                raise ConfigError(f"--policies {name}: a state-based policy cannot act on imagined frames; closed-"
+                                  "loop suites take learned policies only (replay it with --suite policy-replay)")
+            out[name] = name
+    if len(out) < 2:
+        raise ConfigError(f"--policies: a ranking needs at least 2 policies, got {list(out)}")
+    return out
+
+
+def policy_identity(policy_id: str, source: str) -> dict:
+    from harness.policies.learned import is_learned_policy_id, read_policy_meta
+
+    if not is_learned_policy_id(policy_id):
+        return {"id": policy_id, "kind": "state-based"}
+    from harness.data.shards import sha256_file
+
+    meta = read_policy_meta(Path(source))
+    return {"id": policy_id, "architecture": meta["architecture"], "views": meta["views"],
+            "weights_sha256": sha256_file(Path(source) / "policy.safetensors")}
+
+
+# ---- the real store --------------------------------------------------------------------------------------------
+def _digest(doc) -> str:
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def real_store_dir(identity: dict, setting: dict) -> Path:
+    """Where one policy's simulator results for one evaluation setting are cached."""
+    return default_cache() / "policy-real" / setting["dataset_hash"] / f"{identity['id']}-{_digest([identity, setting])}"
+
+
+class RealStore:
+    """One policy's simulator episodes: ``episodes.jsonl`` + ``<task>__seed-XXXX.npz`` (actions, o_0 of every
+    view, final frame), the npz written before its record line."""
+
+    def __init__(self, directory: Path, identity: dict, setting: dict) -> None:
+        self.dir = directory
+        directory.mkdir(parents=True, exist_ok=True)
+        meta = directory / "store.json"
+        if not meta.exists():
+            meta.write_text(json.dumps({"policy": identity, "setting": setting}, indent=1) + "\n")
+        from harness.runner import EpisodeLog
+
+        self.log = EpisodeLog(directory / "episodes.jsonl")
+        self.records = {r["episode"]: r for r in self.log.records}
+
+    def _npz(self, episode: str) -> Path:
+        return self.dir / (episode.replace("/", "__") + ".npz")
+
+    def add(self, records: list[dict], arrays: list[dict]) -> None:
+        records = [{**r, "model": SIMULATOR, "key": r["episode"]} for r in records]
+        for rec, arr in zip(records, arrays):
+            tmp = self._npz(rec["episode"]).with_suffix(".tmp.npz")
+            np.savez_compressed(tmp, **{k.replace("/", "__"): v for k, v in arr.items()})
+            tmp.replace(self._npz(rec["episode"]))
+        self.log.append(records)
+        self.records.update({r["episode"]: r for r in records})
+
+    def arrays(self, episode: str) -> dict[str, np.ndarray]:
+        with np.load(self._npz(episode)) as z:
+            return {k.replace("__", "/"): z[k] for k in z.files}
+
+
+def run_real(ex: Executor, spec: WorkerSpec, policy_sources: dict, identities: dict, setting: dict,
+             episodes: list[EvalEpisode], batch_size: int, label: str, show_progress: bool) -> dict[str, RealStore]:
+    """Every policy in the simulator on ``episodes``, skipping what its store already holds; the stores."""
+    from tqdm import tqdm
+
+    stores = {p: RealStore(real_store_dir(identities[p], setting), identities[p], setting) for p in policy_sources}
+    jobs = [j for p in policy_sources
+            for j in cut_jobs(REAL, p, [e for e in episodes if e.key not in stores[p].records], batch_size)]
+    if jobs:
+        bar = tqdm(total=sum(len(j.episodes) for j in jobs), desc=f"{label} · simulator", unit="episode",
+                   disable=not show_progress)
+        for result in ex.run(spec, jobs):
+            stores[result.policy].add(result.records, result.arrays)
+            bar.update(len(result.records))
+        bar.close()
+    return stores
+
+
+def evaluation_setting(reader: DatasetReader, env_name: str, chunk: int, episodes: list[EvalEpisode]) -> dict:
+    """What a policy's simulator results depend on besides the policy (its store's key)."""
+    return {"env": env_name, "dataset_hash": reader.dataset_hash, "resolution": reader.resolution,
+            "views": list(reader.views), "chunk": chunk, "episodes": [e.key for e in episodes],
+            "n_chunks": [e.n_chunks for e in episodes]}
+
+
+def real_success_table(profile: Profile, reader: DatasetReader, policies: list[str] | None = None,
+                       executor: str | Executor = "local", show_progress: bool = True, say=print) -> dict:
+    """``harness policies evaluate``: each policy's real success on the evaluation episodes (cached), per task
+    and overall with a bootstrap interval."""
+    from harness import runner as base
+    from harness.suites.scoring import mean_metric
+
+    env_name = reader.config["env"]
+    cfg, chunk = profile.policies, profile.eval.chunk
+    sources = resolve_policies(policies, profile, reader, False, show_progress, say)
+    episodes = _episodes(reader, env_name, cfg, chunk)
+    identities = {p: policy_identity(p, s) for p, s in sources.items()}
+    spec = WorkerSpec(env=env_name, resolution=reader.resolution, views=tuple(reader.views),
+                      third_person_view=base.third_person_view(reader), chunk=chunk, policies=sources,
+                      threads=max(1, cfg.threads))
+    ex = make_executor(executor) if isinstance(executor, str) else executor
+    try:
+        stores = run_real(ex, spec, sources, identities, evaluation_setting(reader, env_name, chunk, episodes),
+                          episodes, profile.eval.batch_size, "policies", show_progress)
+    finally:
+        ex.close()
+    out = {}
+    for p in sources:
+        recs = [stores[p].records[e.key] for e in episodes]
+        agg = mean_metric("real_success", np.array([float(r["success"]) for r in recs]), {},
+                          profile.eval.bootstrap_resamples, profile.eval.seed)
+        out[p] = {"real_success": agg.value, "ci_low": agg.ci_low, "ci_high": agg.ci_high, "episodes": len(recs),
+                  "success_any_step": float(np.mean([r["success_any"] for r in recs])),
+                  "per_task": {t: float(np.mean([r["success"] for r in recs if r["task"] == t]))
+                               for t in sorted({r["task"] for r in recs})},
+                  "simulator_seconds": round(sum(r["seconds"] for r in recs), 1),
+                  "store": str(stores[p].dir)}
+    return out
+
+
+# ---- the run ---------------------------------------------------------------------------------------------------
+def run_policy_suite(suite: str, models: list[str] | None = None, policies: list[str] | None = None,
+                     profile: str | Profile = "quick", env: str | None = None, out: str | Path | None = None,
+                     dataset: str | Path | None = None, executor: str | Executor = "local",
+                     address: str | None = None, workers: int | None = None, overwrite: bool = False,
+                     show_progress: bool = True, report: bool = True, say=print,
+                     checkpoints: dict | None = None, require_pretrained: bool = False) -> Path:
+    """Run a closed-loop suite; return the run directory."""
+    from harness import runner as base
+    from harness.models import ADAPTERS
+    from harness.suites import SUITES
+
+    suite_obj = SUITES.get(suite)()
+    for name in models or ():
+        ADAPTERS.get(name)
+    prof = profile if isinstance(profile, Profile) else load_profile(profile)
+    cfg = prof.policies
+    data_dir = base.ensure_dataset(prof, env, dataset, show_progress, say)
+    reader = DatasetReader(data_dir, verify=True)
+    env_name = reader.config["env"]
+    third = base.third_person_view(reader)
+    chunk = prof.eval.chunk
+    policy_sources = resolve_policies(policies, prof, reader, suite_obj.learned_policies_only, show_progress, say)
+    episodes = _episodes(reader, env_name, cfg, chunk)
+    if not episodes:
+        raise ConfigError(f"{reader.root}: no test episodes to take evaluation seeds from")
+
+    # the world models: as every other suite loads them (checkpoints, shipped references, capability checks)
+    planned, skipped = base._load_models(models, suite_obj, prof, reader, tuple(reader.views), show_progress, say,
+                                         checkpoints)
+    planned = [pm for pm in planned if pm.context is not None]  # reference rows that ride along are not ranked
+    policy_views = _policy_views(policy_sources)
+    for pm in list(planned):
+        caps = pm.model.capabilities()
+        missing = [v for v in policy_views if caps.views is not None and v not in caps.views]
+        if missing:
+            skipped[pm.key] = f"does not imagine the view(s) {missing} the policies see"
+            planned.remove(pm)
+    judged = {pm.key for pm in planned if not pm.model.capabilities().success and not pm.model.capabilities().progress}
+    judge = None
+    if judged:
+        from harness.judges.classifier import ensure_success_judge
+
+        judge = ensure_success_judge(prof, reader, third, show_progress=show_progress, say=say)
+    for pm in planned:
+        pm.model.close()
+
+    net_name = _metric_backbone(require_pretrained)
+    identities = {p: policy_identity(p, s) for p, s in policy_sources.items()}
+    setting = evaluation_setting(reader, env_name, chunk, episodes)
+    run_dir = Path(out) if out is not None else default_run_dir(suite, env or env_name, prof.name)
+    fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "setting": setting,
+                                         "policies": identities, "bootstrap": prof.eval.bootstrap_resamples,
+                                         "seed": prof.eval.seed}))
+    base._check_run_dir(run_dir, fingerprint, overwrite, judge.identity() if judge is not None else None)
+    log = base.EpisodeLog(run_dir / base.EPISODES)
+    spec = WorkerSpec(env=env_name, resolution=reader.resolution, views=tuple(reader.views),
+                      third_person_view=third, chunk=chunk, policies=policy_sources,
+                      models={pm.key: ModelSpec(pm.model.name, pm.model.variant, pm.context) for pm in planned},
+                      threads=max(1, cfg.threads))
+    ex = make_executor(executor, address, workers) if isinstance(executor, str) else executor
+    say(f"suite {suite}: {len(policy_sources)} policies x {len(episodes)} episodes ({cfg.episodes_per_task} test "
+        f"seeds of each of {len({e.task for e in episodes})} tasks, up to {max(e.n_chunks for e in episodes)} "
+        f"chunks of {chunk}); models {', '.join(pm.key for pm in planned) or 'none'}; executor {ex.name}; "
+        f"run dir {run_dir}")
+    for name, why in skipped.items():
+        say(f"  skipped {name}: {why}")
+    from tqdm import tqdm
+
+    # ---- phase 1: the simulator (cached per policy and setting) --------------------------------------------
+    stores = run_real(ex, spec, policy_sources, identities, setting, episodes, prof.eval.batch_size, suite,
+                      show_progress)
+    real = {p: {e.key: stores[p].records[e.key] for e in episodes} for p in policy_sources}
+
+    # ---- phase 2: the world models ----------------------------------------------------------------------------
+    done_jobs = {(r["model"], r["job"]) for r in log.records}
+    kind = REPLAY if suite_obj.mode == "replay" else CLOSED_LOOP
+    for pm in planned:
+        jobs = []
+        for p in policy_sources:
+            for job in cut_jobs(kind, p, episodes, prof.eval.batch_size, model=pm.key):
+                if (pm.key, job.key) in done_jobs:
+                    continue
+                arrays = [stores[p].arrays(e.key) for e in job.episodes]
+                job.start_frames = {v: np.stack([a[f"start/{v}"] for a in arrays]) for v in reader.views}
+                if kind == REPLAY:
+                    K = max(e.n_chunks for e in job.episodes)
+                    acts = np.zeros((len(arrays), K) + arrays[0]["actions"].shape[1:], np.float32)
+                    for i, a in enumerate(arrays):
+                        acts[i, :len(a["actions"])] = a["actions"]
+                    job.actions = acts
+                jobs.append(job)
+        if jobs:
+            bar = tqdm(total=sum(len(j.episodes) for j in jobs), desc=f"{suite} · {pm.key}", unit="episode",
+                       disable=not show_progress)
+            for result in ex.run(spec, jobs):
+                records = _imagined_records(result, pm, real, judge, third)
+                log.append(records)
+                bar.update(len(records))
+            bar.close()
+    ex_info = ex.describe()
+    ex.close()
+
+    # ---- results ----------------------------------------------------------------------------------------------
+    from harness.suites import SuiteContext
+
+    ctx = SuiteContext(reader=reader, eval=prof.eval, env=env_name, third_person_view=third,
+                       views=tuple(policy_views), lpips=None, run_dir=run_dir, show_progress=show_progress)
+    result = RunResult(suite=suite, created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                       harness_version=base._version(), git_hash=base.git_hash(), platform=base.platform_info(env_name),
+                       profile=prof.name, config={**prof.eval.to_json(), "policies": cfg.to_json(),
+                                                  "executor": ex_info},
+                       seed=prof.eval.seed, metric_backbone=net_name, metric_provenance={},
+                       dataset={"path": str(data_dir), "dataset_hash": reader.dataset_hash, "env": env_name,
+                                "name": env or env_name, "resolution": reader.resolution, "views": list(reader.views),
+                                "third_person_view": third},
+                       skipped_models=skipped)
+    for pm in planned:
+        recs = [r for r in log.of(pm.key) if r["policy"] in policy_sources]
+        caps = pm.model.capabilities()
+        how = MODEL_VERDICT_JUDGE if caps.success else PROGRESS_TOKEN_JUDGE if caps.progress else judge.name
+        metrics_ = suite_obj.aggregate(ctx, recs, True)
+        _add_timing(metrics_, recs, real, policy_sources)
+        result.models[pm.key] = ModelResult(display_name=pm.model.display_name, adapter=pm.model.name,
+                                            variant=pm.model.variant, capabilities=caps.to_json(),
+                                            progress_judge=how, metrics=metrics_)
+    result.policies = {p: {**identities[p], "real_store": str(stores[p].dir)} for p in policy_sources}
+    result.save(run_dir / base.RESULTS)
+    say(f"results: {run_dir / base.RESULTS}")
+    if report:
+        from reports import build_report
+
+        say(f"report: {build_report(run_dir)}")
+    return run_dir
+
+
+def _episodes(reader, env_name, cfg, chunk) -> list[EvalEpisode]:
+    from harness.envs import make_env
+
+    env = make_env(env_name, resolution=reader.resolution, views=reader.views)
+    try:
+        return evaluation_episodes(reader, env, cfg.episodes_per_task, cfg.max_steps, chunk)
+    finally:
+        env.close()
+
+
+def _policy_views(sources: dict[str, str]) -> list[str]:
+    from harness.policies.learned import is_learned_policy_id, read_policy_meta
+
+    views = []
+    for p, s in sources.items():
+        if is_learned_policy_id(p):
+            views += [v for v in read_policy_meta(Path(s))["views"] if v not in views]
+    return views
+
+
+def _metric_backbone(require_pretrained: bool) -> str:
+    """No LPIPS is computed here; the alexnet-mlp policies see the LPIPS trunk's features, so its name is kept."""
+    import metrics
+
+    return metrics.backbone_name(require_pretrained=require_pretrained)
+
+
+def _imagined_records(result, pm, real: dict, judge, third: str) -> list[dict]:
+    caps = pm.model.capabilities()
+    records = []
+    for rec, arr in zip(result.records, result.arrays):
+        r = {**rec, "model": pm.key, "policy": result.policy, "key": f"{result.policy}|{rec['episode']}",
+             "success": bool(real[result.policy][rec["episode"]]["success"]),
+             "seconds": round(result.seconds / max(1, len(result.records)), 4)}
+        if caps.success and "model_success" in rec:
+            r["imagined_success"], r["success_judge"] = bool(rec["model_success"]), MODEL_VERDICT_JUDGE
+        elif caps.progress and rec.get("progress"):
+            r["final_progress"] = float(rec["progress"][-1])
+            # Sec. 4.2.3: the rollout succeeds when the progress predicted at the final step is 1.0
+            r["imagined_success"], r["success_judge"] = bool(np.isclose(rec["progress"][-1], 1.0)), PROGRESS_TOKEN_JUDGE
+        records.append(r)
+    todo = [i for i, r in enumerate(records) if "imagined_success" not in r]
+    if todo:
+        frames = {third: np.stack([result.arrays[i]["final_frame"] for i in todo])}
+        instructions = [result.records[i]["instruction"] for i in todo]
+        p = judge.success_probability(frames, instructions)
+        for i, prob in zip(todo, p):
+            records[i].update(success_probability=float(prob), imagined_success=bool(prob >= SUCCESS_THRESHOLD),
+                              success_judge=judge.name)
+    return records
+
+
+def _add_timing(out: dict, recs: list[dict], real: dict, policies) -> None:
+    """Seconds one policy's evaluation takes: imagined (this model) against the simulator's own."""
+    from harness.results import MetricValue
+
+    per_policy_imagined = [sum(r["seconds"] for r in recs if r["policy"] == p) for p in policies]
+    per_policy_real = [sum(r["seconds"] for r in real[p].values()) for p in policies]
+    for name, values in (("imagined_seconds_per_policy", per_policy_imagined),
+                         ("simulator_seconds_per_policy", per_policy_real)):
+        v = float(np.mean(values)) if values else float("nan")
+        out[name] = MetricValue(name, v, v, v, len(values), False, {})

@@ -1,0 +1,119 @@
+"""Policy evaluation through imagination (Sec. 4.2.3, Figs. 5 and 6): rank policies by imagined rollouts.
+
+Three suites share one engine (``harness.policy_eval.runner``; ``docs/protocols.md#policy-evaluation``):
+
+- ``policy-eval`` (Fig. 6): every learned policy acts on the world model's imagined frames, chunk by chunk, from
+  the real o_0 of each evaluation episode up to its horizon (closed loop). Imagined success: the model's own
+  verdict (the oracle: the simulator's flag), else its progress token at the final step, else the success judge
+  on the final imagined frame; every row names which. Per policy real vs imagined success with bootstrap
+  intervals over episodes; Pearson r and MMRV across policies with bootstrap intervals over policies.
+- ``policy-replay`` (a diagnostic the paper does not have): the actions each policy took in the simulator, fed
+  open loop; imagined success compared with real success episode by episode (confusion matrix, accuracy). Any
+  policy can be replayed, state-based ones too (``expert``, ``noise-1.0``).
+- ``progress`` (Fig. 5): ``policy-eval`` for the models with a progress output: Real vs Auto success per policy
+  checkpoint (5b) and the predicted progress curve of a success and a failure rollout (5a).
+
+These suites have no open-loop requests: the runner drives them, and only ``aggregate`` is shared with the
+others. Records (episodes.jsonl, one per model, policy and episode) carry ``policy``, ``episode``, ``success``
+(real), ``imagined_success``, ``success_judge``, ``progress`` (models with one) and ``success_probability``
+(judged models).
+"""
+
+from __future__ import annotations
+
+from typing import ClassVar
+
+import numpy as np
+
+import metrics
+from harness.results import MetricValue
+from harness.suites.base import Suite
+from harness.suites.scoring import mean_metric
+
+
+class ClosedLoopSuite(Suite, abstract=True):
+    """A suite over policies rather than dataset episodes (``harness.policy_eval.runner`` runs it)."""
+
+    #: the imagined rollouts: ``"closed-loop"`` (the policy acts on imagined frames) or ``"replay"``
+    mode: ClassVar[str] = "closed-loop"
+    #: policies that act on images only (closed loop) or any policy (replay)
+    learned_policies_only: ClassVar[bool] = True
+    uses_imagined_success = True
+
+    def requests(self, ctx):
+        raise NotImplementedError(f"suite {self.name}: runs through harness.policy_eval.runner, not open-loop requests")
+
+    def score(self, ctx, requests, outputs, episodes):
+        raise NotImplementedError(f"suite {self.name}: runs through harness.policy_eval.runner")
+
+    def aggregate(self, ctx, records, has_imagined_success):
+        return ranking_metrics(records, ctx.eval.bootstrap_resamples, ctx.eval.seed)
+
+
+def policy_order(records: list[dict]) -> list[str]:
+    return sorted({r["policy"] for r in records})
+
+
+def ranking_metrics(records: list[dict], resamples: int, seed: int) -> dict[str, MetricValue]:
+    """Per policy real and imagined success rates (bootstrap over episodes), then Pearson r and MMRV between
+    them across policies (bootstrap over policies)."""
+    out: dict[str, MetricValue] = {}
+    real_rates, imagined_rates = [], []
+    for policy in policy_order(records):
+        mine = [r for r in records if r["policy"] == policy]
+        real = np.array([float(r["success"]) for r in mine])
+        imagined = np.array([float(r["imagined_success"]) for r in mine])
+        labels = {"policy": policy}
+        out[f"real_success_{policy}"] = mean_metric("real_success", real, labels, resamples, seed)
+        out[f"imagined_success_{policy}"] = mean_metric("imagined_success", imagined, labels, resamples, seed)
+        real_rates.append(real.mean())
+        imagined_rates.append(imagined.mean())
+    for name, fn, higher in (("pearson_r", metrics.pearson_r, True), ("mmrv", metrics.mmrv, False)):
+        agg = metrics.bootstrap_paired(fn, real_rates, imagined_rates, n_resamples=resamples, seed=seed)
+        out[name] = MetricValue(name, agg.value, agg.ci_low, agg.ci_high, agg.n, higher,
+                                {"over": "policies"})
+    return out
+
+
+def replay_metrics(records: list[dict], resamples: int, seed: int) -> dict[str, MetricValue]:
+    """Episode by episode agreement of imagined with real success: accuracy (bootstrap over episodes) and the
+    confusion matrix (counts), overall; the ranking metrics over policies as well."""
+    out = ranking_metrics(records, resamples, seed)
+    real = np.array([bool(r["success"]) for r in records])
+    imagined = np.array([bool(r["imagined_success"]) for r in records])
+    out["replay_accuracy"] = mean_metric("replay_accuracy", (real == imagined).astype(float), {}, resamples, seed)
+    for rs in (True, False):
+        for im in (True, False):
+            n = int(np.sum((real == rs) & (imagined == im)))
+            key = f"confusion_real-{'success' if rs else 'failure'}_imagined-{'success' if im else 'failure'}"
+            out[key] = MetricValue("confusion", float(n), float(n), float(n), int(len(records)), True,
+                                   {"real": "success" if rs else "failure",
+                                    "imagined": "success" if im else "failure"})
+    return out
+
+
+class PolicyEvalSuite(ClosedLoopSuite):
+    name = "policy-eval"
+    paper_tables = ("Fig. 6",)
+    report_tables = "reports.policy_tables:policy_eval_tables"
+    report_figures = (("reports.policy_figures:ranking_scatter", "Real vs imagined success per policy (Fig. 6)"),)
+
+
+class PolicyReplaySuite(ClosedLoopSuite):
+    name = "policy-replay"
+    mode = "replay"
+    learned_policies_only = False
+    report_tables = "reports.policy_tables:policy_replay_tables"
+
+    def aggregate(self, ctx, records, has_imagined_success):
+        return replay_metrics(records, ctx.eval.bootstrap_resamples, ctx.eval.seed)
+
+
+class ProgressSuite(ClosedLoopSuite):
+    name = "progress"
+    paper_tables = ("Fig. 5",)
+    need_progress = True
+    report_tables = "reports.policy_tables:progress_tables"
+    report_figures = (("reports.policy_figures:real_vs_auto", "Real vs Auto success per policy checkpoint (Fig. 5b)"),
+                      ("reports.policy_figures:progress_curves",
+                       "Predicted progress of a success and a failure rollout (Fig. 5a)"))
