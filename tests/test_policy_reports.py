@@ -1,0 +1,406 @@
+"""reports/policy_tables.py and reports/policy_figures.py: the policy-eval, policy-replay and progress reports.
+
+Synthetic run directories: episode records written as the runner writes them (episodes.jsonl) and the results.json
+entries computed from them by the suites' own aggregation (``ranking_metrics`` / ``replay_metrics``), so the
+numbers the tables show can be checked against the records by hand. Models: the oracle (its own success output),
+copy-last (constant imagined success: Pearson r is NaN), dworldeval (progress token), a judged toy model; the
+progress run adds dworldeval[no-memory] whose records carry no ``real_progress`` (an old run).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from harness.judges import PROGRESS_TOKEN_JUDGE
+from harness.policy_eval.runner import MODEL_VERDICT_JUDGE
+from harness.results import MetricValue, ModelResult, RunResult
+from harness.suites.policy_eval import ranking_metrics, replay_metrics
+from reports import build_report, tables_for, to_csv, to_markdown
+from reports import policy_figures as pf
+from reports import policy_tables as pt
+
+CLASSIFIER = "classifier (corner)"
+EPISODES = ["pick-v3/seed-0001", "pick-v3/seed-0002", "reach-v3/seed-0001", "reach-v3/seed-0002"]
+# real success per policy and episode (in EPISODES order); written in a scrambled order on purpose: plain string
+# sorting would put bc-cnn@2400 before bc-cnn@600
+REAL = {"bc-cnn@2400": [1, 1, 1, 1], "bc-cnn@150": [0, 0, 0, 0], "alexnet-mlp@300": [0, 0, 1, 0],
+        "bc-cnn@600": [1, 0, 1, 0]}
+ORDERED = ["alexnet-mlp@300", "bc-cnn@150", "bc-cnn@600", "bc-cnn@2400"]
+REPLAY_REAL = {"noise-1.0": [0, 0, 0, 1], "bc-cnn@600": [1, 0, 1, 0], "expert": [1, 1, 1, 1],
+               "bc-cnn@150": [0, 0, 0, 0]}
+REPLAY_ORDERED = ["bc-cnn@150", "bc-cnn@600", "expert", "noise-1.0"]
+SUCCESS_CURVE, FAILURE_CURVE = [0.2, 0.6, 1.0], [0.1, 0.3, 0.3]
+REAL_SUCCESS_CURVE, REAL_FAILURE_CURVE = [0.3, 0.7, 1.0], [0.1, 0.2, 0.2]
+FLIP = ("bc-cnn@150", "reach-v3/seed-0001")  # dworldeval's one wrong verdict: imagined success of a real failure
+RESAMPLES = 200
+
+
+def imagined(model: str, policy: str, i: int, real: int) -> bool:
+    if model == "oracle":
+        return bool(real)
+    if model == "copy-last":
+        return False
+    if model.startswith("dworldeval"):
+        return bool(real) or (policy, EPISODES[i]) == FLIP
+    if policy == "noise-1.0" and i == 0:  # toy (replay): one false positive
+        return True
+    return bool(real) if policy != "alexnet-mlp@300" else not real  # toy: wrong on every alexnet-mlp episode
+
+
+def record(model: str, policy: str, i: int, real: int) -> dict:
+    ep = EPISODES[i]
+    im = imagined(model, policy, i, real)
+    r = {"model": model, "policy": policy, "key": f"{policy}|{ep}", "episode": ep, "task": ep.split("/")[0],
+         "seed": int(ep[-4:]), "instruction": "do it", "n_chunks": 3, "success": bool(real),
+         "imagined_success": im, "seconds": 0.5}
+    real_progress = REAL_SUCCESS_CURVE if real else REAL_FAILURE_CURVE
+    if model == "oracle":
+        r.update(success_judge=MODEL_VERDICT_JUDGE, progress=list(real_progress))
+    elif model.startswith("dworldeval"):
+        curve = SUCCESS_CURVE if im else FAILURE_CURVE
+        r.update(success_judge=PROGRESS_TOKEN_JUDGE, progress=list(curve), final_progress=curve[-1])
+        if model == "dworldeval":  # the no-memory variant's records predate real_progress
+            r["real_progress"] = list(real_progress)
+    else:
+        r.update(success_judge=CLASSIFIER, success_probability=0.9 if im else 0.1)
+    return r
+
+
+JUDGES = {"oracle": MODEL_VERDICT_JUDGE, "copy-last": CLASSIFIER, "dworldeval": PROGRESS_TOKEN_JUDGE,
+          "dworldeval[no-memory]": PROGRESS_TOKEN_JUDGE, "toy": CLASSIFIER}
+MODELS = {"policy-eval": ["oracle", "copy-last", "dworldeval", "toy"],
+          "policy-replay": ["oracle", "copy-last", "toy"],
+          "progress": ["oracle", "dworldeval", "dworldeval[no-memory]"]}
+
+
+def make_run(run_dir: Path, suite: str) -> RunResult:
+    """results.json + episodes.jsonl of a synthetic run of ``suite``."""
+    real = REPLAY_REAL if suite == "policy-replay" else REAL
+    records = [record(m, p, i, s) for m in MODELS[suite] for p, ss in real.items() for i, s in enumerate(ss)]
+    models = {}
+    for key in MODELS[suite]:
+        mine = [r for r in records if r["model"] == key]
+        metrics = (replay_metrics if suite == "policy-replay" else ranking_metrics)(mine, RESAMPLES, 0)
+        metrics["imagined_seconds_per_policy"] = MetricValue("imagined_seconds_per_policy", 2.0, 2.0, 2.0,
+                                                             len(real), False, {})
+        metrics["simulator_seconds_per_policy"] = MetricValue("simulator_seconds_per_policy", 7.5, 7.5, 7.5,
+                                                              len(real), False, {})
+        adapter = key.split("[")[0]
+        models[key] = ModelResult(display_name=key.replace("[no-memory]", " (w/o memory)"), adapter=adapter,
+                                  variant="no-memory" if "no-memory" in key else None,
+                                  capabilities={"progress": adapter in ("oracle", "dworldeval")},
+                                  progress_judge=JUDGES[key], metrics=metrics)
+    policies = {}
+    for p in real:
+        if "@" in p:
+            policies[p] = {"id": p, "architecture": p.split("@")[0].removesuffix("-small"), "views": ["corner"],
+                           "weights_sha256": "0" * 64, "real_store": f"/cache/policy-real/{p}"}
+        else:
+            policies[p] = {"id": p, "kind": "state-based", "real_store": f"/cache/policy-real/{p}"}
+    result = RunResult(
+        suite=suite, created="2026-02-01T00:00:00+00:00", harness_version="0.1.0", git_hash="0123abcd",
+        platform={"env": "metaworld", "machine": "x86_64", "cpus": 2, "device": "cpu", "python": "3.11.2"},
+        profile="smoke", config={"chunk": 4, "bootstrap_resamples": RESAMPLES,
+                                 "policies": {"episodes_per_task": 2, "max_steps": 12},
+                                 "executor": {"executor": "local"}},
+        seed=0, metric_backbone="lpips[alex]",
+        dataset={"path": "/data/smoke", "dataset_hash": "feedbeef", "env": "metaworld", "resolution": 32,
+                 "views": ["corner", "gripperPOV"], "third_person_view": "corner"},
+        models=models, skipped_models={"ctrlworld": "no checkpoint"}, policies=policies)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    result.save(run_dir / "results.json")
+    (run_dir / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    return RunResult.load(run_dir)  # as the report reads it: NaN through JSON null
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, tuple[Path, RunResult]]:
+    out = {}
+    for suite in MODELS:
+        d = tmp_path_factory.mktemp(suite.replace("-", "_"))
+        out[suite] = (d, make_run(d, suite))
+    return out
+
+
+def table(tables, name):
+    hits = [t for t in tables if t.name == name]
+    assert len(hits) == 1, [t.name for t in tables]
+    return hits[0]
+
+
+def row_of(t, first_label: str):
+    hits = [r for g in t.groups for r in g.rows if r.labels[0].startswith(first_label)]
+    assert len(hits) == 1, (first_label, [r.labels for g in t.groups for r in g.rows])
+    return hits[0]
+
+
+def cell(t, row, column: str):
+    return row.cells[[c.key for c in t.value_columns].index(column)]
+
+
+def metric(result, model, name, **labels):
+    return next(m for m in result.models[model].metrics.values()
+                if m.metric == name and all(m.labels.get(k) == v for k, v in labels.items()))
+
+
+# ---------------------------------------------------------------- tables
+
+def test_policy_ids_ordered_by_family_then_updates(runs):
+    assert pt.policy_ids(runs["policy-eval"][1]) == ORDERED
+    assert pt.policy_ids(runs["policy-replay"][1]) == REPLAY_ORDERED  # learned first, then state-based by name
+    t = table(tables_for(runs["policy-eval"][1]), "policy_success")
+    assert [r.labels[0] for g in t.groups for r in g.rows] == ORDERED
+    assert [[r.labels[0] for r in b] for b in t.groups[0].blocks] == [["alexnet-mlp@300"], ORDERED[1:]]
+
+
+def test_policy_eval_tables_main_first_with_fig5b(runs):
+    result = runs["policy-eval"][1]
+    names = [t.name for t in tables_for(result)]
+    assert names == ["policy_ranking", "policy_success", "progress_real_vs_auto"]
+    assert "Fig. 6" in tables_for(result)[0].title
+    no_progress = RunResult.from_json({**result.to_json(), "models": {
+        k: m.to_json() for k, m in result.models.items() if m.progress_judge != PROGRESS_TOKEN_JUDGE}})
+    assert [t.name for t in pt.policy_eval_tables(no_progress)] == ["policy_ranking", "policy_success"]
+
+
+def test_ranking_table_values_intervals_and_judges(runs):
+    result = runs["policy-eval"][1]
+    t = table(tables_for(result), "policy_ranking")
+    assert [c.header for c in t.label_columns] == ["Method", "Judge"]
+    rows = [r for g in t.groups for r in g.rows]
+    assert [r.key for r in rows] == ["oracle", "copy-last", "dworldeval", "toy"]  # baselines first
+    assert [r.labels[1] for r in rows] == [MODEL_VERDICT_JUDGE, CLASSIFIER, PROGRESS_TOKEN_JUDGE, CLASSIFIER]
+    assert [r.contends for r in rows] == [False, False, True, True]
+    for r in rows:
+        for col, name in (("pearson_r", "pearson_r"), ("mmrv", "mmrv")):
+            m, c = metric(result, r.key, name, over="policies"), cell(t, r, col)
+            assert (c.value, c.ci_low, c.ci_high, c.n) == pytest.approx((m.value, m.ci_low, m.ci_high, 4),
+                                                                        nan_ok=True)
+    oracle = row_of(t, "oracle")
+    assert cell(t, oracle, "pearson_r").value == pytest.approx(1.0)  # imagined == real
+    assert cell(t, oracle, "mmrv").value == 0.0
+    copy_last = row_of(t, "copy-last")
+    assert math.isnan(cell(t, copy_last, "pearson_r").value)  # constant imagined rates
+    assert cell(t, copy_last, "mmrv").value > 0  # MMRV is defined all the same
+    # toy is wrong on alexnet-mlp@300 only: imagined 0.75 against real 0.25, which breaks the ranking
+    toy_r = cell(t, row_of(t, "toy"), "pearson_r").value
+    dwe_r = cell(t, row_of(t, "dworldeval"), "pearson_r").value
+    assert 0 < toy_r < dwe_r < 1
+    seconds = cell(t, oracle, "imagined_seconds")
+    assert seconds.value == 2.0 and not seconds.has_interval and seconds.higher_is_better is None
+    assert cell(t, oracle, "simulator_seconds").value == 7.5
+
+    md = to_markdown(t)
+    assert not any("nan" in ln.lower() for ln in md.splitlines() if ln.startswith("|"))  # never a number
+    line = next(ln for ln in md.splitlines() if ln.startswith("| copy-last"))
+    assert "— (n=4)" in line
+    note = next(n for n in t.footnotes if "undefined (constant)" in n)
+    assert "copy-last" in note and "imagined success rate is 0.000 for every policy" in note
+    assert not any("undefined" in n and "dworldeval" in n for n in t.footnotes)
+    assert any(n.startswith("Judge:") and PROGRESS_TOKEN_JUDGE in n and MODEL_VERDICT_JUDGE in n and CLASSIFIER in n
+               for n in t.footnotes)
+    assert any("ctrlworld (no checkpoint)" in n for n in t.footnotes)
+    assert any("alexnet-mlp@300, bc-cnn@150, bc-cnn@600, bc-cnn@2400" in ln for ln in t.provenance)
+    assert any("lpips[alex]" in ln for ln in t.provenance)
+    csv = to_csv(t)
+    assert "copy-last,copy-last (no-dynamics baseline)," in csv and ",pearson_r,NaN," in csv
+    assert "oracle (ceiling: the simulator itself)" in csv
+
+
+def test_ranking_bold_and_paper_reference(runs):
+    t = table(tables_for(runs["policy-eval"][1]), "policy_ranking")
+    md = to_markdown(t)
+    dwe = next(ln for ln in md.splitlines() if ln.startswith("| dworldeval "))
+    toy = next(ln for ln in md.splitlines() if ln.startswith("| toy "))
+    assert dwe.count("**") == 4 and "**" not in toy  # dworldeval has the better r and MMRV; seconds never bold
+    assert "**" not in next(ln for ln in md.splitlines() if ln.startswith("| oracle"))
+    refs = {r.title: r for r in t.references}
+    assert len(refs) == 4 and all("not measured by this harness" in title for title in refs)
+    values = {(title.split(":")[1].split("(")[0].strip() + title.split("(")[1].split(")")[0], row.labels[0], k):
+              c.value for title, ref in refs.items() for g in ref.groups for row in g.rows
+              for k, c in zip([c.key for c in t.value_columns], row.cells) if c is not None}
+    assert values == {("Fig. 6a", "dWorldEval (paper)", "mmrv"): 0.013,
+                      ("Fig. 6b", "dWorldEval w/o history (paper)", "pearson_r"): 0.786,
+                      ("Fig. 6b", "dWorldEval (paper)", "pearson_r"): 0.910,
+                      ("Fig. 6c", "dWorldEval (paper)", "pearson_r"): 0.927,
+                      ("Fig. 6d", "dWorldEval (paper)", "pearson_r"): 0.918}
+    assert all(not r.contends for ref in t.references for g in ref.groups for r in g.rows)
+    assert any("not tabulated in the paper" in n for n in t.footnotes)
+
+
+def test_success_table_real_and_imagined_per_policy(runs):
+    result = runs["policy-eval"][1]
+    t = table(tables_for(result), "policy_success")
+    assert [c.key for c in t.value_columns] == ["real", "imagined_oracle", "imagined_copy-last", "imagined_dworldeval",
+                                                "imagined_toy"]
+    headers = [c.header for c in t.value_columns]
+    assert "dworldeval (progress token)" in headers and f"toy ({CLASSIFIER})" in headers
+    assert f"oracle ({MODEL_VERDICT_JUDGE})" in headers
+    for p in ORDERED:
+        r = row_of(t, p)
+        real = cell(t, r, "real")
+        assert real.value == pytest.approx(np.mean(REAL[p]))
+        m = metric(result, "oracle", "real_success", policy=p)
+        assert (real.ci_low, real.ci_high, real.n) == (m.ci_low, m.ci_high, 4)
+        assert cell(t, r, "imagined_copy-last").value == 0.0
+    assert cell(t, row_of(t, "bc-cnn@150"), "imagined_dworldeval").value == 0.25  # the flipped episode
+    assert cell(t, row_of(t, "alexnet-mlp@300"), "imagined_toy").value == 0.75
+    assert "**" not in to_markdown(t)  # rows are policies: nothing is bolded
+    assert all(not r.contends for g in t.groups for r in g.rows)
+
+
+def test_progress_tables_real_vs_auto(runs):
+    result = runs["progress"][1]
+    tables = tables_for(result)
+    assert [t.name for t in tables] == ["progress_real_vs_auto", "progress_ranking"]
+    t = tables[0]
+    assert "Fig. 5b" in t.title
+    assert [c.key for c in t.value_columns] == ["real", "auto_dworldeval", "auto_dworldeval[no-memory]"]
+    assert [r.labels[0] for g in t.groups for r in g.rows] == ORDERED
+    for p in ORDERED:
+        r = row_of(t, p)
+        assert cell(t, r, "real").value == pytest.approx(np.mean(REAL[p]))
+        expected = np.mean([imagined("dworldeval", p, i, s) for i, s in enumerate(REAL[p])])
+        assert cell(t, r, "auto_dworldeval").value == pytest.approx(expected)
+        assert cell(t, r, "auto_dworldeval").has_interval
+    assert any("not tabulated in the paper" in n for n in t.footnotes)
+    assert any("Human (imag.)" in n for n in t.footnotes)
+    ranking = tables[1]
+    assert [r.key for g in ranking.groups for r in g.rows] == ["oracle", "dworldeval", "dworldeval[no-memory]"]
+    assert not ranking.references  # the paper's Fig. 6 numbers belong to policy_ranking only
+
+
+def test_replay_table_confusion_counts_and_accuracy(runs):
+    result = runs["policy-replay"][1]
+    tables = tables_for(result)
+    assert [t.name for t in tables] == ["policy_replay", "policy_success"]
+    t = tables[0]
+    assert [c.key for c in t.value_columns] == [
+        "accuracy", "real_success_imagined_success", "real_success_imagined_failure", "real_failure_imagined_success",
+        "real_failure_imagined_failure", "pearson_r", "mmrv"]
+    for key in MODELS["policy-replay"]:
+        row = next(r for g in t.groups for r in g.rows if r.key == key)
+        assert row.labels[1] == JUDGES[key]
+        pairs = [(bool(s), imagined(key, p, i, s)) for p, ss in REPLAY_REAL.items() for i, s in enumerate(ss)]
+        for rs, im in ((True, True), (True, False), (False, True), (False, False)):
+            c = cell(t, row, f"real_{'success' if rs else 'failure'}_imagined_{'success' if im else 'failure'}")
+            assert c.value == sum(1 for p in pairs if p == (rs, im)) and c.n == 16 and not c.has_interval
+        acc = cell(t, row, "accuracy")
+        m = metric(result, key, "replay_accuracy")
+        assert acc.value == pytest.approx(np.mean([a == b for a, b in pairs]))
+        assert (acc.ci_low, acc.ci_high) == (m.ci_low, m.ci_high)
+    copy_last = next(r for g in t.groups for r in g.rows if r.key == "copy-last")
+    assert cell(t, copy_last, "real_success_imagined_failure").value == 7  # 2 + 4 + 1 real successes, all missed
+    toy = next(r for g in t.groups for r in g.rows if r.key == "toy")
+    assert cell(t, toy, "real_failure_imagined_success").value == 1 and cell(t, toy, "accuracy").value == 15 / 16
+    assert [c.header for c in t.value_columns][1:5] == ["success, success", "success, failure", "failure, success",
+                                                        "failure, failure"]
+    assert any("undefined (constant)" in n and "copy-last" in n for n in t.footnotes)
+    success = tables[1]
+    assert [r.labels[0] for g in success.groups for r in g.rows] == REPLAY_ORDERED
+    assert cell(success, row_of(success, "expert"), "real").value == 1.0
+
+
+# ---------------------------------------------------------------- figures
+
+def assert_png(path: Path) -> None:
+    assert path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with Image.open(path) as im:
+        assert im.format == "PNG" and im.width > 200 and im.height > 200
+
+
+def test_figures_written_as_png(runs, tmp_path):
+    for suite, fn, name in (("policy-eval", pf.ranking_scatter, pf.RANKING_FIGURE),
+                            ("progress", pf.real_vs_auto, pf.REAL_VS_AUTO_FIGURE),
+                            ("progress", pf.progress_curves, pf.PROGRESS_CURVES_FIGURE),
+                            ("policy-eval", pf.progress_curves, pf.PROGRESS_CURVES_FIGURE)):
+        run_dir, result = runs[suite]
+        out = tmp_path / suite / fn.__name__
+        out.mkdir(parents=True)
+        png = fn(result, out, run_dir=run_dir) if fn is pf.progress_curves else fn(result, out)
+        assert png == out / name
+        assert_png(png)
+
+
+def test_figure_text_names_r_undefined_and_judges(runs):
+    result = runs["policy-eval"][1]
+    assert pf.ranking_text(result.models["copy-last"]).startswith("r undefined (constant), MMRV = ")
+    assert pf.ranking_text(result.models["oracle"]).startswith("r = 1.000")
+    line = pf.judges_line(result, ["oracle", "dworldeval"])
+    assert MODEL_VERDICT_JUDGE in line and PROGRESS_TOKEN_JUDGE in line
+
+
+def test_figures_none_when_nothing_to_plot(runs, tmp_path):
+    replay = runs["policy-replay"][1]  # no model with a progress token
+    assert pf.real_vs_auto(replay, tmp_path) is None
+    assert pf.progress_curves(replay, tmp_path, run_dir=runs["policy-replay"][0]) is None
+    empty = RunResult.from_json({**replay.to_json(), "models": {}, "policies": {}})
+    assert pf.ranking_scatter(empty, tmp_path) is None
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_progress_curves_pick_a_success_and_a_failure(runs):
+    run_dir, result = runs["progress"]
+    records = [r for r in pf.read_records(run_dir) if r["model"] == "dworldeval"]
+    picked = pf.pick_curves(result, records)
+    # the best policy (bc-cnn@2400, all real successes) gives the success; it has no failure, so the next best
+    # (bc-cnn@600) gives its first failed episode by key
+    assert [(r["policy"], r["episode"], r["success"]) for r in picked] == [
+        ("bc-cnn@2400", "pick-v3/seed-0001", True), ("bc-cnn@600", "pick-v3/seed-0002", False)]
+    assert picked[0]["progress"] == SUCCESS_CURVE and picked[1]["real_progress"] == REAL_FAILURE_CURVE
+
+
+def test_progress_curves_find_the_run_dir(runs, tmp_path):
+    run_dir, result = runs["progress"]
+    report = run_dir / "report_probe"
+    report.mkdir(exist_ok=True)
+    assert pf.find_run_dir(result, report) == run_dir.resolve()  # <run_dir>/<out>: the parent holds the run
+    assert pf.progress_curves(result, report) == report / pf.PROGRESS_CURVES_FIGURE
+    other = make_run(tmp_path / "other", "progress")  # same layout, another run: not taken for this one
+    result2 = RunResult.from_json({**other.to_json(), "created": "2026-03-01T00:00:00+00:00"})
+    assert pf.find_run_dir(result2, run_dir / "report_probe") is None
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    with pytest.warns(UserWarning, match="progress_curves: no run directory"):
+        assert pf.progress_curves(result, elsewhere) is None
+
+
+def test_torn_last_line_skipped(runs, tmp_path):
+    run_dir, _ = runs["progress"]
+    d = tmp_path / "torn"
+    d.mkdir()
+    text = (run_dir / "episodes.jsonl").read_text()
+    (d / "episodes.jsonl").write_text(text + '{"model": "dworld')
+    assert len(pf.read_records(d)) == len(text.splitlines())
+
+
+# ---------------------------------------------------------------- build_report
+
+@pytest.mark.parametrize("suite", list(MODELS))
+def test_build_report_for_each_suite(runs, suite):
+    run_dir, result = runs[suite]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the default layout finds episodes.jsonl: no warning
+        html = build_report(run_dir)
+    out = run_dir / "report"
+    assert html == out / "report.html" and html.is_file()
+    tables = tables_for(result)
+    for t in tables:
+        for ext in ("md", "tex", "csv"):
+            assert (out / f"{t.name}.{ext}").is_file()
+    expected = {"policy-eval": [pf.RANKING_FIGURE], "policy-replay": [],
+                "progress": [pf.REAL_VS_AUTO_FIGURE, pf.PROGRESS_CURVES_FIGURE]}[suite]
+    md = (out / "report.md").read_text()
+    page = html.read_text()
+    for name in expected:
+        assert_png(out / name)
+        assert f"]({name})" in md and name in page
+    assert md.index(tables[0].title) < md.index(tables[-1].title)  # main table first
+    assert not any("nan" in ln.lower() for ln in md.splitlines() if ln.startswith("|"))
