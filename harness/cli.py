@@ -19,6 +19,10 @@ EPILOG = """examples:
   harness run --suite consistency --models oracle,copy-last --profile smoke --out runs/rt
   harness run --suite shuffle --require-pretrained-lpips  # fail instead of using a random AlexNet backbone
   harness report runs/controllability-metaworld-quick
+  harness policies train --profile quick                  # the learned policies, then their real success
+  harness run --suite policy-eval --models dworldeval,oracle,copy-last   # Fig. 6: rank them in imagination
+  harness run --suite policy-replay --policies expert,noise-1.0,bc-cnn@2400 --executor ray --workers 2
+  harness reproduce --profile quick                       # every paper table and figure, one report
   harness train --model dworldeval --profile quick
   harness judge --profile quick --out judge.json          # the success judge: trained when missing, then tested
   harness models
@@ -174,6 +178,60 @@ def cmd_train(args) -> int:
     ctx = load_context(prof, reader, checkpoint_dir(args.model, prof.name, reader.dataset_hash))
     train_model(cls, ctx, resume=not args.restart, show_progress=not args.quiet, say=_say)
     return 0
+
+
+def cmd_policies(args) -> int:
+    from harness.data.reader import DatasetReader
+    from harness.policies.learned import policy_root, read_policy_meta, trained_policy_ids
+    from harness.runner import ensure_dataset
+
+    prof = _profile(args)
+    reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
+    root = policy_root(prof.name, reader.dataset_hash)
+    if args.action == "train":
+        from harness.policies.training import train_policies
+
+        summary = train_policies(prof, reader, restart=args.restart, show_progress=not args.quiet, say=_say)
+        for fam, s in summary.items():
+            _say(f"{fam}: {', '.join(s['policies'])} ({s['updates']} updates, {s['train_seconds']:.0f} s, "
+                 f"stopped by {s['stopped_by']}, final train loss {s['final_train_loss']:.4f})")
+    if args.action == "list":
+        ids = trained_policy_ids(root)
+        print(f"learned policies for profile {prof.name}, dataset {reader.dataset_hash} ({root}):")
+        for pid in ids:
+            meta = read_policy_meta(root / pid)
+            print(f"  {pid:<22} {meta['architecture']:<12} views {','.join(meta['views'])}  "
+                  f"{meta['demonstrations']} demonstrations, {meta['step']} updates")
+        if not ids:
+            print("  none (`harness policies train` trains them)")
+        return 0
+    # train and evaluate both end with every policy's real success on the evaluation episodes (cached)
+    from harness.policy_eval.runner import real_success_table
+
+    table = real_success_table(prof, reader, list(_csv(args.policies)) if args.policies else None,
+                               show_progress=not args.quiet, say=_say)
+    doc = {"profile": prof.name, "dataset_hash": reader.dataset_hash, "policies_config": prof.policies.to_json(),
+           "real_success": table}
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(doc, indent=1) + "\n")
+        _say(f"wrote {args.out}")
+    print(f"{'policy':<22} real success [95% CI]   episodes  simulator s")
+    for pid, row in table.items():
+        print(f"{pid:<22} {row['real_success']:.3f} [{row['ci_low']:.3f}, {row['ci_high']:.3f}]   "
+              f"{row['episodes']:>5}  {row['simulator_seconds']:>8.1f}")
+    return 0
+
+
+def cmd_reproduce(args) -> int:
+    from harness.reproduce import reproduce
+
+    html, ok = reproduce(_profile(args), envs=list(_csv(args.env)) if args.env else None, out=args.out,
+                         steps=list(_csv(args.steps)) if args.steps else None, executor=args.executor,
+                         address=args.address, workers=args.workers,
+                         require_pretrained=args.require_pretrained_lpips, show_progress=not args.quiet, say=_say)
+    print(html)
+    return 0 if ok else 1
 
 
 def cmd_judge(args) -> int:
@@ -371,6 +429,36 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--restart", action="store_true", help="ignore an unfinished checkpoint")
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.set_defaults(func=cmd_train)
+
+    from harness.reproduce import STEP_NAMES
+
+    rp = sub.add_parser("reproduce", help="every suite and platform of the paper's tables and figures (Tables 1, 2, "
+                        "4, 5, 6; Figs. 5, 6; the corruption figure), resumably, and one report")
+    rp.add_argument("--profile", default="quick", metavar="NAME", help="smoke | quick | paper (default quick)")
+    rp.add_argument("--profile-file", metavar="TOML", help="a profile file of your own with the same tables")
+    rp.add_argument("--env", metavar="A,B", help="the platforms of Table 4 (default: every platform present and the "
+                    "profile's datasets on them); the other steps run on the profile's platform")
+    rp.add_argument("--steps", metavar="A,B", help=f"some of the steps only: {', '.join(STEP_NAMES)}")
+    rp.add_argument("--out", metavar="DIR", help="default runs/reproduce-<profile>; an existing one is resumed")
+    rp.add_argument("--executor", default="local", choices=("local", "ray"), help="for the policy-evaluation steps")
+    rp.add_argument("--address", metavar="ADDR", help="with --executor ray: a running Ray cluster")
+    rp.add_argument("--workers", type=int, metavar="N", help="with --executor ray: the number of actors")
+    rp.add_argument("--require-pretrained-lpips", action="store_true",
+                    help="fail instead of falling back to a random AlexNet backbone (lpips[alex-random])")
+    rp.add_argument("--quiet", action="store_true", help="no progress bars")
+    rp.set_defaults(func=cmd_reproduce)
+
+    pol = sub.add_parser("policies", help="the learned image-based policies that the policy-evaluation suites rank")
+    pol.add_argument("action", choices=("train", "evaluate", "list"),
+                     help="train: train the family (resumable) and run each policy in the simulator; evaluate: "
+                     "real success of each policy on the evaluation episodes (cached); list: the trained policies")
+    _add_data_args(pol)
+    pol.add_argument("--policies", metavar="A,B", help="evaluate: these policies only (learned ids or state-based "
+                     "specs such as expert, noise-1.0)")
+    pol.add_argument("--restart", action="store_true", help="train: discard the trained policies and train again")
+    pol.add_argument("--out", metavar="FILE", help="write the real success table as JSON")
+    pol.add_argument("--quiet", action="store_true", help="no progress bars")
+    pol.set_defaults(func=cmd_policies)
 
     j = sub.add_parser("judge", help="the success judge of models without a progress output: train it when missing, "
                        "then print its held-out accuracy and calibration per task (JSON)")

@@ -201,6 +201,9 @@ class PolicyConfig:
     # horizon capped at ``max_steps`` (in whole chunks), real and imagined alike
     episodes_per_task: int = 3
     max_steps: int = 120
+    # imagined rollouts a job runs as one batch of sessions (a world model's throughput grows with the batch; the
+    # jobs are what an executor spreads over its workers)
+    sessions_per_job: int = 15
 
     def __post_init__(self) -> None:
         checks = [
@@ -223,6 +226,7 @@ class PolicyConfig:
             (self.threads >= 0, "threads", ">= 0 (0: torch's default)"),
             (self.episodes_per_task >= 1, "episodes_per_task", ">= 1"),
             (self.max_steps >= 1, "max_steps", ">= 1"),
+            (self.sessions_per_job >= 1, "sessions_per_job", ">= 1"),
         ]
         for ok, key, expected in checks:
             if not ok:

@@ -35,6 +35,8 @@ from harness.errors import CheckpointError, ConfigError
 from harness.policies.learned import WEIGHTS, build_network, policy_root
 
 RESUME_EVERY = 200
+#: [policies] keys of how policies are evaluated, not trained: trained policies stay valid when they change
+EVALUATION_KEYS = frozenset({"episodes_per_task", "max_steps", "sessions_per_job"})
 TRAIN_DIR = ".train"
 COMPLETE = "complete.json"
 SUMMARY = "summary.json"
@@ -148,7 +150,7 @@ def _check_recorded(cfg: PolicyConfig, state_dir: Path) -> None:
     if not path.is_file():
         return
     detail = config_changes(json.loads(json.dumps(cfg.to_json())), json.loads(path.read_text()),
-                            {"seconds", "threads", "episodes_per_task", "max_steps"})
+                            EVALUATION_KEYS | {"seconds", "threads"})
     if detail:
         raise CheckpointError(f"{state_dir}: these policies were trained under other [policies] values ({detail}); "
                               "train them again with `harness policies train --restart`")
@@ -246,7 +248,8 @@ def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, chunk: 
     net.eval()
     if stopped_by == "seconds" and f"{fam.name}@{step}" not in saved and step > 0:
         snapshot(step)  # the clock bound: the last state is a policy under the update count it reached
-    summary = {"family": fam.name, "architecture": fam.architecture, "policies": sorted(set(saved)),
+    summary = {"family": fam.name, "architecture": fam.architecture,
+               "policies": sorted(set(saved), key=lambda s: int(s.rsplit("@", 1)[1])),
                "updates": step, "stopped_by": stopped_by, "demonstrations": demos.episodes,
                "samples": int(len(demos.chunks)), "train_seconds": round(seconds_before + time.time() - t0, 1),
                "final_train_loss": float(np.mean(losses[-50:])) if losses else None,

@@ -269,7 +269,7 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     for pm in planned:
         jobs = []
         for p in policy_sources:
-            for job in cut_jobs(kind, p, episodes, prof.eval.batch_size, model=pm.key):
+            for job in cut_jobs(kind, p, episodes, cfg.sessions_per_job, model=pm.key):
                 if (pm.key, job.key) in done_jobs:
                     continue
                 arrays = [stores[p].arrays(e.key) for e in job.episodes]
@@ -358,6 +358,7 @@ def _imagined_records(result, pm, real: dict, judge, third: str) -> list[dict]:
     for rec, arr in zip(result.records, result.arrays):
         r = {**rec, "model": pm.key, "policy": result.policy, "key": f"{result.policy}|{rec['episode']}",
              "success": bool(real[result.policy][rec["episode"]]["success"]),
+             "real_progress": list(real[result.policy][rec["episode"]]["progress"]),
              "seconds": round(result.seconds / max(1, len(result.records)), 4)}
         if caps.success and "model_success" in rec:
             r["imagined_success"], r["success_judge"] = bool(rec["model_success"]), MODEL_VERDICT_JUDGE

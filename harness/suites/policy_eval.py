@@ -50,8 +50,15 @@ class ClosedLoopSuite(Suite, abstract=True):
         return ranking_metrics(records, ctx.eval.bootstrap_resamples, ctx.eval.seed)
 
 
+def policy_sort_key(policy: str) -> tuple:
+    """Learned policies by family, then update count; state-based specs after them, by name."""
+    from harness.policies.learned import is_learned_policy_id, parse_policy_id
+
+    return (0, *parse_policy_id(policy)) if is_learned_policy_id(policy) else (1, policy, 0)
+
+
 def policy_order(records: list[dict]) -> list[str]:
-    return sorted({r["policy"] for r in records})
+    return sorted({r["policy"] for r in records}, key=policy_sort_key)
 
 
 def ranking_metrics(records: list[dict], resamples: int, seed: int) -> dict[str, MetricValue]:

@@ -1,0 +1,121 @@
+"""``harness reproduce``: every suite and platform the paper's tables and figures need, then one report.
+
+    step             suite            platforms                      regenerates
+    controllability  controllability  the profile's (Meta-World)     Table 1
+    consistency      consistency      the profile's                  Tables 2, 5
+    shuffle          shuffle          the profile's                  Table 6, the corruption figure
+    fidelity         fidelity         every platform present (--env) Table 4
+    policy-eval      policy-eval      the profile's                  Figs. 5, 6
+    policy-replay    policy-replay    the profile's                  the replay diagnostic (not in the paper)
+
+Each step is an ordinary run directory under ``<out>/<step>/`` (``harness run`` could have made it), so the
+whole command resumes: a finished step's run directory is resumed in seconds (nothing is recomputed), a killed
+step carries on from its last record. ``<out>/reproduce.json`` records each step's wall time, status and run
+directory as it goes; a step that fails is recorded with its error and the others still run (the exit status
+says so). ``<out>/report/report.html`` then holds every step's tables, each beside its paper reference block,
+and its figures, with a link to the step's full report.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+
+from harness.config import Profile, load_profile
+from harness.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Step:
+    name: str
+    suite: str
+    over_platforms: bool
+    regenerates: str
+
+
+STEPS = (
+    Step("controllability", "controllability", False, "Table 1"),
+    Step("consistency", "consistency", False, "Tables 2 and 5"),
+    Step("shuffle", "shuffle", False, "Table 6 and the corruption figure"),
+    Step("fidelity", "fidelity", True, "Table 4"),
+    Step("policy-eval", "policy-eval", False, "Figs. 5 and 6"),
+    Step("policy-replay", "policy-replay", False, "the replay diagnostic (not in the paper)"),
+)
+STEP_NAMES = tuple(s.name for s in STEPS)
+LOG = "reproduce.json"
+
+
+def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, out: str | Path | None = None,
+              steps: list[str] | None = None, executor: str = "local", address: str | None = None,
+              workers: int | None = None, require_pretrained: bool = False, show_progress: bool = True,
+              say=print) -> tuple[Path, bool]:
+    """Run the steps (all by default) into ``out`` and build the combined report; returns (report.html, all
+    steps succeeded)."""
+    from harness.policy_eval.runner import run_policy_suite
+    from harness.runner import run_over_platforms, run_suite
+
+    prof = profile if isinstance(profile, Profile) else load_profile(profile)
+    chosen = list(steps or STEP_NAMES)
+    unknown = [s for s in chosen if s not in STEP_NAMES]
+    if unknown:
+        raise ConfigError(f"--steps {unknown}: expected some of {', '.join(STEP_NAMES)}")
+    if envs is None:
+        from harness.envs import usable_platforms
+
+        envs = prof.platform_datasets(usable_platforms())
+    out = Path(out) if out is not None else Path("runs") / f"reproduce-{prof.name}"
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / LOG
+    log = json.loads(log_path.read_text()) if log_path.exists() else {"profile": prof.name, "steps": {}}
+    if log.get("profile") != prof.name:
+        raise ConfigError(f"{out} holds a reproduction at profile {log.get('profile')!r}, not {prof.name!r}; "
+                          "use another --out")
+    ok = True
+    t_all = time.time()
+    for step in STEPS:
+        if step.name not in chosen:
+            continue
+        run_dir = out / step.name
+        say(f"reproduce: {step.name} ({step.regenerates}) into {run_dir}")
+        entry = {"suite": step.suite, "regenerates": step.regenerates, "run_dir": str(run_dir),
+                 "started": _now()}
+        t0 = time.time()
+        try:
+            common = dict(profile=prof, out=run_dir, show_progress=show_progress, say=say,
+                          require_pretrained=require_pretrained)
+            if step.over_platforms:
+                run_over_platforms(step.suite, list(envs), **common)
+                entry["platforms"] = list(envs)
+            elif step.suite.startswith("policy-"):
+                run_policy_suite(step.suite, executor=executor, address=address, workers=workers, **common)
+            else:
+                run_suite(step.suite, **common)
+            entry["status"] = "done"
+        except Exception as e:  # noqa: BLE001 -- one step's failure is recorded; the others still run
+            ok = False
+            entry["status"] = "failed"
+            entry["error"] = f"{type(e).__name__}: {e}"
+            entry["traceback"] = traceback.format_exc(limit=8)
+            say(f"reproduce: {step.name} failed: {entry['error']}")
+        entry["wall_seconds"] = round(time.time() - t0, 1)
+        previous = log["steps"].get(step.name, {})
+        # the time of the call that did the work: a resumed, already finished step takes seconds, which is not
+        # what the step costs; keep the longest measured call beside the latest
+        entry["longest_wall_seconds"] = max(entry["wall_seconds"], previous.get("longest_wall_seconds", 0.0))
+        log["steps"][step.name] = entry
+        log["last_call_seconds"] = round(time.time() - t_all, 1)
+        log_path.write_text(json.dumps(log, indent=1) + "\n")
+    from reports.combined import build_combined_report
+
+    html = build_combined_report(out, [(s.name, s.regenerates, out / s.name, log["steps"].get(s.name, {}))
+                                       for s in STEPS if s.name in log["steps"]])
+    say(f"reproduce: report {html}")
+    return html, ok
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")

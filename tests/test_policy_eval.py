@@ -1,0 +1,156 @@
+"""Policy evaluation through imagination: learned policies, the simulator's verdicts, closed loop, replay, resume.
+
+On the smoke dataset (two tasks) with the smoke [policies] table: toy policies that train in seconds. The oracle
+is the world model whose imagined success must equal the simulator's episode by episode (its r is the ceiling
+of every ranking); copy-last never moves, so the judge sees the first frame only.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from harness.errors import ConfigError
+
+
+@pytest.fixture(scope="module")
+def trained(suite_dataset, smoke_profile):
+    from harness.data.reader import DatasetReader
+    from harness.policies.learned import policy_root, trained_policy_ids
+    from harness.policies.training import train_policies
+
+    reader = DatasetReader(suite_dataset)
+    summary = train_policies(smoke_profile, reader, show_progress=False, say=lambda *_: None)
+    root = policy_root(smoke_profile.name, reader.dataset_hash)
+    return reader, root, trained_policy_ids(root), summary
+
+
+def test_family_is_trained_saved_and_acts_deterministically(trained, smoke_profile):
+    from harness.policies.learned import load_policy
+
+    reader, root, ids, summary = trained
+    assert ids == ["alexnet-mlp@40", "bc-cnn@20", "bc-cnn@80", "bc-cnn-small@80"]
+    # (the smoke split has one expert train episode a task, so half of them is still one a task)
+    assert summary["bc-cnn-small"]["demonstrations"] <= summary["bc-cnn"]["demonstrations"]
+    ep = reader.load_episode(reader.episodes(split="test")[0], views=("corner",))
+    frames = {"corner": np.stack([ep.frames["corner"][0], ep.frames["corner"][-1]])}
+    chunks = {}
+    for pid in ids:
+        policy = load_policy(root / pid)
+        a = policy.act_batch(frames, [ep.instruction] * 2)
+        assert a.shape == (2, smoke_profile.eval.chunk, 4) and a.dtype == np.float32
+        assert np.all(np.abs(a) <= 1.0)
+        np.testing.assert_array_equal(a, load_policy(root / pid).act_batch(frames, [ep.instruction] * 2))
+        chunks[pid] = a
+    # snapshots of one training differ (the policy moved between them), and so do the architectures
+    assert not np.allclose(chunks["bc-cnn@20"], chunks["bc-cnn@80"])
+    assert not np.allclose(chunks["bc-cnn@80"], chunks["alexnet-mlp@40"])
+    with pytest.raises(ConfigError, match="unknown instruction"):
+        load_policy(root / ids[0]).act_batch(frames, ["fly to the moon"] * 2)
+
+
+def test_finished_training_is_reused_and_other_settings_refused(trained, smoke_profile):
+    import dataclasses
+
+    from harness.errors import CheckpointError
+    from harness.policies.training import train_policies
+
+    reader, root, ids, _ = trained
+    said = []
+    train_policies(smoke_profile, reader, show_progress=False, say=said.append)
+    assert all("already trained" in s for s in said) and len(said) == 3
+    other = dataclasses.replace(smoke_profile, policies=dataclasses.replace(smoke_profile.policies, hidden=32))
+    with pytest.raises(CheckpointError, match="hidden"):
+        train_policies(other, reader, show_progress=False, say=lambda *_: None)
+
+
+def _run(suite, tmp_path, profile, dataset, **kw):
+    from harness.policy_eval.runner import run_policy_suite
+
+    return run_policy_suite(suite, profile=profile, dataset=dataset, out=tmp_path / suite, report=False,
+                            show_progress=False, say=lambda *_: None, **kw)
+
+
+def _records(run_dir):
+    return [json.loads(line) for line in (run_dir / "episodes.jsonl").read_text().splitlines()]
+
+
+def test_closed_loop_oracle_equals_the_simulator(trained, smoke_profile, suite_dataset, tmp_path):
+    from harness.results import RunResult
+
+    reader, root, ids, _ = trained
+    run = _run("policy-eval", tmp_path, smoke_profile, suite_dataset, models=["oracle", "copy-last"], policies=ids)
+    recs = _records(run)
+    oracle = [r for r in recs if r["model"] == "oracle"]
+    # 2 tasks x 2 test seeds for every policy
+    assert len(oracle) == 4 * len(ids)
+    assert all(r["imagined_success"] == r["success"] for r in oracle)
+    assert {r["success_judge"] for r in oracle} == {"own success output"}
+    copy_last = [r for r in recs if r["model"] == "copy-last"]
+    assert {r["success_judge"] for r in copy_last} == {"classifier (corner)"}
+    # copy-last imagines the first frame whatever the policy does: one verdict per episode, the same for all
+    by_episode = {}
+    for r in copy_last:
+        by_episode.setdefault(r["episode"], set()).add(r["imagined_success"])
+    assert all(len(v) == 1 for v in by_episode.values())
+    res = RunResult.load(run)
+    om = res.models["oracle"].metrics
+    for pid in ids:
+        assert om[f"real_success_{pid}"].value == om[f"imagined_success_{pid}"].value
+    assert np.isnan(res.models["copy-last"].metrics["pearson_r"].value)  # constant imagined rates: undefined
+    assert res.models["oracle"].progress_judge == "own success output"
+    assert set(res.policies) == set(ids)
+
+
+def test_replay_of_state_based_policies_and_resume(trained, smoke_profile, suite_dataset, tmp_path):
+    from harness.results import RunResult
+
+    policies = ["expert", "stall", "noise-1.5"]
+    run = _run("policy-replay", tmp_path, smoke_profile, suite_dataset, models=["oracle"], policies=policies)
+    res = RunResult.load(run)
+    m = res.models["oracle"].metrics
+    assert m["replay_accuracy"].value == 1.0
+    assert m["real_success_expert"].value > m["real_success_stall"].value  # the expert succeeds, stalling does not
+    assert m["pearson_r"].value == pytest.approx(1.0)
+    assert m["mmrv"].value == 0.0
+    n = sum(v.value for k, v in m.items() if k.startswith("confusion_"))
+    assert n == 4 * len(policies)
+    assert m["confusion_real-success_imagined-failure"].value == 0
+
+    # a killed run: drop every record after the first job's, run again: the same results, nothing finished redone
+    lines = (run / "episodes.jsonl").read_text().splitlines()
+    first_job = json.loads(lines[0])["job"]
+    kept = [line for line in lines if json.loads(line)["job"] == first_job]
+    (run / "episodes.jsonl").write_text("\n".join(kept) + "\n")
+    again = RunResult.load(_run("policy-replay", tmp_path, smoke_profile, suite_dataset, models=["oracle"],
+                                policies=policies))
+    assert again.models["oracle"].metrics["replay_accuracy"].value == 1.0
+    recs = _records(run)
+    assert len(recs) == len(lines) and recs[:len(kept)] == [json.loads(k) for k in kept]
+    assert {k: v.value for k, v in again.models["oracle"].metrics.items() if "seconds" not in k} == \
+        {k: v.value for k, v in m.items() if "seconds" not in k}
+
+
+def test_closed_loop_refuses_state_based_policies_and_unknown_ids(trained, smoke_profile, suite_dataset, tmp_path):
+    with pytest.raises(ConfigError, match="cannot act on imagined frames"):
+        _run("policy-eval", tmp_path, smoke_profile, suite_dataset, models=["oracle"], policies=["expert", "stall"])
+    with pytest.raises(ConfigError, match="no such trained policy"):
+        _run("policy-eval", tmp_path, smoke_profile, suite_dataset, models=["oracle"],
+             policies=["bc-cnn@20", "bc-cnn@999"])
+    with pytest.raises(ConfigError, match="at least 2 policies"):
+        _run("policy-eval", tmp_path, smoke_profile, suite_dataset, models=["oracle"], policies=["bc-cnn@20"])
+
+
+def test_progress_suite_runs_models_with_progress_only(trained, smoke_profile, suite_dataset, tmp_path):
+    from harness.results import RunResult
+
+    reader, root, ids, _ = trained
+    run = _run("progress", tmp_path, smoke_profile, suite_dataset, policies=ids[:2])
+    res = RunResult.load(run)
+    assert "oracle" in res.models and "copy-last" not in res.models
+    assert "progress output" in res.skipped_models.get("copy-last", "")
+    recs = [r for r in _records(run) if r["model"] == "oracle"]
+    # the oracle's progress is the simulator's label after every chunk
+    assert all(r["progress"] == r["real_progress"] for r in recs)
