@@ -193,6 +193,10 @@ class PolicyConfig:
     shift_pixels: int = 4  # random translation of training frames (the augmentation of visual BC)
     cnn_snapshots: tuple[int, ...] = (150, 600, 2400)
     small_data_fraction: float = 0.2  # bc-cnn-small: this share of each task's demonstrations, final snapshot
+    # more expert demonstrations than the dataset's train split holds: the scripted expert on this many fresh
+    # seeds a task (from ``demonstration_seed``, far from the dataset's seeds), recorded for the policies only
+    extra_demonstrations_per_task: int = 0
+    demonstration_seed: int = 100000
     mlp_snapshots: tuple[int, ...] = (300, 3000)
     seconds: float = 600.0  # wall-clock cap of each training (the last snapshot is saved when it binds)
     seed: int = 0
@@ -223,6 +227,8 @@ class PolicyConfig:
             (list(self.mlp_snapshots) == sorted(set(self.mlp_snapshots)) and all(s >= 1 for s in self.mlp_snapshots),
              "mlp_snapshots", "an increasing list of update counts >= 1 (empty: no alexnet-mlp)"),
             (self.seconds > 0, "seconds", "> 0"),
+            (self.extra_demonstrations_per_task >= 0, "extra_demonstrations_per_task", ">= 0"),
+            (self.demonstration_seed >= 0, "demonstration_seed", ">= 0"),
             (self.threads >= 0, "threads", ">= 0 (0: torch's default)"),
             (self.episodes_per_task >= 1, "episodes_per_task", ">= 1"),
             (self.max_steps >= 1, "max_steps", ">= 1"),

@@ -69,8 +69,13 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
 
     files = _write_tables(out, tables)
     figures: list[tuple[str, str]] = []
+    import inspect
+
     for target, caption in SUITES.get(result.suite).report_figures:  # the suite's own figures, then the strips
-        png = import_target(target, f"suite {result.suite!r} report_figures")(result, out)
+        figure = import_target(target, f"suite {result.suite!r} report_figures")
+        # a figure drawn from the per-rollout records takes the run directory too (the report may be elsewhere)
+        takes_run_dir = "run_dir" in inspect.signature(figure).parameters
+        png = figure(result, out, run_dir=run_dir) if takes_run_dir else figure(result, out)
         if png:
             figures.append((png.name, caption))
     for png in write_rollout_strips(result, rollouts, out):

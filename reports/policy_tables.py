@@ -20,6 +20,7 @@ from typing import Callable
 from harness.judges import PROGRESS_TOKEN_JUDGE
 from harness.policy_eval.runner import MODEL_VERDICT_JUDGE
 from harness.results import MetricValue, ModelResult, RunResult
+from harness.suites.policy_eval import policy_sort_key
 from reports.table import Cell, LabelColumn, Row, RowGroup, Table, ValueColumn
 from reports.tables import (BASELINE_ROLES, JUDGE, METHOD, find_metric, judge_description, ordered_keys, provenance,
                             reference_blocks)
@@ -31,19 +32,6 @@ CONFUSION = (("success", "success"), ("success", "failure"), ("failure", "succes
 
 
 # ---------------------------------------------------------------- policies
-
-def policy_sort_key(policy_id: str) -> tuple:
-    """Learned policies by family then update count (``bc-cnn@150`` before ``bc-cnn@600``), then state-based specs
-    (``expert``, ``noise-1.0``) by name."""
-    from harness.errors import ConfigError
-    from harness.policies.learned import parse_policy_id
-
-    try:
-        family, step = parse_policy_id(policy_id)
-    except ConfigError:
-        return (1, policy_id, 0)
-    return (0, family, step)
-
 
 def policy_family(policy_id: str) -> str:
     key = policy_sort_key(policy_id)

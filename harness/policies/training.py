@@ -68,37 +68,99 @@ class Demonstrations:
     episodes: int
 
 
-def demonstration_refs(reader: DatasetReader, fraction: float) -> list:
-    """The train split's expert episodes; with ``fraction`` < 1 the first ``ceil(fraction * n)`` of each task."""
+@dataclass
+class Demonstration:
+    task: str
+    instruction: str
+    frames: dict[str, np.ndarray]  # view -> uint8 (T + 1, H, W, 3)
+    actions: np.ndarray  # float32 (T, A)
+
+
+def dataset_demonstrations(reader: DatasetReader, views: tuple[str, ...]) -> list[Demonstration]:
+    """The train split's expert episodes, by id."""
     refs = sorted((r for r in reader.episodes(split="train") if r.policy == "expert"), key=lambda r: r.episode_id)
-    if fraction >= 1.0:
-        return refs
     out = []
-    for task in sorted({r.task for r in refs}):
-        mine = [r for r in refs if r.task == task]
+    for ref in refs:
+        ep = reader.load_episode(ref, views=views)
+        out.append(Demonstration(ref.task, ep.instruction, {v: ep.frames[v] for v in views}, ep.actions))
+    return out
+
+
+def extra_demonstrations(cfg: PolicyConfig, reader: DatasetReader, root: Path, say) -> list[Demonstration]:
+    """``extra_demonstrations_per_task`` successful expert episodes a task on fresh seeds, recorded once and
+    cached beside the policies (``<root>/.train/demonstrations-<digest>.npz``; only the policy views)."""
+    import hashlib
+
+    from harness.data.episode import record_episode
+    from harness.envs import make_env
+
+    n = cfg.extra_demonstrations_per_task
+    if n == 0:
+        return []
+    env_name, tasks = reader.config["env"], sorted({r.task for r in reader.episodes()})
+    key = json.dumps([env_name, tasks, list(cfg.views), reader.resolution, n, cfg.demonstration_seed,
+                      reader.config.get("success_hold", 10)])
+    path = root / TRAIN_DIR / f"demonstrations-{hashlib.sha256(key.encode()).hexdigest()[:12]}.npz"
+    if not path.is_file():
+        t0 = time.time()
+        env = make_env(env_name, resolution=reader.resolution, views=tuple(cfg.views))
+        arrays, meta = {}, []
+        try:
+            for task in tasks:
+                spec, kept, seed = env.task_spec(task), 0, cfg.demonstration_seed
+                while kept < n and seed < cfg.demonstration_seed + 4 * n:  # the expert fails now and then
+                    rec = record_episode(env, env.expert_policy(), task, seed, tuple(cfg.views), spec.max_steps,
+                                         int(reader.config.get("success_hold", 10)))
+                    seed += 1
+                    if not rec.success:
+                        continue
+                    i = len(meta)
+                    arrays[f"{i}/actions"] = rec.actions
+                    arrays.update({f"{i}/{v}": rec.frames[v] for v in cfg.views})
+                    meta.append([task, rec.instruction])
+                    kept += 1
+        finally:
+            env.close()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **{k.replace("/", "__"): v for k, v in arrays.items()})
+        tmp.replace(path)
+        say(f"policies: recorded {len(meta)} extra expert demonstrations in {time.time() - t0:.0f} s ({path})")
+    with np.load(path) as z:
+        meta = json.loads(str(z["meta"]))
+        return [Demonstration(task, instruction, {v: z[f"{i}__{v}"] for v in cfg.views}, z[f"{i}__actions"])
+                for i, (task, instruction) in enumerate(meta)]
+
+
+def subset(demos: list[Demonstration], fraction: float) -> list[Demonstration]:
+    """All of them, or the first ``ceil(fraction * n)`` of each task's (at least one)."""
+    if fraction >= 1.0:
+        return demos
+    out = []
+    for task in sorted({d.task for d in demos}):
+        mine = [d for d in demos if d.task == task]
         out += mine[:max(1, int(np.ceil(fraction * len(mine))))]
     return out
 
 
-def load_demonstrations(reader: DatasetReader, refs: list, views: tuple[str, ...], chunk: int,
-                        vocabulary: list[str]) -> Demonstrations:
+def to_samples(demos: list[Demonstration], views: tuple[str, ...], chunk: int, vocabulary: list[str]
+               ) -> Demonstrations:
     index = {s: i for i, s in enumerate(vocabulary)}
     frames = {v: [] for v in views}
     chunks, ids = [], []
-    for ref in refs:
-        ep = reader.load_episode(ref, views=views)
-        T = len(ep.actions)
+    for d in demos:
+        T = len(d.actions)
         if T == 0:
             continue
-        padded = np.concatenate([ep.actions, np.repeat(ep.actions[-1:], chunk - 1, axis=0)]).astype(np.float32)
+        padded = np.concatenate([d.actions, np.repeat(d.actions[-1:], chunk - 1, axis=0)]).astype(np.float32)
         for v in views:
-            frames[v].append(ep.frames[v][:T])  # the frame after the last action has no chunk to follow it
+            frames[v].append(d.frames[v][:T])  # the frame after the last action has no chunk to follow it
         chunks.append(np.stack([padded[t:t + chunk] for t in range(T)]))
-        ids.append(np.full(T, index[ep.instruction], dtype=np.int64))
+        ids.append(np.full(T, index[d.instruction], dtype=np.int64))
     if not chunks:
-        raise ConfigError(f"{reader.root}: no expert episodes with actions in the train split to learn policies from")
+        raise ConfigError("no expert demonstrations with actions to learn policies from (the train split has none)")
     return Demonstrations({v: np.concatenate(f) for v, f in frames.items()}, np.concatenate(chunks),
-                          np.concatenate(ids), vocabulary, len(refs))
+                          np.concatenate(ids), vocabulary, len(demos))
 
 
 def check_views(cfg: PolicyConfig, reader: DatasetReader) -> None:
@@ -117,7 +179,8 @@ def train_policies(profile: Profile, reader: DatasetReader, chunk: int | None = 
     check_views(cfg, reader)
     chunk = profile.eval.chunk if chunk is None else chunk
     root = policy_root(profile.name, reader.dataset_hash) if root is None else Path(root)
-    vocabulary = sorted({r_instruction for r_instruction in _instructions(reader)})
+    vocabulary = sorted(set(_instructions(reader)))
+    pool = None  # the demonstrations, loaded when a family needs training
     out = {}
     for fam in families(cfg):
         state_dir = root / TRAIN_DIR / fam.name
@@ -130,8 +193,12 @@ def train_policies(profile: Profile, reader: DatasetReader, chunk: int | None = 
             out[fam.name] = json.loads((state_dir / SUMMARY).read_text())
             say(f"policies: {fam.name} already trained ({', '.join(out[fam.name]['policies'])})")
             continue
+        if pool is None:
+            pool = dataset_demonstrations(reader, tuple(cfg.views)) + extra_demonstrations(cfg, reader, root, say)
+        demos = to_samples(subset(pool, fam.data_fraction), tuple(cfg.views), chunk, vocabulary)
         with torch_threads(cfg.threads):
-            out[fam.name] = _train_family(fam, cfg, reader, chunk, vocabulary, root, state_dir, show_progress, say)
+            out[fam.name] = _train_family(fam, cfg, reader, demos, chunk, vocabulary, root, state_dir,
+                                          show_progress, say)
     return out
 
 
@@ -156,8 +223,8 @@ def _check_recorded(cfg: PolicyConfig, state_dir: Path) -> None:
                               "train them again with `harness policies train --restart`")
 
 
-def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, chunk: int, vocabulary: list[str],
-                  root: Path, state_dir: Path, show_progress: bool, say) -> dict:
+def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demos: Demonstrations, chunk: int,
+                  vocabulary: list[str], root: Path, state_dir: Path, show_progress: bool, say) -> dict:
     import torch
     from tqdm import tqdm
 
@@ -172,8 +239,6 @@ def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, chunk: 
         _check_recorded(cfg, state_dir)
     else:
         write_json(state_dir / "train_config.json", cfg.to_json())
-    refs = demonstration_refs(reader, fam.data_fraction)
-    demos = load_demonstrations(reader, refs, tuple(cfg.views), chunk, vocabulary)
     action_dim = demos.chunks.shape[-1]
     torch.manual_seed(cfg.seed)
     net = build_network(fam.architecture, cfg, len(cfg.views), len(vocabulary), chunk, action_dim)
