@@ -227,7 +227,9 @@ def cmd_reproduce(args) -> int:
     from harness.reproduce import reproduce
 
     html, ok = reproduce(_profile(args), envs=list(_csv(args.env)) if args.env else None, out=args.out,
-                         steps=list(_csv(args.steps)) if args.steps else None, executor=args.executor,
+                         steps=list(_csv(args.steps)) if args.steps else None,
+                         models=list(_csv(args.models)) if args.models else None,
+                         policies=list(_csv(args.policies)) if args.policies else None, executor=args.executor,
                          address=args.address, workers=args.workers,
                          require_pretrained=args.require_pretrained_lpips, show_progress=not args.quiet, say=_say)
     print(html)
@@ -439,6 +441,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--env", metavar="A,B", help="the platforms of Table 4 (default: every platform present and the "
                     "profile's datasets on them); the other steps run on the profile's platform")
     rp.add_argument("--steps", metavar="A,B", help=f"some of the steps only: {', '.join(STEP_NAMES)}")
+    rp.add_argument("--models", metavar="A,B", help="the world models of every step (default: every registered model "
+                    "that can run it)")
+    rp.add_argument("--policies", metavar="A,B", help="the policies the policy steps rank (default: the profile's "
+                    "learned policies, trained when missing)")
     rp.add_argument("--out", metavar="DIR", help="default runs/reproduce-<profile>; an existing one is resumed")
     rp.add_argument("--executor", default="local", choices=("local", "ray"), help="for the policy-evaluation steps")
     rp.add_argument("--address", metavar="ADDR", help="with --executor ray: a running Ray cluster")

@@ -50,11 +50,12 @@ LOG = "reproduce.json"
 
 
 def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, out: str | Path | None = None,
-              steps: list[str] | None = None, executor: str = "local", address: str | None = None,
-              workers: int | None = None, require_pretrained: bool = False, show_progress: bool = True,
-              say=print) -> tuple[Path, bool]:
+              steps: list[str] | None = None, models: list[str] | None = None, policies: list[str] | None = None,
+              executor: str = "local", address: str | None = None, workers: int | None = None,
+              require_pretrained: bool = False, show_progress: bool = True, say=print) -> tuple[Path, bool]:
     """Run the steps (all by default) into ``out`` and build the combined report; returns (report.html, all
-    steps succeeded)."""
+    steps succeeded). ``models``: the world models of every step (default: every registered model that can run
+    it, as ``harness run``); ``policies``: those the policy steps rank (default: the profile's learned ones)."""
     from harness.policy_eval.runner import run_policy_suite
     from harness.runner import run_over_platforms, run_suite
 
@@ -85,13 +86,14 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
                  "started": _now()}
         t0 = time.time()
         try:
-            common = dict(profile=prof, out=run_dir, show_progress=show_progress, say=say,
+            common = dict(profile=prof, out=run_dir, show_progress=show_progress, say=say, models=models,
                           require_pretrained=require_pretrained)
             if step.over_platforms:
                 run_over_platforms(step.suite, list(envs), **common)
                 entry["platforms"] = list(envs)
             elif step.suite.startswith("policy-"):
-                run_policy_suite(step.suite, executor=executor, address=address, workers=workers, **common)
+                run_policy_suite(step.suite, policies=policies, executor=executor, address=address, workers=workers,
+                                 **common)
             else:
                 run_suite(step.suite, **common)
             entry["status"] = "done"

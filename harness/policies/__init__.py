@@ -1,7 +1,9 @@
 """Policies behind one interface, built from spec strings recorded in every episode.
 
 Specs: ``expert``, ``noise-<σ>`` (Gaussian action noise), ``random-<p>`` (random action with probability p),
-``stall``, ``early-release``. ``make_policy(spec, env)`` builds one for an environment backend.
+``stall``, ``early-release``. ``make_policy(spec, env)`` builds one for an environment backend. These read the
+simulator's state; the learned image-based policies that the policy-evaluation suites rank are in
+``harness.policies.learned`` (ids ``<family>@<updates>``, trained by ``harness.policies.training``).
 """
 
 from __future__ import annotations

@@ -24,6 +24,7 @@ Ray is an optional extra: without it the constructor raises ``ConfigError`` with
 from __future__ import annotations
 
 import dataclasses
+import logging
 import os
 import socket
 from collections import deque
@@ -39,6 +40,10 @@ INSTALL_HINT = "pip install 'dworldeval-harness[ray]' (or bash scripts/setup.sh 
 #: so that actors on other nodes render and read caches the way this process does
 FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "EGL_DEVICE_ID")
 FORWARDED_PREFIX = "HARNESS_"
+#: seconds without a finished job after which the executor checks that its actors could start
+STALL_WARNING_S = 60.0
+
+log = logging.getLogger(__name__)
 
 
 class JobFailedError(HarnessError):
@@ -67,6 +72,9 @@ class _ActorWorker:
                 "gpus": [str(g) for g in ray.get_gpu_ids()]}
 
     def run(self, job: Job) -> JobResult:
+        # arrays from the object store are read-only views: the worker gets writable copies, as a local one does
+        job = dataclasses.replace(job, start_frames={v: _writable(a) for v, a in job.start_frames.items()},
+                                  actions=None if job.actions is None else _writable(job.actions))
         result = self.worker.run(job)
         result.worker = self.name
         return result
@@ -119,6 +127,7 @@ class RayExecutor(Executor):
         self._spec_ref = None
         self._retried: set[str] = set()
         self.replaced_workers = 0
+        self._warned = False
 
     # ---- actors ----------------------------------------------------------------------------------------------
     def _resources(self, spec: WorkerSpec) -> dict:
@@ -156,6 +165,24 @@ class RayExecutor(Executor):
             self._spec, self._spec_ref = spec, self._ray.put(spec)
         while len(self._actors) < self.workers:
             self._start_actor()
+
+    def _warn_if_unplaced(self) -> None:
+        """Nothing finished for a while: say so if some actors have not started (the cluster lacks the CPUs or
+        GPUs they ask for, e.g. held by another executor) instead of waiting in silence."""
+        waiting = [a.name for a in self._actors.values()
+                   if not self._ray.wait([a.info_ref], timeout=0)[0]]
+        if waiting and not self._warned:
+            self._warned = True
+            log.warning("Ray workers %s have not started after %.0f s: each asks for %s, the cluster has %s free",
+                        ", ".join(waiting), STALL_WARNING_S, self._resources(self._spec),
+                        self._ray.available_resources())
+
+    def warm_up(self, spec: WorkerSpec, jobs: list[Job]) -> None:
+        """Run every one of ``jobs`` on every worker and drop the results: each actor builds its simulators and
+        loads its world models and policies now, so that a timed ``run`` measures the jobs alone."""
+        self._ensure_actors(spec)
+        refs = [a.handle.run.remote(job) for a in self._actors.values() for job in jobs]
+        self._ray.get(refs)
 
     def worker_info(self, timeout: float | None = 60.0) -> dict[str, dict]:
         """Name -> ``{"pid", "host", "gpus"}`` of every live actor (waits for the actors to have started)."""
@@ -233,7 +260,11 @@ class RayExecutor(Executor):
         try:
             submit()
             while pending:
-                [ref], _ = ray.wait(list(pending), num_returns=1)
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=STALL_WARNING_S)
+                if not ready:
+                    self._warn_if_unplaced()
+                    continue
+                ref = ready[0]
                 job, index = pending[ref]
                 actor = self._actors.get(index)
                 try:
@@ -248,6 +279,7 @@ class RayExecutor(Executor):
                     submit()
                     continue
                 del pending[ref]
+                result.arrays = [{k: _writable(a) for k, a in arrays.items()} for arrays in result.arrays]
                 if actor is not None:
                     actor.in_flight.remove(ref)
                 submit()
@@ -274,6 +306,14 @@ class RayExecutor(Executor):
                 "ray": self._ray.__version__, "retried_jobs": len(self._retried),
                 "replaced_workers": self.replaced_workers,
                 "gpus_per_worker": min(1.0, self._gpus / self.workers) if self._gpus else 0}
+
+
+def _writable(a):
+    """``a`` itself if it is writable (or not an array), else a copy: what came through the object store is
+    read-only, what a local worker makes is not."""
+    import numpy as np
+
+    return np.array(a) if isinstance(a, np.ndarray) and not a.flags.writeable else a
 
 
 def _job_error(job: Job, worker: str, error) -> BaseException:

@@ -1,0 +1,52 @@
+"""``harness reproduce``: steps into one folder, each step's time and status recorded, one combined report; a
+failing step does not stop the others, and a second call resumes instead of recomputing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from harness.errors import ConfigError
+
+
+def test_reproduce_runs_steps_records_them_and_builds_one_report(tmp_path):
+    from harness.reproduce import reproduce
+
+    out = tmp_path / "repro"
+    said = []
+    html, ok = reproduce("smoke", out=out, steps=["controllability", "policy-eval", "policy-replay"],
+                         models=["oracle", "copy-last"], policies=["expert", "stall"], show_progress=False,
+                         say=said.append)
+    # policy-eval cannot rank state-based policies: that step fails and says why; the others still run
+    assert not ok
+    log = json.loads((out / "reproduce.json").read_text())
+    assert log["steps"]["policy-eval"]["status"] == "failed"
+    assert "cannot act on imagined frames" in log["steps"]["policy-eval"]["error"]
+    for step in ("controllability", "policy-replay"):
+        assert log["steps"][step]["status"] == "done"
+        assert log["steps"][step]["wall_seconds"] > 0
+        assert (out / step / "results.json").exists()
+    page = html.read_text()
+    assert "Table 1" in page and "policy-replay" in page and "This step failed" in page
+    assert "controllability/report/report.html" in page  # each step's full report is linked
+    assert (html.parent / "report.md").exists()
+
+    # again: the finished steps resume (nothing recomputed) and keep their longest measured time
+    first = log["steps"]["controllability"]["longest_wall_seconds"]
+    reproduce("smoke", out=out, steps=["controllability"], models=["oracle", "copy-last"], show_progress=False,
+              say=said.append)
+    log2 = json.loads((out / "reproduce.json").read_text())
+    assert log2["steps"]["controllability"]["status"] == "done"
+    assert log2["steps"]["controllability"]["longest_wall_seconds"] == first
+    assert log2["steps"]["controllability"]["wall_seconds"] < first
+
+
+def test_reproduce_refuses_unknown_steps_and_another_profile(tmp_path):
+    from harness.reproduce import reproduce
+
+    with pytest.raises(ConfigError, match="--steps"):
+        reproduce("smoke", out=tmp_path, steps=["tables"], say=lambda *_: None)
+    (tmp_path / "reproduce.json").write_text(json.dumps({"profile": "quick", "steps": {}}))
+    with pytest.raises(ConfigError, match="profile 'quick'"):
+        reproduce("smoke", out=tmp_path, steps=["controllability"], say=lambda *_: None)
