@@ -5,7 +5,9 @@ on ground-truth actions it reproduces the dataset's frames exactly (a session th
 replays the episode's own first t actions, ``EpisodeContext.prefix_actions``) and every error metric is 0 (docs/protocols.md:
 the floor that makes the other rows readable). On shuffled or inverse actions it shows what the physics
 really does, which is the round-trip suite's physical floor (Sec. 4.2.2). Its progress output is the exact
-simulator label (App. C milestones), so imagined success equals real success on the same actions.
+simulator label (App. C milestones), so imagined success equals real success on the same actions; its success
+output is the simulator's own flag (``Capabilities.success``), which the policy-evaluation suites take as its
+verdict, so its imagined success *is* the real one.
 
 Sessions of a batch are interleaved on one simulator, restored from snapshots, except on a platform whose
 restore replays the episode from its reset (``EnvBackend.restore_replays``, ManiSkill): there each session has
@@ -35,7 +37,7 @@ class OracleAdapter(WorldModel):
         self._views: tuple[str, ...] = ()
 
     def capabilities(self) -> Capabilities:
-        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True)
+        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True, success=True)
 
     def start(self, batch: RolloutStart) -> None:
         if len(batch.context) != batch.batch_size:
@@ -71,6 +73,7 @@ class OracleAdapter(WorldModel):
     def step(self, actions: np.ndarray) -> Prediction:
         frames = {v: [] for v in self._views}
         progress = np.zeros(len(self._sessions))
+        success = np.zeros(len(self._sessions), dtype=bool)
         for i, (env, state) in enumerate(zip(self._slots, self._sessions)):
             env.set_state(state)  # a no-op replay on a session's own simulator (ManiSkill's fast path)
             for a in actions[i]:
@@ -79,9 +82,10 @@ class OracleAdapter(WorldModel):
             for v in self._views:
                 frames[v].append(rendered[v])
             progress[i] = result.progress
+            success[i] = bool(result.success)
             self._sessions[i] = env.get_state()
         return Prediction(session_ids=list(self._ids), frames={v: np.stack(f) for v, f in frames.items()},
-                          progress=progress)
+                          progress=progress, success=success)
 
     def end(self) -> None:
         self._sessions, self._ids, self._slots = [], [], []
