@@ -180,9 +180,15 @@ class RayExecutor(Executor):
     def warm_up(self, spec: WorkerSpec, jobs: list[Job]) -> None:
         """Run every one of ``jobs`` on every worker and drop the results: each actor builds its simulators and
         loads its world models and policies now, so that a timed ``run`` measures the jobs alone."""
+        from ray.exceptions import RayTaskError
+
         self._ensure_actors(spec)
-        refs = [a.handle.run.remote(job) for a in self._actors.values() for job in jobs]
-        self._ray.get(refs)
+        refs = [(a.name, job, a.handle.run.remote(job)) for a in self._actors.values() for job in jobs]
+        for name, job, ref in refs:
+            try:
+                self._ray.get(ref)
+            except RayTaskError as e:
+                raise _job_error(job, name, e)
 
     def worker_info(self, timeout: float | None = 60.0) -> dict[str, dict]:
         """Name -> ``{"pid", "host", "gpus"}`` of every live actor (waits for the actors to have started)."""
@@ -224,6 +230,14 @@ class RayExecutor(Executor):
                 self._retried.add(job.key)
                 queue.appendleft(job)
 
+        def charge(job: Job, worker: str, error: Exception) -> None:
+            """One more lost attempt of ``job``; too many stop the run."""
+            attempts[job.key] = attempts.get(job.key, 0) + 1
+            if attempts[job.key] >= self.max_attempts:
+                raise JobFailedError(
+                    f"job {job.key}: its Ray worker was lost {attempts[job.key]} times while running it "
+                    f"(last on {worker}: {type(error).__name__}: {error})") from error
+
         def lose(actor: _Actor, error: Exception) -> None:
             """``actor`` is gone: charge its running job an attempt, resubmit what it had not finished, and start
             a replacement. Results it finished before dying stay pending and are collected as usual."""
@@ -247,12 +261,7 @@ class RayExecutor(Executor):
                         continue  # the job's own error: raised when its turn comes
                 unfinished.append(r)
             if unfinished:
-                running, _ = pending[unfinished[0]]
-                attempts[running.key] = attempts.get(running.key, 0) + 1
-                if attempts[running.key] >= self.max_attempts:
-                    raise JobFailedError(
-                        f"job {running.key}: its Ray worker was lost {attempts[running.key]} times while running "
-                        f"it (last on {actor.name}: {type(error).__name__}: {error})") from error
+                charge(pending[unfinished[0]][0], actor.name, error)
             resubmit(unfinished)
             self._start_actor()
             self.replaced_workers += 1
@@ -272,7 +281,10 @@ class RayExecutor(Executor):
                 except RayTaskError as e:
                     raise _job_error(job, actor.name if actor else f"ray-{index}", e)
                 except lost_errors as e:
-                    if actor is not None:  # the first of its refs to tell: the actor is replaced
+                    if actor is not None and isinstance(e, ObjectLostError):  # the result lost, not the actor
+                        charge(job, actor.name, e)
+                        actor.in_flight.remove(ref)
+                    elif actor is not None:  # the first of its refs to tell: the actor is replaced
                         lose(actor, e)
                     if ref in pending:
                         resubmit([ref])
@@ -321,8 +333,11 @@ def _job_error(job: Job, worker: str, error) -> BaseException:
     cause = getattr(error, "cause", None)
     where = f"job {job.key} (Ray worker {worker})"
     if isinstance(cause, BaseException) and len(cause.args) == 1 and isinstance(cause.args[0], str):
-        cause.args = (f"{where}: {cause.args[0]}",)
-        return cause
+        message = cause.args[0]
+        cause.args = (f"{where}: {message}",)
+        if job.key in str(cause):
+            return cause
+        cause.args = (message,)  # a type whose message is not its argument: wrapped below
     if isinstance(cause, BaseException):
         out = JobFailedError(f"{where}: {type(cause).__name__}: {cause}")
         out.__cause__ = cause
