@@ -217,16 +217,11 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
         raise ConfigError(f"{reader.root}: no test episodes to take evaluation seeds from")
 
     # the world models: as every other suite loads them (checkpoints, shipped references, capability checks)
-    planned, skipped = base._load_models(models, suite_obj, prof, reader, tuple(reader.views), show_progress, say,
-                                         checkpoints)
-    planned = [pm for pm in planned if pm.context is not None]  # reference rows that ride along are not ranked
+    # a model must imagine the views the policies see (and the third-person view the success judge reads)
     policy_views = _policy_views(policy_sources)
-    for pm in list(planned):
-        caps = pm.model.capabilities()
-        missing = [v for v in policy_views if caps.views is not None and v not in caps.views]
-        if missing:
-            skipped[pm.key] = f"does not imagine the view(s) {missing} the policies see"
-            planned.remove(pm)
+    needed = tuple(dict.fromkeys([*policy_views, third]))
+    planned, skipped = base._load_models(models, suite_obj, prof, reader, needed, show_progress, say, checkpoints)
+    planned = [pm for pm in planned if pm.context is not None]  # reference rows that ride along are not ranked
     judged = {pm.key for pm in planned if not pm.model.capabilities().success and not pm.model.capabilities().progress}
     judge = None
     if judged:

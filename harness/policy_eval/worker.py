@@ -4,7 +4,7 @@ A worker is built from a ``WorkerSpec`` (plain data: the platform, the policies'
 models' load contexts) and keeps what is expensive to build — simulators, world models, policies — across the
 jobs it runs, so a Ray actor loads each world model once and then serves batches of sessions. Before every job
 it seeds numpy and torch from the job (``Job.seed``): a job's result depends on the job only, not on which worker
-ran it or what it ran before (``tests/test_policy_eval.py`` checks Ray against the local executor).
+ran it or what it ran before (``tests/test_ray_executor.py`` checks Ray against the local executor).
 
 Three kinds of job (``harness.policy_eval.episodes``):
 
