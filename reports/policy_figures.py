@@ -10,10 +10,9 @@
 
 Each is ``(result, out_dir) -> Path | None`` as ``reports.build.build_report`` calls a suite's ``report_figures``;
 ``None`` when the run has nothing to plot. ``progress_curves`` reads the per-episode records (``episodes.jsonl``)
-of the run directory, which ``build_report`` does not pass: it takes ``run_dir`` when a caller gives it, else
-the folder above ``out_dir`` (``build_report`` writes to ``<run_dir>/report/`` by default) or ``out_dir``
-itself, whichever holds this run's results.json (same suite and creation time) beside an episodes.jsonl. With a
-report written elsewhere (``python -m reports RUN --out DIR``) it finds neither, warns and draws nothing.
+of the run directory: ``build_report`` passes ``run_dir`` to a figure that takes it. Called without it, it looks
+in the folder above ``out_dir`` (``<run_dir>/report/``) or ``out_dir`` itself, whichever holds this run's
+results.json (same suite and creation time) beside an episodes.jsonl, and warns and draws nothing otherwise.
 """
 
 from __future__ import annotations

@@ -88,6 +88,10 @@ def test_closed_loop_oracle_equals_the_simulator(trained, smoke_profile, suite_d
     assert len(oracle) == 4 * len(ids)
     assert all(r["imagined_success"] == r["success"] for r in oracle)
     assert {r["success_judge"] for r in oracle} == {"own success output"}
+    # the closed loop on the oracle is the simulator run itself: the same progress after every chunk (so the
+    # policy saw the same frames and took the same actions), and a policy that moves things gets somewhere
+    assert all(r["progress"] == r["real_progress"] for r in oracle)
+    assert any(max(r["real_progress"]) > 0 for r in oracle)
     copy_last = [r for r in recs if r["model"] == "copy-last"]
     assert {r["success_judge"] for r in copy_last} == {"classifier (corner)"}
     # copy-last imagines the first frame whatever the policy does: one verdict per episode, the same for all
@@ -119,16 +123,19 @@ def test_replay_of_state_based_policies_and_resume(trained, smoke_profile, suite
     assert n == 4 * len(policies)
     assert m["confusion_real-success_imagined-failure"].value == 0
 
-    # a killed run: drop every record after the first job's, run again: the same results, nothing finished redone
+    # a killed run: keep the first job's records and half of the second's, run again: the same results, the
+    # finished job not redone, the torn one completed without duplicates
     lines = (run / "episodes.jsonl").read_text().splitlines()
-    first_job = json.loads(lines[0])["job"]
-    kept = [line for line in lines if json.loads(line)["job"] == first_job]
+    jobs = list(dict.fromkeys(json.loads(line)["job"] for line in lines))
+    second = [line for line in lines if json.loads(line)["job"] == jobs[1]]
+    kept = [line for line in lines if json.loads(line)["job"] == jobs[0]] + second[:len(second) // 2]
     (run / "episodes.jsonl").write_text("\n".join(kept) + "\n")
     again = RunResult.load(_run("policy-replay", tmp_path, smoke_profile, suite_dataset, models=["oracle"],
                                 policies=policies))
     assert again.models["oracle"].metrics["replay_accuracy"].value == 1.0
     recs = _records(run)
     assert len(recs) == len(lines) and recs[:len(kept)] == [json.loads(k) for k in kept]
+    assert len({(r["model"], r["key"]) for r in recs}) == len(recs)
     assert {k: v.value for k, v in again.models["oracle"].metrics.items() if "seconds" not in k} == \
         {k: v.value for k, v in m.items() if "seconds" not in k}
 

@@ -257,11 +257,14 @@ def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demos: 
                             weight_decay=cfg.weight_decay)
     step, seconds_before, losses = 0, 0.0, []
     if resuming:
-        meta = load_checkpoint(state_dir, WEIGHTS, net, opt)
-        step, seconds_before, losses = int(meta["step"]), float(meta["seconds"]), list(meta.get("losses", []))
+        recorded = load_checkpoint(state_dir, WEIGHTS, net, opt)
+        step, seconds_before = int(recorded["step"]), float(recorded["seconds"])
+        losses = list(recorded.get("losses", []))
         say(f"policies: {fam.name}: resuming at update {step}")
     total = max(fam.snapshots)
-    rng = np.random.default_rng([cfg.seed, step, len(fam.name)])
+    rng = np.random.default_rng([cfg.seed, len(fam.name)])
+    if resuming and recorded.get("rng_state"):  # the batches a resumed training draws are those it would have drawn
+        rng.bit_generator.state = recorded["rng_state"]
     t0, stopped_by = time.time(), "snapshots"
     saved = sorted(d.name for d in root.glob(f"{fam.name}@*") if (d / f"{WEIGHTS}.json").is_file())
 
@@ -271,7 +274,7 @@ def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demos: 
                 "action_dim": int(action_dim), "config": cfg.to_json(), "dataset_hash": reader.dataset_hash,
                 "data_fraction": fam.data_fraction, "demonstrations": demos.episodes,
                 "samples": int(len(demos.chunks)), "seconds": seconds_before + time.time() - t0,
-                "losses": losses[-100:], "feature_backbone": backbone}
+                "losses": losses[-100:], "feature_backbone": backbone, "rng_state": rng.bit_generator.state}
 
     def snapshot(at: int) -> None:
         policy_id = f"{fam.name}@{at}"

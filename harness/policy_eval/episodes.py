@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness.data.reader import DatasetReader
+from harness.errors import ConfigError
 
 #: job kinds
 REAL, CLOSED_LOOP, REPLAY = "real", "closed-loop", "replay"
@@ -71,6 +72,9 @@ def evaluation_episodes(reader: DatasetReader, env_backend, episodes_per_task: i
             continue
         spec = env_backend.task_spec(task)
         n_chunks = min(spec.max_steps, max_steps) // chunk
+        if n_chunks == 0:
+            raise ConfigError(f"task {task}: a horizon of {min(spec.max_steps, max_steps)} steps holds no whole "
+                              f"chunk of {chunk}; raise [policies] max_steps to at least {chunk}")
         out += [EvalEpisode(task, int(s), spec.instruction, n_chunks) for s in seeds]
     return out
 

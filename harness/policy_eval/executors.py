@@ -68,6 +68,9 @@ def make_executor(name: str = "local", address: str | None = None, workers: int 
     if name == "local":
         if address is not None:
             raise ConfigError("--address is the Ray cluster's address; it needs --executor ray")
+        if workers is not None:
+            raise ConfigError("--workers is the number of Ray actors; it needs --executor ray (the local executor "
+                              "runs one worker in this process)")
         return LocalExecutor()
     if name == "ray":
         from harness.policy_eval.ray_executor import RayExecutor

@@ -33,6 +33,7 @@ from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, EvalEpisode,
 from harness.policy_eval.executors import Executor, make_executor
 from harness.policy_eval.worker import ModelSpec, WorkerSpec
 from harness.results import ModelResult, RunResult
+from harness.world_model import AdapterOutputError
 
 #: what decided the oracle's (any model with a success output's) imagined success
 MODEL_VERDICT_JUDGE = "own success output"
@@ -41,11 +42,11 @@ SIMULATOR = "simulator"
 
 # ---- policies --------------------------------------------------------------------------------------------------
 def resolve_policies(names: list[str] | None, profile: Profile, reader: DatasetReader, learned_only: bool,
-                     show_progress: bool, say) -> dict[str, str]:
+                     show_progress: bool, say, min_policies: int = 2) -> dict[str, str]:
     """Policy id -> checkpoint folder (learned) or spec (state-based, replay only). Default: every trained learned
     policy of the profile and dataset, training the family first when there is none."""
     from harness.policies import parse_policy_spec
-    from harness.policies.learned import is_learned_policy_id, policy_root, trained_policy_ids
+    from harness.policies.learned import is_learned_policy_id, policy_root, read_policy_meta, trained_policy_ids
     from harness.policies.training import train_policies
 
     root = policy_root(profile.name, reader.dataset_hash)
@@ -63,6 +64,11 @@ def resolve_policies(names: list[str] | None, profile: Profile, reader: DatasetR
             if name not in trained:
                 raise ConfigError(f"--policies {name}: no such trained policy under {root} (trained: "
                                   f"{', '.join(trained) or 'none'}; `harness policies train` trains them)")
+            chunk = read_policy_meta(root / name)["chunk"]
+            if chunk != profile.eval.chunk:
+                raise ConfigError(f"--policies {name}: acts in chunks of {chunk} steps, but [eval] chunk is "
+                                  f"{profile.eval.chunk}; train the policies for this chunk with `harness policies "
+                                  "train --restart`")
             out[name] = str(root / name)
         else:
             parse_policy_spec(name)  # a state-based spec (expert, noise-1.0, ...), or a clear error
@@ -70,8 +76,8 @@ def resolve_policies(names: list[str] | None, profile: Profile, reader: DatasetR
                 raise ConfigError(f"--policies {name}: a state-based policy cannot act on imagined frames; closed-"
                                   "loop suites take learned policies only (replay it with --suite policy-replay)")
             out[name] = name
-    if len(out) < 2:
-        raise ConfigError(f"--policies: a ranking needs at least 2 policies, got {list(out)}")
+    if len(out) < min_policies:
+        raise ConfigError(f"--policies: a ranking needs at least {min_policies} policies, got {list(out)}")
     return out
 
 
@@ -87,14 +93,32 @@ def policy_identity(policy_id: str, source: str) -> dict:
             "weights_sha256": sha256_file(Path(source) / "policy.safetensors")}
 
 
+def model_identity(pm) -> dict:
+    """A world model's identity in a run's fingerprint: its adapter, variant and checkpoint (the directory and the
+    digest of its finished-training record, which changes when it is retrained)."""
+    ctx = pm.context
+    out = {"adapter": pm.model.name, "variant": pm.model.variant}
+    if ctx is not None and ctx.checkpoint_dir is not None:
+        from harness.training import COMPLETE
+
+        done = Path(ctx.checkpoint_dir) / COMPLETE
+        out["checkpoint"] = str(ctx.checkpoint_dir)
+        out["trained"] = hashlib.sha256(done.read_bytes()).hexdigest()[:16] if done.is_file() else None
+    return out
+
+
 # ---- the real store --------------------------------------------------------------------------------------------
+#: bumped when what a simulator episode records, or how real success is decided, changes: old stores are not reused
+STORE_VERSION = 1
+
 def _digest(doc) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def real_store_dir(identity: dict, setting: dict) -> Path:
     """Where one policy's simulator results for one evaluation setting are cached."""
-    return default_cache() / "policy-real" / setting["dataset_hash"] / f"{identity['id']}-{_digest([identity, setting])}"
+    digest = _digest([STORE_VERSION, identity, setting])
+    return default_cache() / "policy-real" / setting["dataset_hash"] / f"{identity['id']}-{digest}"
 
 
 class RealStore:
@@ -163,12 +187,12 @@ def real_success_table(profile: Profile, reader: DatasetReader, policies: list[s
 
     env_name = reader.config["env"]
     cfg, chunk = profile.policies, profile.eval.chunk
-    sources = resolve_policies(policies, profile, reader, False, show_progress, say)
+    sources = resolve_policies(policies, profile, reader, False, show_progress, say, min_policies=1)
     episodes = _episodes(reader, env_name, cfg, chunk)
     identities = {p: policy_identity(p, s) for p, s in sources.items()}
     spec = WorkerSpec(env=env_name, resolution=reader.resolution, views=tuple(reader.views),
                       third_person_view=base.third_person_view(reader), chunk=chunk, policies=sources,
-                      threads=max(1, cfg.threads))
+                      threads=cfg.threads)
     ex = make_executor(executor) if isinstance(executor, str) else executor
     try:
         stores = run_real(ex, spec, sources, identities, evaluation_setting(reader, env_name, chunk, episodes),
@@ -235,57 +259,24 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     identities = {p: policy_identity(p, s) for p, s in policy_sources.items()}
     setting = evaluation_setting(reader, env_name, chunk, episodes)
     run_dir = Path(out) if out is not None else default_run_dir(suite, env or env_name, prof.name)
+    # what changes the numbers: the episodes, the policies' weights, each model's checkpoint, how jobs are cut
     fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "setting": setting,
                                          "policies": identities, "bootstrap": prof.eval.bootstrap_resamples,
-                                         "seed": prof.eval.seed}))
+                                         "seed": prof.eval.seed, "sessions_per_job": cfg.sessions_per_job,
+                                         "models": {pm.key: model_identity(pm) for pm in planned}}))
     base._check_run_dir(run_dir, fingerprint, overwrite, judge.identity() if judge is not None else None)
     log = base.EpisodeLog(run_dir / base.EPISODES)
     spec = WorkerSpec(env=env_name, resolution=reader.resolution, views=tuple(reader.views),
                       third_person_view=third, chunk=chunk, policies=policy_sources,
                       models={pm.key: ModelSpec(pm.model.name, pm.model.variant, pm.context) for pm in planned},
-                      threads=max(1, cfg.threads))
+                      threads=cfg.threads)
     ex = make_executor(executor, address, workers) if isinstance(executor, str) else executor
-    say(f"suite {suite}: {len(policy_sources)} policies x {len(episodes)} episodes ({cfg.episodes_per_task} test "
-        f"seeds of each of {len({e.task for e in episodes})} tasks, up to {max(e.n_chunks for e in episodes)} "
-        f"chunks of {chunk}); models {', '.join(pm.key for pm in planned) or 'none'}; executor {ex.name}; "
-        f"run dir {run_dir}")
-    for name, why in skipped.items():
-        say(f"  skipped {name}: {why}")
-    from tqdm import tqdm
-
-    # ---- phase 1: the simulator (cached per policy and setting) --------------------------------------------
-    stores = run_real(ex, spec, policy_sources, identities, setting, episodes, prof.eval.batch_size, suite,
-                      show_progress)
-    real = {p: {e.key: stores[p].records[e.key] for e in episodes} for p in policy_sources}
-
-    # ---- phase 2: the world models ----------------------------------------------------------------------------
-    done_jobs = {(r["model"], r["job"]) for r in log.records}
-    kind = REPLAY if suite_obj.mode == "replay" else CLOSED_LOOP
-    for pm in planned:
-        jobs = []
-        for p in policy_sources:
-            for job in cut_jobs(kind, p, episodes, cfg.sessions_per_job, model=pm.key):
-                if (pm.key, job.key) in done_jobs:
-                    continue
-                arrays = [stores[p].arrays(e.key) for e in job.episodes]
-                job.start_frames = {v: np.stack([a[f"start/{v}"] for a in arrays]) for v in reader.views}
-                if kind == REPLAY:
-                    K = max(e.n_chunks for e in job.episodes)
-                    acts = np.zeros((len(arrays), K) + arrays[0]["actions"].shape[1:], np.float32)
-                    for i, a in enumerate(arrays):
-                        acts[i, :len(a["actions"])] = a["actions"]
-                    job.actions = acts
-                jobs.append(job)
-        if jobs:
-            bar = tqdm(total=sum(len(j.episodes) for j in jobs), desc=f"{suite} · {pm.key}", unit="episode",
-                       disable=not show_progress)
-            for result in ex.run(spec, jobs):
-                records = _imagined_records(result, pm, real, judge, third)
-                log.append(records)
-                bar.update(len(records))
-            bar.close()
-    ex_info = ex.describe()
-    ex.close()
+    try:
+        ex_info, stores, real = _run_phases(ex, spec, suite, suite_obj, prof, planned, policy_sources, identities,
+                                            setting, episodes, reader, log, judge, third, skipped, run_dir,
+                                            show_progress, say)
+    finally:  # a failed job must not leave actors holding the cluster (a later step could never be placed)
+        ex.close()
 
     # ---- results ----------------------------------------------------------------------------------------------
     from harness.suites import SuiteContext
@@ -302,7 +293,9 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
                                 "third_person_view": third},
                        skipped_models=skipped)
     for pm in planned:
-        recs = [r for r in log.of(pm.key) if r["policy"] in policy_sources]
+        # one record per (policy, episode): the last written (a job recomputed after a kill appends no duplicate,
+        # but a file from an older version might hold one)
+        recs = list({r["key"]: r for r in log.of(pm.key) if r["policy"] in policy_sources}.values())
         caps = pm.model.capabilities()
         how = MODEL_VERDICT_JUDGE if caps.success else PROGRESS_TOKEN_JUDGE if caps.progress else judge.name
         metrics_ = suite_obj.aggregate(ctx, recs, True)
@@ -318,6 +311,54 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
 
         say(f"report: {build_report(run_dir)}")
     return run_dir
+
+
+def _run_phases(ex, spec, suite, suite_obj, prof, planned, policy_sources, identities, setting, episodes, reader,
+                log, judge, third, skipped, run_dir, show_progress, say) -> tuple[dict, dict, dict]:
+    """The simulator, then every model x policy; returns what the executor says about itself, the real stores
+    and the real records (policy -> episode key -> record)."""
+    cfg, chunk = prof.policies, prof.eval.chunk
+    say(f"suite {suite}: {len(policy_sources)} policies x {len(episodes)} episodes ({cfg.episodes_per_task} test "
+        f"seeds of each of {len({e.task for e in episodes})} tasks, up to {max(e.n_chunks for e in episodes)} "
+        f"chunks of {chunk}); models {', '.join(pm.key for pm in planned) or 'none'}; executor {ex.name}; "
+        f"run dir {run_dir}")
+    for name, why in skipped.items():
+        say(f"  skipped {name}: {why}")
+    from tqdm import tqdm
+
+    # ---- phase 1: the simulator (cached per policy and setting) --------------------------------------------
+    stores = run_real(ex, spec, policy_sources, identities, setting, episodes, prof.eval.batch_size, suite,
+                      show_progress)
+    real = {p: {e.key: stores[p].records[e.key] for e in episodes} for p in policy_sources}
+
+    # ---- phase 2: the world models ----------------------------------------------------------------------------
+    kind = REPLAY if suite_obj.mode == "replay" else CLOSED_LOOP
+    for pm in planned:
+        jobs = []
+        for p in policy_sources:
+            for job in cut_jobs(kind, p, episodes, cfg.sessions_per_job, model=pm.key):
+                # done when every episode has its record (a run killed mid-append keeps only some of a job's)
+                if all((pm.key, f"{p}|{e.key}") in log.done for e in job.episodes):
+                    continue
+                arrays = [stores[p].arrays(e.key) for e in job.episodes]
+                job.start_frames = {v: np.stack([a[f"start/{v}"] for a in arrays]) for v in reader.views}
+                if kind == REPLAY:
+                    K = max(e.n_chunks for e in job.episodes)
+                    acts = np.zeros((len(arrays), K) + arrays[0]["actions"].shape[1:], np.float32)
+                    for i, a in enumerate(arrays):
+                        acts[i, :len(a["actions"])] = a["actions"]
+                    job.actions = acts
+                jobs.append(job)
+        if jobs:
+            bar = tqdm(total=sum(len(j.episodes) for j in jobs), desc=f"{suite} · {pm.key}", unit="episode",
+                       disable=not show_progress)
+            for result in ex.run(spec, jobs):
+                records = [r for r in _imagined_records(result, pm, real, judge, third)
+                           if (pm.key, r["key"]) not in log.done]
+                log.append(records)
+                bar.update(len(records))
+            bar.close()
+    return ex.describe(), stores, real
 
 
 def _episodes(reader, env_name, cfg, chunk) -> list[EvalEpisode]:
@@ -355,21 +396,29 @@ def _imagined_records(result, pm, real: dict, judge, third: str) -> list[dict]:
              "success": bool(real[result.policy][rec["episode"]]["success"]),
              "real_progress": list(real[result.policy][rec["episode"]]["progress"]),
              "seconds": round(result.seconds / max(1, len(result.records)), 4)}
-        if caps.success and "model_success" in rec:
+        if caps.success:
+            if "model_success" not in rec:
+                raise AdapterOutputError(f"adapter {pm.key!r}: declares Capabilities.success but returned no success "
+                                         f"in Prediction.success for episode {rec['episode']}")
             r["imagined_success"], r["success_judge"] = bool(rec["model_success"]), MODEL_VERDICT_JUDGE
-        elif caps.progress and rec.get("progress"):
+        elif caps.progress:
+            if not rec.get("progress"):
+                raise AdapterOutputError(f"adapter {pm.key!r}: declares a progress output but returned none for "
+                                         f"episode {rec['episode']}")
             r["final_progress"] = float(rec["progress"][-1])
             # Sec. 4.2.3: the rollout succeeds when the progress predicted at the final step is 1.0
             r["imagined_success"], r["success_judge"] = bool(np.isclose(rec["progress"][-1], 1.0)), PROGRESS_TOKEN_JUDGE
         records.append(r)
     todo = [i for i, r in enumerate(records) if "imagined_success" not in r]
     if todo:
+        t0 = time.perf_counter()
         frames = {third: np.stack([result.arrays[i]["final_frame"] for i in todo])}
         instructions = [result.records[i]["instruction"] for i in todo]
         p = judge.success_probability(frames, instructions)
+        share = (time.perf_counter() - t0) / len(todo)  # the judge's time is part of the imagined evaluation's
         for i, prob in zip(todo, p):
             records[i].update(success_probability=float(prob), imagined_success=bool(prob >= SUCCESS_THRESHOLD),
-                              success_judge=judge.name)
+                              success_judge=judge.name, seconds=round(records[i]["seconds"] + share, 4))
     return records
 
 

@@ -112,17 +112,24 @@ class EvalWorker:
     def run(self, job: Job) -> JobResult:
         import torch
 
-        torch.set_num_threads(max(1, self.spec.threads))
-        torch.manual_seed(job.seed)
-        np.random.seed(job.seed % (2 ** 32))
-        t0 = time.perf_counter()
-        if job.kind == REAL:
-            records, arrays = self._real(job)
-        elif job.kind in (CLOSED_LOOP, REPLAY):
-            records, arrays = self._imagined(job)
-        else:
+        from harness.judges.classifier import torch_threads
+
+        if job.kind not in (REAL, CLOSED_LOOP, REPLAY):
             raise ValueError(f"job {job.key}: unknown kind {job.kind!r}")
-        seconds = time.perf_counter() - t0
+        # build what the job needs first: building draws random numbers (a network's initial weights), and the
+        # draws the job itself sees must not depend on whether this worker has built it before
+        self.policy(job.policy) if job.kind != REPLAY else None
+        self.env() if job.kind == REAL else self.model(job.model)
+        numpy_state = np.random.get_state()
+        with torch_threads(self.spec.threads), torch.random.fork_rng(devices=[]):
+            torch.manual_seed(job.seed)
+            np.random.seed(job.seed % (2 ** 32))
+            t0 = time.perf_counter()
+            try:
+                records, arrays = self._real(job) if job.kind == REAL else self._imagined(job)
+            finally:  # the caller's process (the local executor's) keeps its own random state
+                np.random.set_state(numpy_state)
+            seconds = time.perf_counter() - t0
         for r in records:
             r["job"] = job.key
         return JobResult(job.key, job.kind, job.policy, job.model, records, arrays, seconds)

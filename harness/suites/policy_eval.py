@@ -103,7 +103,11 @@ class PolicyEvalSuite(ClosedLoopSuite):
     name = "policy-eval"
     paper_tables = ("Fig. 6",)
     report_tables = "reports.policy_tables:policy_eval_tables"
-    report_figures = (("reports.policy_figures:ranking_scatter", "Real vs imagined success per policy (Fig. 6)"),)
+    report_figures = (("reports.policy_figures:ranking_scatter", "Real vs imagined success per policy (Fig. 6)"),
+                      # the progress models' Fig. 5 from the same rollouts (drawn only when the run has one)
+                      ("reports.policy_figures:real_vs_auto", "Real vs Auto success per policy checkpoint (Fig. 5b)"),
+                      ("reports.policy_figures:progress_curves",
+                       "Predicted progress of a success and a failure rollout (Fig. 5a)"))
 
 
 class PolicyReplaySuite(ClosedLoopSuite):
