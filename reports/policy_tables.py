@@ -88,7 +88,7 @@ def stat_cell(m: MetricValue) -> Cell:
 
 def plain_cell(m: MetricValue) -> Cell:
     """A number with no interval that is never bolded (seconds, the real rates beside imagined ones)."""
-    return Cell(value=m.value, n=m.n, higher_is_better=None)
+    return Cell(value=m.value, n=m.n, higher_is_better=None, integer=True)
 
 
 def interval_cell(m: MetricValue) -> Cell:
@@ -98,7 +98,7 @@ def interval_cell(m: MetricValue) -> Cell:
 
 def count_cell(m: MetricValue) -> Cell:
     """A count (confusion matrix): the value, n = all episodes, no interval, never bolded."""
-    return Cell(value=m.value, n=m.n, higher_is_better=None)
+    return Cell(value=m.value, n=m.n, higher_is_better=None, integer=True)
 
 
 def fmt(x: float) -> str:

@@ -31,7 +31,11 @@ def cell_parts(cell: Cell | None) -> tuple[str, str]:
     if cell.is_nan:
         return DASH, n
     pm = f"±{number(cell.half_width)}" if cell.has_interval else ""
-    return number(cell.value), " ".join(p for p in (pm, n) if p)
+    return _value_text(cell), " ".join(p for p in (pm, n) if p)
+
+
+def _value_text(cell: Cell) -> str:
+    return str(int(round(cell.value))) if cell.integer else number(cell.value)
 
 
 def value_header(table: Table, index: int) -> str:
@@ -103,7 +107,7 @@ def _tex_cell(cell: Cell | None, bold: bool) -> str:
         return ""
     if cell.is_nan:
         return "---"
-    v = number(cell.value)
+    v = _value_text(cell)
     return rf"\textbf{{{v}}}" if bold else v
 
 

@@ -32,6 +32,7 @@ class Cell:
     n: int | None = None  # None: a paper number (the paper gives no n); 0: an empty aggregate (value NaN)
     excluded: int = 0
     higher_is_better: bool | None = None
+    integer: bool = False  # a count (a confusion matrix cell): shown without decimals
 
     @classmethod
     def measured(cls, m: MetricValue) -> "Cell":
