@@ -246,7 +246,7 @@ def progress_curves(result: RunResult, out_dir: str | Path, run_dir: str | Path 
     if not panels:
         return None
     chunk = result.config.get("chunk")
-    fig, axes = plt.subplots(1, len(panels), figsize=(6.0 * len(panels), 4.4), dpi=100, squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(max(7.5, 6.0 * len(panels)), 4.8), dpi=100, squeeze=False)
     for ax, (key, picked) in zip(axes[0], panels):
         model = result.models[key]
         for rec, color in zip(picked, ("tab:green", "tab:red")):
@@ -268,7 +268,8 @@ def progress_curves(result: RunResult, out_dir: str | Path, run_dir: str | Path 
         ax.legend(fontsize=7, loc="upper left")
         missing = "" if any(r.get("real_progress") for r in picked) else "; no simulator progress recorded"
         ax.set_title(f"{model_label(model)} (judge: {judge_name(model)}){missing}", fontsize=8)
-    fig.suptitle("Predicted progress of a success and a failure rollout (cf. paper Fig. 5a); success: progress 1.0 "
+    # two lines: one panel is narrower than the sentence
+    fig.suptitle("Predicted progress of a success and a failure rollout (cf. paper Fig. 5a)\nsuccess: progress 1.0 "
                  "after the final chunk", fontsize=10)
     _footer(fig, result, [k for k, _ in panels])
     fig.tight_layout(rect=(0, 0.06, 1, 0.94))
