@@ -323,35 +323,35 @@ def policy_groups(result: RunResult, fill: Callable[[str], tuple[Cell | None, ..
 def success_table(result: RunResult) -> Table:
     """Real vs each model's imagined success rate per policy (bootstrap intervals over episodes)."""
     keys = [k for k in ordered_keys(result) if any(imagined_rate(result.models[k], p) for p in policy_ids(result))]
-    real = real_rates(result)
     columns = [ValueColumn("real", "Real (simulator)", "Success rate")]
     columns += [ValueColumn(f"imagined_{k}", f"{result.models[k].display_name} ({judge_name(result.models[k])})",
                             "Imagined success rate") for k in keys]
-
-    def fill(p: str):
-        cells = [interval_cell(real[p]) if p in real else None]
-        cells += [None if (m := imagined_rate(result.models[k], p)) is None else interval_cell(m) for k in keys]
-        return tuple(cells)
 
     notes = ["Per policy: the share of evaluation episodes that succeed in the simulator (Real) and in each model's "
              "imagined rollouts (column header: model (judge)); intervals are bootstrap 95% intervals over episodes. "
              "Policies ordered by family, then training updates (alexnet-mlp, bc-cnn, bc-cnn-small, then any "
              "state-based policy); one block per family."]
     return make_policy_table(result, "policy_success", "Real vs imagined success per policy", [POLICY], columns,
-                             policy_groups(result, fill), notes, keys, None)
+                             policy_groups(result, real_then_imagined(result, keys)), notes, keys, None)
+
+
+def real_then_imagined(result: RunResult, keys: list[str]) -> Callable[[str], tuple[Cell | None, ...]]:
+    """A policy's row cells: its real rate, then each model's imagined rate (None where a model has none)."""
+    real = real_rates(result)
+
+    def fill(p: str) -> tuple[Cell | None, ...]:
+        cells = [interval_cell(real[p]) if p in real else None]
+        cells += [None if (m := imagined_rate(result.models[k], p)) is None else interval_cell(m) for k in keys]
+        return tuple(cells)
+
+    return fill
 
 
 def real_vs_auto_table(result: RunResult) -> Table:
     """Paper Fig. 5b as a table: Real and Auto (the progress token's verdict) per policy checkpoint."""
     keys = progress_token_keys(result)
-    real = real_rates(result)
     auto = {k: f"Auto (imag.): {result.models[k].display_name}" if len(keys) > 1 else "Auto (imag.)" for k in keys}
     columns = [ValueColumn("real", "Real")] + [ValueColumn(f"auto_{k}", auto[k]) for k in keys]
-
-    def fill(p: str):
-        cells = [interval_cell(real[p]) if p in real else None]
-        cells += [None if (m := imagined_rate(result.models[k], p)) is None else interval_cell(m) for k in keys]
-        return tuple(cells)
 
     notes = ["Real: the policy's success rate in the simulator; Auto (imag.): the share of its imagined closed-loop "
              "rollouts whose progress token after the final chunk is 1.0 (Sec. 4.2.3); bootstrap 95% intervals over "
@@ -363,7 +363,8 @@ def real_vs_auto_table(result: RunResult) -> Table:
         notes.append("No Auto column: no model of this run decides success by its progress token (models with a "
                      "progress output: dWorldEval).")
     return make_policy_table(result, "progress_real_vs_auto", "Real vs Auto success per policy checkpoint (paper "
-                             "Fig. 5b layout)", [POLICY], columns, policy_groups(result, fill), notes, keys, None)
+                             "Fig. 5b layout)", [POLICY], columns, policy_groups(result, real_then_imagined(result, keys)),
+                             notes, keys, None)
 
 
 # ---------------------------------------------------------------- the suites' builders

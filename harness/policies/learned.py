@@ -15,7 +15,6 @@ frames give the same chunk (no sampling, eval mode).
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
@@ -63,7 +62,7 @@ class LearnedPolicy(Policy):
     """A trained image-based policy (``load_policy``)."""
 
     def __init__(self, policy_id: str, net, architecture: str, vocabulary: list[str], views: tuple[str, ...],
-                 resolution: int, chunk: int, action_dim: int, weights_sha256: str = "", threads: int = 0,
+                 resolution: int, chunk: int, action_dim: int, threads: int = 0,
                  directory: Path | None = None) -> None:
         self.name = policy_id
         self.net = net.eval()
@@ -74,15 +73,9 @@ class LearnedPolicy(Policy):
         self.resolution = int(resolution)
         self.chunk = int(chunk)
         self.action_dim = int(action_dim)
-        self.weights_sha256 = weights_sha256
         self.threads = threads
         self.directory = directory
         self._features = None  # alexnet-mlp: the frozen trunk, built on first use
-
-    def identity(self) -> dict:
-        """What makes this policy this policy: a cached real evaluation is reused only for the same identity."""
-        return {"id": self.name, "architecture": self.architecture, "views": list(self.views),
-                "chunk": self.chunk, "weights_sha256": self.weights_sha256}
 
     def instruction_ids(self, instructions: list[str]) -> np.ndarray:
         unknown = sorted({s for s in instructions if s not in self._index})
@@ -138,7 +131,6 @@ def load_policy(directory: str | Path) -> LearnedPolicy:
     """The policy saved in ``directory``; ``CheckpointError`` naming the file when something is missing."""
     from harness.checkpoints import load_checkpoint, read_meta
     from harness.config import PolicyConfig, config_from_table
-    from harness.data.shards import sha256_file
 
     directory = Path(directory)
     meta = read_meta(directory, WEIGHTS)
@@ -162,9 +154,11 @@ def load_policy(directory: str | Path) -> LearnedPolicy:
                                   f"LPIPS trunk is {now}; run `harness lpips` to fetch the pretrained trunk, or "
                                   "retrain the policies")
     return LearnedPolicy(meta["policy_id"], net, meta["architecture"], meta["vocabulary"], tuple(meta["views"]),
-                         meta["resolution"], meta["chunk"], meta["action_dim"],
-                         sha256_file(directory / f"{WEIGHTS}.safetensors"), cfg.threads, directory)
+                         meta["resolution"], meta["chunk"], meta["action_dim"], cfg.threads, directory)
 
 
 def read_policy_meta(directory: Path) -> dict:
-    return json.loads((Path(directory) / f"{WEIGHTS}.json").read_text())
+    """A saved policy's ``policy.json`` (``CheckpointError`` naming the file when it is missing or unreadable)."""
+    from harness.checkpoints import read_meta
+
+    return read_meta(Path(directory), WEIGHTS)

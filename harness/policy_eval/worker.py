@@ -118,8 +118,12 @@ class EvalWorker:
             raise ValueError(f"job {job.key}: unknown kind {job.kind!r}")
         # build what the job needs first: building draws random numbers (a network's initial weights), and the
         # draws the job itself sees must not depend on whether this worker has built it before
-        self.policy(job.policy) if job.kind != REPLAY else None
-        self.env() if job.kind == REAL else self.model(job.model)
+        if job.kind != REPLAY:
+            self.policy(job.policy)
+        if job.kind == REAL:
+            self.env()
+        else:
+            self.model(job.model)
         numpy_state = np.random.get_state()
         with torch_threads(self.spec.threads), torch.random.fork_rng(devices=[]):
             torch.manual_seed(job.seed)
