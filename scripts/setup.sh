@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Set up everything the harness needs on a fresh Debian/Ubuntu machine, idempotently:
 #   1. Debian packages for headless MuJoCo rendering (EGL / OSMesa on Mesa's software renderer), if missing;
-#   2. a virtual environment (.venv, or $HARNESS_VENV) with the pinned torch 2.14.1 / torchvision 0.29.1;
-#   3. the project itself, editable, with the test extras (--test) and any platform extras (--with libero).
-# Re-running is cheap: the pip step is skipped while pyproject.toml and the extras are unchanged.
+#   2. a virtual environment (.venv, or $HARNESS_VENV) with every package at the version uv.lock pins (hash-checked):
+#      the core, the test extras (--test) and any platform extras (--with libero);
+#   3. the project itself, editable.
+# Re-running is cheap: the pip step is skipped while pyproject.toml, uv.lock and the extras are unchanged.
 #   bash scripts/setup.sh [--test] [--with EXTRA]...
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -55,21 +56,38 @@ fi
 venv="${HARNESS_VENV:-.venv}"
 [ -x "$venv/bin/python" ] || { echo "setup: creating $venv with $("$py" --version)" >&2; "$py" -m venv "$venv"; }
 
-stamp="$venv/.harness-setup-$( (cat pyproject.toml; echo "$extras") | sha256sum | cut -c1-16)"
+# Everything installs from uv.lock (docs/environment.md): every package at the version it pins, with its hashes,
+# whatever the index serves today. The lock is resolved once for the union of all extras, so any combination of
+# extras installs a subset of the same pins (numpy is one version in the main job's venv and the tests').
+lock="uv.lock"
+[ -f "$lock" ] || { echo "setup: error: $lock is missing; it pins every package (refresh it with: uv lock)" >&2; exit 1; }
+stamp="$venv/.harness-setup-$( (cat pyproject.toml "$lock"; echo "$extras") | sha256sum | cut -c1-16)"
 if [ ! -f "$stamp" ]; then
-  echo "setup: installing the project$extras into $venv (torch 2.14.1 pinned; the first time takes minutes)" >&2
-  "$venv/bin/python" -m pip install -q --disable-pip-version-check --upgrade pip 2>/dev/null || true
-  "$venv/bin/python" -m pip install -q --disable-pip-version-check -e ".$extras" 2>&1 \
-    | grep -v "^WARNING: Location 'file://" || true
+  echo "setup: installing the project$extras into $venv from $lock (torch 2.14.1; the first time takes minutes)" >&2
+  pipq() { "$venv/bin/python" -m pip install -q --disable-pip-version-check "$@" 2>&1 \
+             | grep -v "^WARNING: Location 'file://" || true; }
+  # 1. the installers at the lock's versions (pip, setuptools to build the project, uv to read the lock)
+  "$venv/bin/python" scripts/lock_pins.py "$lock" > "$venv/harness-bootstrap.txt"
+  pipq --require-hashes --no-deps -r "$venv/harness-bootstrap.txt"
+  # 2. the locked packages of the core and the extras asked for, each checked against the lock's sha256
+  uv_extras=()
+  for n in "${names[@]:-}"; do [ -n "$n" ] && uv_extras+=(--extra "$n"); done
+  "$venv/bin/uv" export --quiet --frozen --no-emit-project --no-default-groups --format requirements-txt \
+    "${uv_extras[@]}" -o "$venv/harness-requirements.txt" \
+    || { echo "setup: error: $lock does not match pyproject.toml or lacks an extra of$extras (refresh: uv lock)" >&2; exit 1; }
+  pipq --require-hashes --no-deps -r "$venv/harness-requirements.txt"
+  # 3. the project itself, editable, built with the lock's setuptools (nothing unpinned fetched to build it)
+  pipq --no-deps --no-build-isolation -e .
   # SAPIEN (the maniskill extra) depends on opencv-python, which unpacks into the same cv2/ folder as the
   # headless build the harness asks for; whichever unpacked last wins. Put the headless build back on top, at its
-  # own version, so that cv2 never needs Qt/X11.
+  # locked version, so that cv2 never needs Qt/X11.
   if "$venv/bin/python" -m pip show -q opencv-python >/dev/null 2>&1; then
-    cv="$("$venv/bin/python" -m pip show opencv-python-headless 2>/dev/null | sed -n 's/^Version: //p')"
-    [ -n "$cv" ] && "$venv/bin/python" -m pip install -q --disable-pip-version-check --force-reinstall --no-deps \
-      "opencv-python-headless==$cv" 2>&1 | grep -v "^WARNING: Location 'file://" || true
+    "$venv/bin/python" scripts/lock_pins.py "$lock" opencv-python-headless > "$venv/harness-opencv.txt"
+    pipq --require-hashes --no-deps --force-reinstall -r "$venv/harness-opencv.txt"
   fi
-  "$venv/bin/python" -c "import harness, torch, mujoco, metaworld, h5py, cv2" \
+  "$venv/bin/python" -m pip check >&2 \
+    || { echo "setup: error: the packages in $venv do not satisfy each other (see above)" >&2; exit 1; }
+  "$venv/bin/python" -c "import harness, torch, mujoco, metaworld, h5py, cv2, tokenizers.trainers" \
     || { echo "setup: error: the install into $venv is incomplete (see pip's messages above)" >&2; exit 1; }
   rm -f "$venv"/.harness-setup-*
   touch "$stamp"

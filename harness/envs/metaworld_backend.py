@@ -8,13 +8,19 @@ Facts this file relies on (docs/platforms.md, checked against metaworld 3.1.1):
 - Meta-World's own state save/restore misses the mocap target; ``mj_getState/mj_setState`` with
   ``mjSTATE_INTEGRATION`` is exact. Placements are model parameters set at reset, so a snapshot records the
   ``(task, seed)`` it belongs to.
+- the observation's gripper opening (``obs[3]``, and ``obs[21]``, its previous frame) is Meta-World's
+  ``np.linalg.norm`` of the finger offset, which goes through BLAS ``ddot``: its summation order and its use of
+  FMA depend on the kernel OpenBLAS picks for the CPU, so the recorded proprio differed by one ulp from machine to
+  machine. ``deterministic_observations`` computes it without BLAS (docs/datasets.md#machine-independence).
 """
 
 from __future__ import annotations
 
 import functools
 import tomllib
+import types
 import warnings
+from fractions import Fraction
 from importlib import resources
 
 import numpy as np
@@ -56,7 +62,38 @@ def make_raw_env(task: str):
     env._freeze_rand_vec = False
     env.seeded_rand_vec = True
     env._set_task_called = True
+    deterministic_observations(env)
     return env
+
+
+def _fma(a: float, b: float, c: float) -> float:
+    """``a * b + c`` rounded once, as a fused multiply-add does (exact rational arithmetic, then one rounding)."""
+    return float(Fraction(a) * Fraction(b) + Fraction(c))
+
+
+def finger_distance(offset) -> float:
+    """The length of a 3-vector in one fixed order of operations, independent of the CPU and of BLAS:
+    ``sqrt(fma(z, z, fma(y, y, x * x)))``. This is the order (and the FMA) of the kernel that generated the
+    datasets the shipped reference checkpoints were trained on, so those datasets are reproduced bit for bit on
+    any machine (``tests/test_reproducibility.py``)."""
+    x, y, z = (float(v) for v in offset)
+    return float(np.sqrt(_fma(z, z, _fma(y, y, x * x))))
+
+
+def deterministic_observations(env) -> None:
+    """Replace the BLAS-dependent entry of ``env``'s observations (the gripper opening) by a value computed in a
+    fixed order. Patched on the instance, around Meta-World's own method, so every observation the env makes —
+    the ones its policies read, the ones it stores as the previous frame, the ones recorded — carries it."""
+    original = env._get_curr_obs_combined_no_goal
+
+    def combined_no_goal(self):
+        obs = original()
+        offset = self.data.body("rightclaw").xpos - self.data.body("leftclaw").xpos
+        # Meta-World normalises the opening by its ~0.1 m maximum and clips to [0, 1]
+        obs[3] = np.clip(finger_distance(offset) / 0.1, 0.0, 1.0)
+        return obs
+
+    env._get_curr_obs_combined_no_goal = types.MethodType(combined_no_goal, env)
 
 
 class MetaWorldBackend(EnvBackend):
