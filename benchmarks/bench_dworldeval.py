@@ -72,14 +72,14 @@ def main() -> None:
     prof = load_profile(args.profile)
     data = default_dataset_dir(prof.data)
     reader = DatasetReader(data, verify=False)
-    ckpt = checkpoint_dir("dworldeval", prof.name, reader.dataset_hash)
-    ctx = LoadContext(profile=prof, dataset_dir=data, dataset_hash=reader.dataset_hash, resolution=reader.resolution,
+    ckpt = checkpoint_dir("dworldeval", prof.name, reader.recipe_hash)
+    ctx = LoadContext(profile=prof, dataset_dir=data, recipe_hash=reader.recipe_hash, resolution=reader.resolution,
                       views=reader.views, checkpoint_dir=ckpt)
     adapter = DWorldEvalAdapter.load(ctx)
     chunk = prof.eval.chunk
     out = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
                        "device": "cpu"},
-           "profile": prof.name, "dataset_hash": reader.dataset_hash, "checkpoint": str(ckpt),
+           "profile": prof.name, "recipe_hash": reader.recipe_hash, "checkpoint": str(ckpt),
            "train_summary": json.loads((ckpt / "train_summary.json").read_text()),
            "chunk": chunk, "decode_steps": adapter.model.cfg.decode_steps}
     out["frames_per_second"] = {f"batch_{b}": round(frames_per_second(adapter, reader, chunk, b), 2) for b in (1, 16)}

@@ -137,7 +137,7 @@ def main() -> None:
     result = {
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
                     "device": "cpu"},
-        "profile": args.profile, "dataset": str(data), "dataset_hash": reader.dataset_hash,
+        "profile": args.profile, "dataset": str(data), "recipe_hash": reader.recipe_hash,
         "resolution": reader.resolution, "chunk": profile.eval.chunk, "batch_size": profile.eval.batch_size,
         "overhead": bench_overhead(reader, profile, args.rollouts),
         "lpips": [bench_lpips(reader.resolution), bench_lpips(128, batch=32, rounds=15)],

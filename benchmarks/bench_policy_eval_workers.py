@@ -155,7 +155,7 @@ def main() -> None:
     prof = load_profile(args.profile)
     reader = DatasetReader(args.dataset or default_dataset_dir(data_config_for(prof)), verify=False)
     chunk, views, env_name = prof.eval.chunk, tuple(reader.views), reader.config["env"]
-    ckpt = checkpoint_dir(MODEL, prof.name, reader.dataset_hash)
+    ckpt = checkpoint_dir(MODEL, prof.name, reader.recipe_hash)
     kinds = args.kinds.split(",")
     if "imagined" in kinds and not is_trained(ckpt):
         raise SystemExit(f"{MODEL}: no finished checkpoint in {ckpt} (harness train --model {MODEL})")
@@ -172,7 +172,7 @@ def main() -> None:
     from harness.policy_eval.ray_executor import RayExecutor
 
     real_jobs = cut_jobs(REAL, "expert", eps, args.real_batch)
-    out = {"profile": prof.name, "dataset": reader.root.name, "dataset_hash": reader.dataset_hash, "env": env_name,
+    out = {"profile": prof.name, "dataset": reader.root.name, "recipe_hash": reader.recipe_hash, "env": env_name,
            "resolution": reader.resolution, "views": list(views), "chunk": chunk, "n_chunks": args.n_chunks,
            "tasks": tasks, "episodes": len(eps), "kinds": {},
            "loadavg_at_start": [round(x, 2) for x in os.getloadavg()],

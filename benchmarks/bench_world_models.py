@@ -57,9 +57,9 @@ def main() -> None:
     chunk = prof.eval.chunk
     rows = {}
     for name in args.models.split(","):
-        ckpt = checkpoint_dir(name, prof.name, reader.dataset_hash)
+        ckpt = checkpoint_dir(name, prof.name, reader.recipe_hash)
         if not is_trained(ckpt):
-            use_shipped(name, prof.name, reader.dataset_hash, ckpt, print)
+            use_shipped(name, prof.name, reader.recipe_hash, ckpt, print)
         if not is_trained(ckpt):
             print(f"{name}: no finished checkpoint for {prof.name}; skipped (harness train --model {name})")
             continue
@@ -73,7 +73,7 @@ def main() -> None:
         print(name, rows[name], flush=True)
     out = Path(__file__).resolve().parent / "results" / f"world_models_speed_{prof.name}.json"
     out.write_text(json.dumps({
-        "profile": prof.name, "dataset_hash": reader.dataset_hash, "chunk": chunk, "chunks_per_rollout": args.chunks,
+        "profile": prof.name, "recipe_hash": reader.recipe_hash, "chunk": chunk, "chunks_per_rollout": args.chunks,
         "views": list(reader.views), "resolution": reader.resolution, "models": rows,
         "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
                     "python": platform.python_version(), "torch": torch.__version__},

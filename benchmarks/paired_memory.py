@@ -30,7 +30,7 @@ def main() -> None:
 
     mem, nomem = per_key("dworldeval"), per_key("dworldeval[no-memory]")
     res = RunResult.load(run)
-    out = {"run_dir": str(run), "dataset_hash": res.dataset.get("dataset_hash"), "metric_backbone": res.metric_backbone,
+    out = {"run_dir": str(run), "recipe_hash": res.dataset.get("recipe_hash"), "metric_backbone": res.metric_backbone,
            "git_hash": res.git_hash, "by_H": {}}
     for H in sorted({h for h, _ in mem.values()}):
         keys = sorted(k for k in mem if mem[k][0] == H and k in nomem)

@@ -4,7 +4,7 @@
         [--git-hash HASH] [--note TEXT]
 
 Reads the cache's finished checkpoint for the profile's Meta-World dataset, copies its inference files and
-writes ``provenance.json``: the sha256 of every file, the dataset hash, the exact ``harness train`` command, the
+writes ``provenance.json``: the sha256 of every file, the dataset recipe hash, the exact ``harness train`` command, the
 git hash the training ran at, the minutes of each stage (from the checkpoint's own summaries) and the machine.
 """
 
@@ -44,7 +44,7 @@ def main() -> None:
     args = p.parse_args()
     prof = load_profile(args.profile)
     reader = DatasetReader(default_dataset_dir(data_config_for(prof)), verify=False)
-    ckpt = checkpoint_dir(args.model, prof.name, reader.dataset_hash)
+    ckpt = checkpoint_dir(args.model, prof.name, reader.recipe_hash)
     if not is_trained(ckpt):
         raise SystemExit(f"{ckpt}: no finished checkpoint (run harness train --model {args.model} --profile {prof.name})")
     summary = json.loads((ckpt / "train_summary.json").read_text())
@@ -76,7 +76,7 @@ def main() -> None:
              "machine": f"{os.cpu_count()} CPU cores ({cpu_model()}), {platform.system()} {platform.machine()}, no GPU",
              "complete": json.loads((ckpt / COMPLETE).read_text()).get("seconds_this_call"),
              "note": args.note}
-    dest = ship(ckpt, args.model, prof.name, reader.dataset_hash, about)
+    dest = ship(ckpt, args.model, prof.name, reader, about)
     prov = json.loads((dest / "provenance.json").read_text())
     print(f"shipped {dest}: {len(prov['files'])} files, {prov['bytes'] / 1e6:.1f} MB")
 

@@ -17,7 +17,7 @@ ap.add_argument("--seconds", type=float)
 args = ap.parse_args()
 m = DatasetReader(args.dir).manifest
 out = {
-    "profile": args.profile, "dataset_hash": m["dataset_hash"], "episodes": m["episodes"], "steps": m["steps"],
+    "profile": args.profile, "recipe_hash": m["recipe_hash"], "episodes": m["episodes"], "steps": m["steps"],
     "megabytes": round(m["bytes"] / 1e6, 1), "generation_seconds": m["generation_seconds_this_call"],
     "wall_seconds_of_the_command": args.seconds, "workers": m["config"]["workers"],
     "resolution": m["config"]["resolution"], "views": m["config"]["views"],

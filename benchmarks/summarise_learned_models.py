@@ -52,7 +52,7 @@ def rows(result: RunResult) -> list[str]:
 
 
 def provenance(result: RunResult, path: str) -> str:
-    return (f"`{path}`: suite {result.suite}, profile {result.profile}, dataset {result.dataset['dataset_hash']}, "
+    return (f"`{path}`: suite {result.suite}, profile {result.profile}, dataset {result.dataset['recipe_hash']}, "
             f"metric {result.metric_backbone}, git {result.git_hash[:7]}, {result.created}")
 
 

@@ -29,7 +29,7 @@ def main() -> None:
         out[r.suite] = {
             "wall_seconds": float(seconds[r.suite]) if r.suite in seconds else None,
             "platform": r.platform, "profile": r.profile, "metric_backbone": r.metric_backbone,
-            "dataset_hash": r.dataset["dataset_hash"], "git_hash": r.git_hash, "created": r.created,
+            "recipe_hash": r.dataset["recipe_hash"], "git_hash": r.git_hash, "created": r.created,
             "models": {k: {name: {"value": m.value, "ci_low": m.ci_low, "ci_high": m.ci_high, "n": m.n,
                                   "excluded": m.excluded} for name, m in mr.metrics.items()}
                        for k, mr in r.models.items()},

@@ -56,8 +56,8 @@ def cmd_data_generate(args) -> int:
 
 
 def _print_summary(m: dict, out: Path) -> None:
-    print(f"{out}: {m['episodes']} episodes, {m['steps']} steps, {m['bytes'] / 1e6:.1f} MB, dataset hash "
-          f"{m['dataset_hash']}; this call {m['generation_seconds_this_call']:.1f} s "
+    print(f"{out}: {m['episodes']} episodes, {m['steps']} steps, {m['bytes'] / 1e6:.1f} MB, recipe "
+          f"{m['recipe_hash']}, content {m['content_hash']}; this call {m['generation_seconds_this_call']:.1f} s "
           f"({m['resumed_shards']} shards kept from an earlier run)")
     print("splits: " + ", ".join(f"{k} {len(v)}" for k, v in m["splits"].items())
           + f"; test: {len(m['test_success'])} successes (D_succ), {len(m['test_failure'])} failures (D_fail)")
@@ -72,7 +72,7 @@ def cmd_data_verify(args) -> int:
     for ref in r.episodes():
         r.load_episode(ref)
     print(f"{args.dir}: OK — {len(r.episodes())} episodes, {len(r.manifest['shards'])} shards, checksums and "
-          f"fields verified (dataset hash {r.dataset_hash})")
+          f"fields verified (recipe {r.recipe_hash}, content {r.content_hash})")
     return 0
 
 
@@ -175,7 +175,7 @@ def cmd_train(args) -> int:
         raise HarnessError(f"world model {args.model!r} is not trainable (nothing to train)")
     prof = _profile(args)
     reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
-    ctx = load_context(prof, reader, checkpoint_dir(args.model, prof.name, reader.dataset_hash))
+    ctx = load_context(prof, reader, checkpoint_dir(args.model, prof.name, reader.recipe_hash))
     train_model(cls, ctx, resume=not args.restart, show_progress=not args.quiet, say=_say)
     return 0
 
@@ -187,7 +187,7 @@ def cmd_policies(args) -> int:
 
     prof = _profile(args)
     reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
-    root = policy_root(prof.name, reader.dataset_hash)
+    root = policy_root(prof.name, reader.recipe_hash)
     if args.action == "train":
         from harness.policies.training import train_policies
 
@@ -197,7 +197,7 @@ def cmd_policies(args) -> int:
                  f"stopped by {s['stopped_by']}, final train loss {s['final_train_loss']:.4f})")
     if args.action == "list":
         ids = trained_policy_ids(root)
-        print(f"learned policies for profile {prof.name}, dataset {reader.dataset_hash} ({root}):")
+        print(f"learned policies for profile {prof.name}, dataset recipe {reader.recipe_hash} ({root}):")
         for pid in ids:
             meta = read_policy_meta(root / pid)
             print(f"  {pid:<22} {meta['architecture']:<12} views {','.join(meta['views'])}  "
@@ -210,7 +210,7 @@ def cmd_policies(args) -> int:
 
     table = real_success_table(prof, reader, list(_csv(args.policies)) if args.policies else None,
                                show_progress=not args.quiet, say=_say)
-    doc = {"profile": prof.name, "dataset_hash": reader.dataset_hash, "policies_config": prof.policies.to_json(),
+    doc = {"profile": prof.name, "recipe_hash": reader.recipe_hash, "policies_config": prof.policies.to_json(),
            "real_success": table}
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -257,7 +257,7 @@ def cmd_judge(args) -> int:
     training = {k: v for k, v in json.loads((judge.directory / COMPLETE).read_text()).items() if k != "calibration"}
     report = {"judge": judge.identity(), "checkpoint": str(judge.directory), "profile": prof.name,
               "judge_config": prof.judge.to_json(),
-              "dataset": {"path": str(reader.root), "dataset_hash": reader.dataset_hash, "env": reader.config["env"],
+              "dataset": {"path": str(reader.root), "recipe_hash": reader.recipe_hash, "env": reader.config["env"],
                           "resolution": reader.resolution, "view": view},
               "training": training, "seconds_to_train_or_load_this_call": round(seconds, 1),
               "calibration": json.loads((judge.directory / CALIBRATION).read_text()),

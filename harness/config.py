@@ -7,8 +7,6 @@ type-checked, so a wrong value fails with the file, the key and what was expecte
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import tomllib
 import typing
 from dataclasses import dataclass
@@ -74,13 +72,14 @@ class DataConfig:
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
 
-    def content_hash(self, exclude=("workers",)) -> str:
-        """Hash of everything that changes the data (the worker count does not)."""
+    def recipe_hash(self) -> str:
+        """The dataset's machine-independent identity: everything that changes the data (the worker count does
+        not), with the plan and data-format versions (``harness.data.identity``)."""
+        from harness.data.identity import recipe_hash
+        from harness.data.layout import FORMAT_VERSION
         from harness.data.plan import PLAN_VERSION  # the same config under another plan is other data
 
-        d = {k: v for k, v in self.to_json().items() if k not in exclude}
-        d["plan_version"] = PLAN_VERSION
-        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+        return recipe_hash(self.to_json(), PLAN_VERSION, FORMAT_VERSION)
 
 
 @dataclass(frozen=True)

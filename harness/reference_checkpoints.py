@@ -1,11 +1,17 @@
 """Reference checkpoints shipped in the repository, so a fresh machine shows the learned models at once.
 
-``adapters/reference_checkpoints/<model>/<profile>-<dataset hash>/`` holds a finished checkpoint's inference
+``adapters/reference_checkpoints/<model>/<profile>-<recipe hash>/`` holds a finished checkpoint's inference
 files (safetensors + JSON; no optimizer state, no token cache) and ``provenance.json``: the sha256 of every
-file, the dataset hash it was trained on, the exact ``harness train`` command, the git hash, the minutes and
-the machine. ``harness run`` installs it into the cache's checkpoint directory when a run needs that model on
-that dataset under that profile and the cache has none — after checking every hash — and says so; on any
-other dataset it is not used (the message names both hashes) and the model is trained as before.
+file, the dataset recipe it was trained on and that dataset's content hash, the exact ``harness train`` command,
+the git hash, the minutes and the machine. ``harness run`` installs it into the cache's checkpoint directory when a
+run needs that model on a dataset of that recipe under that profile and the cache has none — after checking every
+hash — and says so; on a dataset of any other recipe it is not used (the message names both) and the model is
+trained as before.
+
+Checkpoints are matched by *recipe*, which is the same on every machine, not by content, which is what one machine
+generated (``harness.data.identity``). ``datasets/<profile>-<recipe hash>.json`` is the content record of the
+dataset the shipped checkpoints were trained on (every episode's array digests): ``content_check`` compares this
+machine's dataset with it, and every run records and says the result.
 """
 
 from __future__ import annotations
@@ -18,6 +24,8 @@ from harness.data.shards import sha256_file as sha256  # the one file digest of 
 from harness.errors import CheckpointError
 
 PROVENANCE = "provenance.json"
+#: the folder (beside the models' folders) of the shipped checkpoints' dataset content records
+DATASET_RECORDS = "datasets"
 #: files of a training directory that inference does not read, never shipped
 NOT_SHIPPED = ("*.optim.safetensors", "token_cache.npz", "latent_cache.npz", "*.tmp*", "complete.json")
 
@@ -28,8 +36,53 @@ def reference_root() -> Path:
     return Path(__file__).resolve().parent.parent / "adapters" / "reference_checkpoints"
 
 
-def reference_dir(model: str, profile: str, dataset_hash: str) -> Path:
-    return reference_root() / model / f"{profile}-{dataset_hash}"
+def reference_dir(model: str, profile: str, recipe_hash: str) -> Path:
+    return reference_root() / model / f"{profile}-{recipe_hash}"
+
+
+def dataset_record_path(profile: str, recipe_hash: str) -> Path:
+    return reference_root() / DATASET_RECORDS / f"{profile}-{recipe_hash}.json"
+
+
+def read_dataset_record(profile: str, recipe_hash: str) -> dict | None:
+    """The content record of the dataset the shipped ``profile`` checkpoints of this recipe were trained on."""
+    path = dataset_record_path(profile, recipe_hash)
+    if not path.exists():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{path}: not valid JSON ({e})") from None
+    if record.get("recipe_hash") != recipe_hash or not isinstance(record.get("episodes"), dict):
+        raise CheckpointError(f"{path}: expected recipe_hash {recipe_hash} and 'episodes' (id -> array digests)")
+    return record
+
+
+def write_dataset_record(reader, profile: str, about: dict | None = None) -> Path:
+    """Record the content of ``reader``'s dataset as the one this profile's shipped checkpoints were trained on."""
+    path = dataset_record_path(profile, reader.recipe_hash)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"profile": profile, "recipe_hash": reader.recipe_hash, "content_hash": reader.content_hash,
+           **(about or {}), "generated_with": reader.manifest.get("versions"),
+           "episode_lengths": {r.episode_id: r.length for r in reader.episodes()},
+           "episode_policies": {r.episode_id: r.policy for r in reader.episodes()},
+           "episodes": reader.episode_digests()}
+    path.write_text(json.dumps(doc, indent=1) + "\n")
+    return path
+
+
+def content_check(reader, profile: str) -> dict | None:
+    """How this machine's dataset compares with the one the shipped checkpoints of its recipe were trained on
+    (``harness.data.identity.compare_content`` plus both content hashes and a sentence), or None when nothing
+    is shipped for this recipe."""
+    from harness.data.identity import compare_content, describe_comparison
+
+    record = read_dataset_record(profile, reader.recipe_hash)
+    if record is None:
+        return None
+    comparison = compare_content(reader.episode_digests(), record["episodes"])
+    return {"shipped_content_hash": record["content_hash"], "content_hash": reader.content_hash,
+            **comparison, "summary": describe_comparison(comparison, "the shipping machine's dataset")}
 
 
 def shipped_for(model: str, profile: str) -> list[Path]:
@@ -46,20 +99,21 @@ def read_provenance(directory: Path) -> dict:
         raise CheckpointError(f"{path}: missing; not a shipped reference checkpoint") from None
     except json.JSONDecodeError as e:
         raise CheckpointError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(prov, dict) or not isinstance(prov.get("files"), dict) or "dataset_hash" not in prov:
-        raise CheckpointError(f"{path}: expected an object with 'files' (name -> sha256) and 'dataset_hash'")
+    if not isinstance(prov, dict) or not isinstance(prov.get("files"), dict) or "recipe_hash" not in prov:
+        raise CheckpointError(f"{path}: expected an object with 'files' (name -> sha256) and 'recipe_hash' (the "
+                              "dataset recipe it was trained on)")
     return prov
 
 
-def verify(directory: Path, dataset_hash: str | None = None) -> dict:
+def verify(directory: Path, recipe_hash: str | None = None) -> dict:
     """The provenance of a shipped checkpoint after checking it: every listed file present with its sha256,
-    no unlisted file, and (given ``dataset_hash``) trained on that dataset. Raises ``CheckpointError`` naming
-    the file or both hashes."""
+    no unlisted file, and (given ``recipe_hash``) trained on a dataset of that recipe. Raises ``CheckpointError``
+    naming the file or both hashes."""
     directory = Path(directory)
     prov = read_provenance(directory)
-    if dataset_hash is not None and prov["dataset_hash"] != dataset_hash:
-        raise CheckpointError(f"{directory}: this reference checkpoint was trained on dataset {prov['dataset_hash']}, "
-                              f"not on this run's dataset {dataset_hash}; it cannot stand for a model of another "
+    if recipe_hash is not None and prov["recipe_hash"] != recipe_hash:
+        raise CheckpointError(f"{directory}: this reference checkpoint was trained on dataset {prov['recipe_hash']}, "
+                              f"not on this run's dataset recipe {recipe_hash}; it cannot stand for a model of another "
                               "dataset (train one: harness train)")
     for name, digest in prov["files"].items():
         f = directory / name
@@ -77,22 +131,22 @@ def verify(directory: Path, dataset_hash: str | None = None) -> dict:
     return prov
 
 
-def install(model: str, profile: str, dataset_hash: str, dest: Path) -> dict | None:
+def install(model: str, profile: str, recipe_hash: str, dest: Path) -> dict | None:
     """Copy the shipped checkpoint of (model, profile, dataset) into ``dest`` after verifying it; return its
     provenance, or None when none is shipped for this dataset. ``dest`` then holds a finished checkpoint
     (``complete.json`` says where it came from)."""
     from harness.training import COMPLETE
 
-    src = reference_dir(model, profile, dataset_hash)
+    src = reference_dir(model, profile, recipe_hash)
     if not (src / PROVENANCE).exists():
         return None
-    prov = verify(src, dataset_hash)
+    prov = verify(src, recipe_hash)
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     for name in prov["files"]:
         (dest / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(src / name, dest / name)
-    summary = {"model": model, "profile": profile, "dataset_hash": dataset_hash,
+    summary = {"model": model, "profile": profile, "recipe_hash": recipe_hash,
                "source": f"shipped reference checkpoint {src}", "provenance": prov}
     tmp = dest / (COMPLETE + ".tmp")
     tmp.write_text(json.dumps(summary, indent=1) + "\n")
@@ -100,11 +154,20 @@ def install(model: str, profile: str, dataset_hash: str, dest: Path) -> dict | N
     return prov
 
 
-def ship(checkpoint: Path, model: str, profile: str, dataset_hash: str, about: dict) -> Path:
+def ship(checkpoint: Path, model: str, profile: str, reader, about: dict) -> Path:
     """Copy a finished training directory's inference files into the repository's reference folder and write
-    its ``provenance.json`` (``about``: command, git hash, minutes, machine, ...). Returns the new directory."""
+    its ``provenance.json`` (``about``: command, git hash, minutes, machine, ...) and the content record of the
+    dataset it was trained on (``reader``'s). Returns the new directory."""
     checkpoint = Path(checkpoint)
-    dest = reference_dir(model, profile, dataset_hash)
+    recipe_hash = reader.recipe_hash
+    record = read_dataset_record(profile, recipe_hash)
+    if record is not None and record["content_hash"] != reader.content_hash:
+        raise CheckpointError(f"{dataset_record_path(profile, recipe_hash)}: the checkpoints shipped for recipe "
+                              f"{recipe_hash} were trained on content {record['content_hash']}, this dataset is "
+                              f"{reader.content_hash}; ship every model of the recipe from one dataset")
+    if record is None:
+        write_dataset_record(reader, profile)
+    dest = reference_dir(model, profile, recipe_hash)
     if dest.exists():
         shutil.rmtree(dest)
     files = {}
@@ -115,23 +178,25 @@ def ship(checkpoint: Path, model: str, profile: str, dataset_hash: str, about: d
         (dest / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(f, dest / rel)
         files[str(rel)] = sha256(dest / rel)
-    prov = {"model": model, "profile": profile, "dataset_hash": dataset_hash, **about, "files": files,
+    prov = {"model": model, "profile": profile, "recipe_hash": recipe_hash, "dataset_content_hash": reader.content_hash,
+            "dataset_record": str(dataset_record_path(profile, recipe_hash).relative_to(reference_root())),
+            **about, "files": files,
             "bytes": sum((dest / n).stat().st_size for n in files)}
     (dest / PROVENANCE).write_text(json.dumps(prov, indent=1) + "\n")
     return dest
 
 
-def use_shipped(model: str, profile: str, dataset_hash: str, dest: Path, say=print) -> bool:
+def use_shipped(model: str, profile: str, recipe_hash: str, dest: Path, say=print) -> bool:
     """Install the shipped checkpoint for this dataset into ``dest`` when there is one (saying which, and its
     provenance); when only checkpoints of other datasets are shipped, say why none is used. True if installed."""
-    prov = install(model, profile, dataset_hash, dest)
+    prov = install(model, profile, recipe_hash, dest)
     if prov is not None:
-        say(f"{model}: using the shipped reference checkpoint for profile {profile} and dataset {dataset_hash} "
+        say(f"{model}: using the shipped reference checkpoint for profile {profile} and dataset recipe {recipe_hash} "
             f"(trained by `{prov.get('command', '?')}` in {prov.get('minutes', '?')} min on {prov.get('machine', '?')}, "
             f"git {str(prov.get('git_hash', '?'))[:10]}; sha256 of every file checked)")
         return True
     others = [p.name.split("-", 1)[1] for p in shipped_for(model, profile)]
     if others:
-        say(f"{model}: the shipped {profile} checkpoint was trained on dataset {', '.join(others)}, this run's dataset "
-            f"is {dataset_hash}: not used")
+        say(f"{model}: the shipped {profile} checkpoint was trained on a dataset of recipe {', '.join(others)}, this "
+            f"run's dataset is of recipe {recipe_hash}: not used")
     return False

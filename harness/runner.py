@@ -2,7 +2,7 @@
 
 Run directory (names are constants below)::
 
-    run.json          what the run is (suite, profile, eval config, dataset hash, metric backbone and trunk): a resumed run
+    run.json          what the run is (suite, profile, eval config, dataset recipe hash, metric backbone and trunk): a resumed run
                       must match it, so results from different settings are never mixed
     episodes.jsonl    one record per (model, rollout), appended and fsynced batch by batch: a killed run loses at
                       most the batch in flight and recomputes nothing finished
@@ -33,7 +33,7 @@ from harness.errors import ConfigError
 from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD, SuccessJudge
 from harness.models import ADAPTERS
 from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
-from harness.reference_checkpoints import use_shipped
+from harness.reference_checkpoints import content_check, use_shipped
 from harness.results import ModelResult, RunResult
 from harness.rollout import imagine
 from harness.suites import SUITES, Suite, SuiteContext
@@ -127,9 +127,21 @@ def ensure_dataset(profile: Profile, env: str | None, dataset: str | Path | None
     return out
 
 
+def dataset_identity(reader: DatasetReader, profile: Profile, say=print) -> dict:
+    """The dataset's recipe and content hashes (``harness.data.identity``) and, where the repository ships
+    checkpoints for its recipe, how its content compares with the dataset they were trained on (said once)."""
+    identity = {"recipe_hash": reader.recipe_hash, "content_hash": reader.content_hash}
+    check = content_check(reader, profile.name)
+    if check is not None:
+        identity.update(shipped_content_hash=check["shipped_content_hash"], content_vs_shipped=check["summary"],
+                        content_vs_shipped_differ={g: v["differ"] for g, v in check["groups"].items()})
+        say(f"dataset recipe {reader.recipe_hash}, content {reader.content_hash}: {check['summary']}")
+    return identity
+
+
 def load_context(profile: Profile, reader: DatasetReader, checkpoint: Path | None = None) -> LoadContext:
     """What a model is built from for this profile and dataset."""
-    return LoadContext(profile=profile, dataset_dir=reader.root, dataset_hash=reader.dataset_hash,
+    return LoadContext(profile=profile, dataset_dir=reader.root, recipe_hash=reader.recipe_hash,
                        resolution=reader.resolution, views=reader.views,
                        action_dim=int(reader.load_episode(reader.episodes()[0], views=()).actions.shape[1]),
                        checkpoint_dir=checkpoint)
@@ -158,12 +170,12 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
             say(f"{name}: checkpoint {given} (given with --checkpoint)")
             ctx = dataclasses.replace(base, checkpoint_dir=given)
         elif cls.trainable:
-            ctx = dataclasses.replace(base, checkpoint_dir=checkpoint_dir(name, profile.name, reader.dataset_hash))
+            ctx = dataclasses.replace(base, checkpoint_dir=checkpoint_dir(name, profile.name, reader.recipe_hash))
             if not is_trained(ctx.checkpoint_dir):  # a fresh machine: the repository's own checkpoint, if any
-                use_shipped(name, profile.name, reader.dataset_hash, ctx.checkpoint_dir, say)
+                use_shipped(name, profile.name, reader.recipe_hash, ctx.checkpoint_dir, say)
             if not explicit and not is_trained(ctx.checkpoint_dir):
                 # the default model set includes trained models only; naming one in --models trains it
-                skipped[name] = (f"no checkpoint for profile {profile.name} and dataset {reader.dataset_hash}: "
+                skipped[name] = (f"no checkpoint for profile {profile.name} and dataset recipe {reader.recipe_hash}: "
                                  f"name it in --models (or run `harness train --model {name}`) to train it")
                 continue
             ctx = ensure_trained(cls, ctx, show_progress=show_progress, say=say)
@@ -297,6 +309,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     third = third_person_view(reader)
     views = suite_obj.views(reader.views, third)
     net = metrics.lpips_net(require_pretrained=require_pretrained)
+    identity = dataset_identity(reader, prof, say)
     planned, skipped = _load_models(models, suite_obj, prof, reader, views, show_progress, say, checkpoints)
     judged = _judged_keys(suite_obj, planned)
     judge = None
@@ -314,7 +327,9 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "eval": scoring,
                                          **({"checkpoints": {k: str(v) for k, v in sorted(checkpoints.items())}}
                                             if checkpoints else {}),
-                                         "dataset_hash": reader.dataset_hash, "metric_backbone": net.name,
+                                         # a resumed run never mixes two datasets' content
+                                         "recipe_hash": reader.recipe_hash, "content_hash": reader.content_hash,
+                                         "metric_backbone": net.name,
                                          # which trunk file: a resume never mixes two
                                          "metric_trunk": {k: net.provenance.get(k) for k in ("source", "sha256")}}))
     _check_run_dir(run_dir, fingerprint, overwrite, judge.identity() if judge is not None else None)
@@ -339,7 +354,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                        harness_version=_version(), git_hash=git_hash(), platform=platform_info(env_name),
                        profile=prof.name, config=prof.eval.to_json(), seed=prof.eval.seed,
                        metric_backbone=net.name, metric_provenance=net.provenance,
-                       dataset={"path": str(data_dir), "dataset_hash": reader.dataset_hash, "env": env_name,
+                       dataset={"path": str(data_dir), **identity, "env": env_name,
                                 "name": label,
                                 "resolution": reader.resolution, "views": list(reader.views),
                                 "third_person_view": third},

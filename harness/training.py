@@ -1,6 +1,6 @@
 """Training trainable adapters: ``harness train --model M`` and the implicit step of ``harness run``.
 
-A checkpoint directory is keyed by (model, profile, dataset hash) (``harness.paths.checkpoint_dir``). The
+A checkpoint directory is keyed by (model, profile, dataset recipe hash) (``harness.paths.checkpoint_dir``). The
 adapter's ``train`` writes safetensors + JSON config there and may resume from what it finds; the harness
 writes ``complete.json`` only after ``train`` returns, so a killed training is resumed, never mistaken for a
 finished one.
@@ -37,11 +37,11 @@ def train_model(cls: type[WorldModel], ctx: LoadContext, resume: bool = True, sh
     ckpt = Path(ctx.checkpoint_dir)
     ckpt.mkdir(parents=True, exist_ok=True)
     (ckpt / COMPLETE).unlink(missing_ok=True)
-    say(f"training {cls.name} (profile {ctx.profile.name}, dataset {ctx.dataset_hash}) into {ckpt}"
+    say(f"training {cls.name} (profile {ctx.profile.name}, dataset recipe {ctx.recipe_hash}) into {ckpt}"
         + (" — resuming from its last checkpoint" if resume and any(ckpt.iterdir()) else ""))
     t0 = time.time()
     summary = cls.train(ctx, resume=resume, show_progress=show_progress) or {}
-    summary = {"model": cls.name, "profile": ctx.profile.name, "dataset_hash": ctx.dataset_hash,
+    summary = {"model": cls.name, "profile": ctx.profile.name, "recipe_hash": ctx.recipe_hash,
                "seconds_this_call": round(time.time() - t0, 2), **summary}
     tmp = ckpt / (COMPLETE + ".tmp")
     tmp.write_text(json.dumps(summary, indent=1, default=str) + "\n")
@@ -55,7 +55,7 @@ def ensure_trained(cls: type[WorldModel], ctx: LoadContext, show_progress: bool 
     if not cls.trainable:
         return replace(ctx, checkpoint_dir=None)
     if not is_trained(ctx.checkpoint_dir):
-        say(f"{cls.name}: no finished checkpoint for profile {ctx.profile.name} and dataset {ctx.dataset_hash}; "
+        say(f"{cls.name}: no finished checkpoint for profile {ctx.profile.name} and dataset recipe {ctx.recipe_hash}; "
             "training one first")
         train_model(cls, ctx, resume=True, show_progress=show_progress, say=say)
     return ctx

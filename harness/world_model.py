@@ -133,7 +133,7 @@ class LoadContext:
 
     profile: Any  # harness.config.Profile
     dataset_dir: Path | None = None
-    dataset_hash: str | None = None
+    recipe_hash: str | None = None
     resolution: int | None = None
     views: tuple[str, ...] = ()
     action_dim: int | None = None

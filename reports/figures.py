@@ -104,7 +104,7 @@ def provenance_line(result: RunResult) -> str:
     pf = result.platform
     return (f"{pf.get('env', '?')} on {pf.get('machine', '?')}/{pf.get('device', '?')}, suite {result.suite}, "
             f"profile {result.profile}, backbone {result.metric_backbone}, "
-            f"dataset {result.dataset.get('dataset_hash', '?')}, git {(result.git_hash or 'unknown')[:12]}")
+            f"dataset recipe {result.dataset.get('recipe_hash', '?')}, content {result.dataset.get('content_hash', '?')}, git {(result.git_hash or 'unknown')[:12]}")
 
 
 def rollout_strip(title: str, rollouts: list[Rollout], footer: str = "") -> Image.Image:

@@ -74,7 +74,7 @@ def dworldeval_smoke(tmp_path_factory, suite_dataset, smoke_profile):
     from harness.world_model import LoadContext
 
     reader = DatasetReader(suite_dataset)
-    ctx = LoadContext(profile=smoke_profile, dataset_dir=suite_dataset, dataset_hash=reader.dataset_hash,
+    ctx = LoadContext(profile=smoke_profile, dataset_dir=suite_dataset, recipe_hash=reader.recipe_hash,
                       resolution=reader.resolution, views=reader.views,
                       checkpoint_dir=tmp_path_factory.mktemp("dworldeval_ckpt"))
     summary = DWorldEvalAdapter.train(ctx, show_progress=False)

@@ -34,7 +34,7 @@ def trained(tmp_path_factory, suite_dataset, smoke_profile):
     reader = DatasetReader(suite_dataset)
     out = {}
     for name in BASELINES:
-        ctx = LoadContext(profile=smoke_profile, dataset_dir=suite_dataset, dataset_hash=reader.dataset_hash,
+        ctx = LoadContext(profile=smoke_profile, dataset_dir=suite_dataset, recipe_hash=reader.recipe_hash,
                           resolution=reader.resolution, views=reader.views,
                           checkpoint_dir=tmp_path_factory.mktemp(f"{name}_ckpt"))
         out[name] = (ctx, ADAPTERS.get(name).train(ctx, show_progress=False))

@@ -138,11 +138,11 @@ def test_interrupted_generation_resumes(smoke_dataset, smoke_cfg, tmp_path):
     m2 = generate_dataset(smoke_cfg, dst, show_progress=False)
     assert m2["resumed_shards"] == len(manifest["shards"]) - 1
     assert all((dst / f).stat().st_mtime_ns == t for f, t in kept.items()), "finished shards are not rewritten"
-    assert m2["dataset_hash"] == manifest["dataset_hash"], "resumed dataset equals the uninterrupted one"
+    assert m2["recipe_hash"] == manifest["recipe_hash"], "resumed dataset equals the uninterrupted one"
     # a corrupt finished shard is regenerated, not trusted
     (dst / victim).write_bytes(b"garbage")
     m3 = generate_dataset(smoke_cfg, dst, show_progress=False)
-    assert m3["resumed_shards"] == len(manifest["shards"]) - 1 and m3["dataset_hash"] == manifest["dataset_hash"]
+    assert m3["resumed_shards"] == len(manifest["shards"]) - 1 and m3["recipe_hash"] == manifest["recipe_hash"]
     with pytest.raises(ConfigError, match="different config"):
         generate_dataset(dataclasses.replace(smoke_cfg, seed=99), dst, show_progress=False)
 
@@ -184,14 +184,14 @@ def test_plan_version_is_part_of_the_config_hash(monkeypatch):
     from harness.data import plan
 
     cfg = load_profile("smoke").data
-    before = cfg.content_hash()
+    before = cfg.recipe_hash()
     monkeypatch.setattr(plan, "PLAN_VERSION", plan.PLAN_VERSION + 1)
-    assert cfg.content_hash() != before
+    assert cfg.recipe_hash() != before
 
 
 def test_parallel_generation_equals_serial(smoke_dataset, smoke_cfg, tmp_path):
     m = generate_dataset(dataclasses.replace(smoke_cfg, workers=2), tmp_path / "par", show_progress=False)
-    assert m["dataset_hash"] == smoke_dataset[1]["dataset_hash"]
+    assert m["recipe_hash"] == smoke_dataset[1]["recipe_hash"]
 
 
 def test_bad_config_values_are_named():

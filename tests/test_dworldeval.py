@@ -347,7 +347,7 @@ def test_a_dataset_without_train_episodes_is_refused_by_name(tmp_path, smoke_pro
                               test_fraction=0.5, max_steps=8)
     generate_dataset(cfg, tmp_path / "ds", show_progress=False)
     reader = DatasetReader(tmp_path / "ds")
-    ctx = LoadContext(profile=smoke_profile, dataset_dir=tmp_path / "ds", dataset_hash=reader.dataset_hash,
+    ctx = LoadContext(profile=smoke_profile, dataset_dir=tmp_path / "ds", recipe_hash=reader.recipe_hash,
                       resolution=reader.resolution, views=reader.views, checkpoint_dir=tmp_path / "ckpt")
     with pytest.raises(ConfigError, match="no train episodes.*--episodes"):
         DWorldEvalAdapter.train(ctx, show_progress=False)

@@ -23,7 +23,7 @@ def trained(suite_dataset, smoke_profile):
 
     reader = DatasetReader(suite_dataset)
     summary = train_policies(smoke_profile, reader, show_progress=False, say=lambda *_: None)
-    root = policy_root(smoke_profile.name, reader.dataset_hash)
+    root = policy_root(smoke_profile.name, reader.recipe_hash)
     return reader, root, trained_policy_ids(root), summary
 
 

@@ -111,7 +111,7 @@ def make_run(run_dir: Path, suite: str) -> RunResult:
                                  "policies": {"episodes_per_task": 2, "max_steps": 12},
                                  "executor": {"executor": "local"}},
         seed=0, metric_backbone="lpips[alex]",
-        dataset={"path": "/data/smoke", "dataset_hash": "feedbeef", "env": "metaworld", "resolution": 32,
+        dataset={"path": "/data/smoke", "recipe_hash": "feedbeef", "env": "metaworld", "resolution": 32,
                  "views": ["corner", "gripperPOV"], "third_person_view": "corner"},
         models=models, skipped_models={"ctrlworld": "no checkpoint"}, policies=policies)
     run_dir.mkdir(parents=True, exist_ok=True)

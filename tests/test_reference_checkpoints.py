@@ -14,19 +14,21 @@ from harness.training import COMPLETE, is_trained
 def shipped(dworldeval_smoke, tmp_path, monkeypatch):
     ctx, _ = dworldeval_smoke
     monkeypatch.setattr(rc, "reference_root", lambda: tmp_path / "reference_checkpoints")
-    d = rc.ship(ctx.checkpoint_dir, "dworldeval", "smoke", ctx.dataset_hash,
+    from harness.data.reader import DatasetReader
+
+    d = rc.ship(ctx.checkpoint_dir, "dworldeval", "smoke", DatasetReader(ctx.dataset_dir),
                 {"command": "harness train --model dworldeval --profile smoke", "minutes": 1.0, "machine": "test"})
     return ctx, d
 
 
 def test_shipping_keeps_inference_files_with_their_hashes(shipped):
     ctx, d = shipped
-    prov = rc.verify(d, ctx.dataset_hash)
+    prov = rc.verify(d, ctx.recipe_hash)
     names = set(prov["files"])
     assert "transformer.safetensors" in names and "image_tokenizer/image_tokenizer.safetensors" in names
     assert not [n for n in names if "optim" in n or n.endswith(".npz") or n == COMPLETE]
     assert all(rc.sha256(d / n) == h for n, h in prov["files"].items())
-    assert prov["command"].startswith("harness train") and prov["dataset_hash"] == ctx.dataset_hash
+    assert prov["command"].startswith("harness train") and prov["recipe_hash"] == ctx.recipe_hash
 
 
 def test_installed_checkpoint_loads_and_predicts_as_the_original(shipped, tmp_path, suite_dataset):
@@ -38,8 +40,8 @@ def test_installed_checkpoint_loads_and_predicts_as_the_original(shipped, tmp_pa
     ctx, _ = shipped
     dest = tmp_path / "cache_ckpt"
     said = []
-    assert rc.use_shipped("dworldeval", "smoke", ctx.dataset_hash, dest, said.append)
-    assert is_trained(dest) and "shipped reference checkpoint" in said[0] and ctx.dataset_hash in said[0]
+    assert rc.use_shipped("dworldeval", "smoke", ctx.recipe_hash, dest, said.append)
+    assert is_trained(dest) and "shipped reference checkpoint" in said[0] and ctx.recipe_hash in said[0]
     assert "shipped reference checkpoint" in json.loads((dest / COMPLETE).read_text())["source"]
     reader = DatasetReader(suite_dataset)
     ref = sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[0]
@@ -57,12 +59,12 @@ def test_installed_checkpoint_loads_and_predicts_as_the_original(shipped, tmp_pa
 
 def test_a_shipped_checkpoint_of_another_dataset_is_refused_by_name(shipped, tmp_path):
     ctx, d = shipped
-    with pytest.raises(CheckpointError, match=f"trained on dataset {ctx.dataset_hash}, not on this run's dataset "
-                                              "0123456789abcdef"):
+    with pytest.raises(CheckpointError, match=f"trained on a dataset of recipe {ctx.recipe_hash}, not of this run's "
+                                              "recipe 0123456789abcdef"):
         rc.verify(d, "0123456789abcdef")
     said = []
     assert not rc.use_shipped("dworldeval", "smoke", "0123456789abcdef", tmp_path / "other", said.append)
-    assert "not used" in said[0] and ctx.dataset_hash in said[0] and not (tmp_path / "other").exists()
+    assert "not used" in said[0] and ctx.recipe_hash in said[0] and not (tmp_path / "other").exists()
 
 
 def test_an_altered_or_foreign_file_is_refused(shipped):
@@ -71,7 +73,7 @@ def test_an_altered_or_foreign_file_is_refused(shipped):
     data = w.read_bytes()
     w.write_bytes(data[:-8] + b"\0" * 8)
     with pytest.raises(CheckpointError, match="transformer.safetensors: sha256"):
-        rc.verify(d, ctx.dataset_hash)
+        rc.verify(d, ctx.recipe_hash)
     w.write_bytes(data)
     (d / "extra.bin").write_bytes(b"x")
     with pytest.raises(CheckpointError, match="files not in provenance.json: extra.bin"):
@@ -89,15 +91,15 @@ def test_the_shipped_quick_dworldeval_checkpoint_verifies_loads_and_is_the_quick
 
     (shipped,) = rc.shipped_for("dworldeval", "quick")
     prov = rc.verify(shipped)
-    dataset_hash = shipped.name.split("-", 1)[1]
-    assert prov["dataset_hash"] == dataset_hash and prov["bytes"] <= 20e6
+    recipe_hash = shipped.name.split("-", 1)[1]
+    assert prov["recipe_hash"] == recipe_hash and prov["bytes"] <= 20e6
     assert prov["command"] == "harness train --model dworldeval --profile quick"
     assert prov["git_hash"] and prov["minutes"] > 0 and prov["machine"]
     model = DWorldEvalModel.load(shipped)
     quick = load_profile("quick").model_config("dworldeval")
     differs = {f.name for f in dataclasses.fields(quick) if getattr(quick, f.name) != getattr(model.cfg, f.name)}
     assert differs <= RESUMABLE_KEYS, differs
-    with pytest.raises(CheckpointError, match=f"trained on dataset {dataset_hash}, not on this run's dataset"):
+    with pytest.raises(CheckpointError, match=f"trained on a dataset of recipe {recipe_hash}, not of this run's"):
         rc.verify(shipped, "0" * 16)
 
 
@@ -114,7 +116,7 @@ def test_the_shipped_quick_baseline_checkpoints_verify_load_and_are_the_quick_re
 
     (shipped,) = rc.shipped_for(name, "quick")
     prov = rc.verify(shipped)
-    assert prov["dataset_hash"] == shipped.name.split("-", 1)[1] and prov["bytes"] <= 12e6
+    assert prov["recipe_hash"] == shipped.name.split("-", 1)[1] and prov["bytes"] <= 12e6
     assert prov["command"] == f"harness train --model {name} --profile quick"
     assert prov["git_hash"] and 0 < prov["minutes"] <= 30 and prov["machine"]
     cls = ADAPTERS.get(name)
@@ -135,3 +137,47 @@ def test_the_shipped_quick_success_judge_verifies_and_loads():
     assert prov["command"] == "harness judge --profile quick" and prov["git_hash"] and prov["minutes"] > 0
     judge = FrameSuccessClassifier.load(shipped)
     assert judge.name
+
+
+def test_every_shipped_quick_checkpoint_is_of_the_quick_recipe_with_its_dataset_record():
+    """Shipped checkpoints are matched by recipe (the same on every machine), so their folder names must be the
+    quick profile's recipe hash as this code computes it; the content record of the dataset they were trained on
+    is shipped beside them and its content hash is the one each provenance names."""
+    from harness.config import data_config_for, load_profile
+    from harness.data.identity import content_hash
+
+    recipe = data_config_for(load_profile("quick")).recipe_hash()
+    record = rc.read_dataset_record("quick", recipe)
+    assert record is not None and len(record["episodes"]) == 300
+    assert content_hash(record["episodes"]) == record["content_hash"]
+    for model in ("dworldeval", "worldgym", "ctrlworld", "worldeval", "success-judge"):
+        (shipped,) = rc.shipped_for(model, "quick")
+        prov = rc.verify(shipped, recipe)
+        assert prov["dataset_content_hash"] == record["content_hash"], model
+        assert rc.reference_root() / prov["dataset_record"] == rc.dataset_record_path("quick", recipe)
+
+
+def test_content_check_names_the_groups_that_differ(suite_dataset, tmp_path, monkeypatch):
+    """A dataset compared with the shipped record of its recipe: identical, then with one episode's proprio and
+    another's frames digests altered in the record, named group by group and episode by episode."""
+    from harness.data.reader import DatasetReader
+
+    monkeypatch.setattr(rc, "reference_root", lambda: tmp_path / "reference_checkpoints")
+    reader = DatasetReader(suite_dataset)
+    assert rc.content_check(reader, "smoke") is None  # nothing shipped for this recipe
+    path = rc.write_dataset_record(reader, "smoke")
+    same = rc.content_check(reader, "smoke")
+    assert same["identical"] and "identical to the shipping machine's dataset" in same["summary"]
+    record = json.loads(path.read_text())
+    first, second = sorted(record["episodes"])[:2]
+    record["episodes"][first]["proprio"] = "0" * 16
+    path.write_text(json.dumps(record))
+    proprio_only = rc.content_check(reader, "smoke")
+    assert not proprio_only["identical"] and proprio_only["identical_for_metrics"]
+    assert proprio_only["groups"]["proprio"]["examples"] == [first]
+    assert f"proprio in 1/{len(record['episodes'])} episodes" in proprio_only["summary"]
+    assert "what the metrics read (frames, actions, success, progress) is identical" in proprio_only["summary"]
+    record["episodes"][second]["frames"] = "0" * 16
+    path.write_text(json.dumps(record))
+    frames = rc.content_check(reader, "smoke")
+    assert not frames["identical_for_metrics"] and "WHAT THE METRICS READ DIFFERS" in frames["summary"]

@@ -90,7 +90,7 @@ def make_result(suite: str) -> RunResult:
                   "torch": "2.14.1", "lpips": "0.1.4"},
         profile="smoke", config={}, seed=0,
         metric_backbone="lpips[alex-random]" if suite == "consistency" else "lpips[alex]",
-        dataset={"path": "/data/smoke", "dataset_hash": "feedbeef", "env": "metaworld", "resolution": 16,
+        dataset={"path": "/data/smoke", "recipe_hash": "feedbeef", "env": "metaworld", "resolution": 16,
                  "views": ["corner", "gripperPOV"], "third_person_view": "corner"},
         models=models, skipped_models={"ctrlworld": "no checkpoint"} if suite == "controllability" else {},
         rollouts=rollouts)
@@ -328,7 +328,7 @@ def test_fidelity_over_platforms_groups_rows_by_platform(tmp_path):
 
     mw = write_run(tmp_path / "run" / "metaworld", "fidelity")
     lib = dataclasses.replace(make_result("fidelity"), platform={**mw.platform, "env": "libero"},
-                              dataset={**mw.dataset, "env": "libero", "dataset_hash": "cafe0001"})
+                              dataset={**mw.dataset, "env": "libero", "recipe_hash": "cafe0001"})
     (tmp_path / "run" / "libero").mkdir()
     lib.save(tmp_path / "run" / "libero" / "results.json")
     table = fidelity_tables_over([mw, lib])[0]

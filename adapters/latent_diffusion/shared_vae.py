@@ -1,6 +1,6 @@
 """Where the baselines' shared VAE lives and how a baseline gets it.
 
-One VAE per (profile, dataset hash, VAE architecture): ``$HARNESS_CACHE/checkpoints/latent-vae/<profile>-<dataset
+One VAE per (profile, dataset recipe hash, VAE architecture): ``$HARNESS_CACHE/checkpoints/latent-vae/<profile>-<dataset
 hash>-<architecture hash>/``. The first baseline trained on a dataset trains it (resumably); the others find it
 finished and reuse it. Each baseline's checkpoint keeps its own copy in ``vae/`` (hard-linked where the file
 system allows), so a checkpoint directory is complete on its own and can be shipped or moved.
@@ -19,8 +19,8 @@ VAE_DIR = "vae"  # inside a baseline's checkpoint
 VAE_FILES = (f"{CHECKPOINT}.json", f"{CHECKPOINT}.safetensors", SUMMARY_FILE)
 
 
-def shared_vae_dir(profile: str, dataset_hash: str, cfg: VAEConfig) -> Path:
-    return default_cache() / CHECKPOINTS / "latent-vae" / f"{profile}-{dataset_hash}-{cfg.architecture_hash()}"
+def shared_vae_dir(profile: str, recipe_hash: str, cfg: VAEConfig) -> Path:
+    return default_cache() / CHECKPOINTS / "latent-vae" / f"{profile}-{recipe_hash}-{cfg.architecture_hash()}"
 
 
 def ensure_vae(reader, cfg: VAEConfig, profile: str, checkpoint: Path, show_progress: bool = True, log=print) -> dict:
@@ -30,7 +30,7 @@ def ensure_vae(reader, cfg: VAEConfig, profile: str, checkpoint: Path, show_prog
     own = Path(checkpoint) / VAE_DIR
     if is_trained(own):
         return json.loads((own / SUMMARY_FILE).read_text())
-    shared = shared_vae_dir(profile, reader.dataset_hash, cfg)
+    shared = shared_vae_dir(profile, reader.recipe_hash, cfg)
     if is_trained(shared):
         log(f"latent VAE: reusing the one trained for this dataset ({shared})")
     else:

@@ -202,7 +202,7 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
         raise ConfigError(f"{name}: dataset {dataset_dir} has no train episodes; generate more episodes a task")
     val_refs = reader.episodes(split="val") or reader.episodes(split="test")
     summary: dict = {"vae": ensure_vae(reader, cfg.vae_config(), profile, out, show_progress, log)}
-    shared = shared_vae_dir(profile, reader.dataset_hash, cfg.vae_config())
+    shared = shared_vae_dir(profile, reader.recipe_hash, cfg.vae_config())
     vae = ConvVAE.load(out / VAE_DIR)
 
     episodes = {r.episode_id: reader.load_episode(r, views=()) for r in train_refs + val_refs}

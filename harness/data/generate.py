@@ -7,7 +7,6 @@ verifies them by checksum against the plan and generates only the rest. The mani
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import platform
@@ -21,6 +20,7 @@ from pathlib import Path
 
 from harness.config import DataConfig
 from harness.data import layout
+from harness.data.identity import content_hash
 from harness.data.plan import PLAN_VERSION, EpisodePlan, group_by_shard, plan_episodes
 from harness.data.shards import finished_shard, write_shard, write_sidecar
 from harness.errors import ConfigError
@@ -57,6 +57,31 @@ def _generate_shard(cfg_json: dict, out: str, shard: str, plans_json: list[dict]
     record = write_shard(root / shard, cfg.env, episodes, cfg.compression_level)
     write_sidecar((root / shard).with_suffix(".json"), record)
     return record
+
+
+def planned_episode_digests(cfg: DataConfig, episode_ids: list[str]) -> dict[str, dict[str, str]]:
+    """Roll the planned episodes ``episode_ids`` of ``cfg`` out in this process, exactly as generation does, and
+    return each one's array digests (``harness.data.identity``) without writing anything: what a check of
+    machine-independence compares with a dataset's content record (``harness.data.reproduce``)."""
+    from harness.data.episode import record_episode
+    from harness.data.identity import episode_digests
+    from harness.policies import make_policy, parse_policy_spec
+
+    plans = {p.episode_id: p for p in plan_episodes(cfg)}
+    unknown = [e for e in episode_ids if e not in plans]
+    if unknown:
+        raise ConfigError(f"episodes {', '.join(unknown)} are not in the plan of this config "
+                          f"({len(plans)} episodes, e.g. {next(iter(plans))})")
+    env = _backend(cfg)
+    out = {}
+    for eid in episode_ids:
+        plan = plans[eid]
+        spec = env.task_spec(plan.task)
+        max_steps = min(spec.max_steps, cfg.max_steps) if cfg.max_steps else spec.max_steps
+        rec = record_episode(env, make_policy(plan.policy, env), plan.task, plan.seed, cfg.views, max_steps,
+                             cfg.success_hold, noise=parse_policy_spec(plan.policy)[1])
+        out[eid] = episode_digests(rec.frames, rec.actions, rec.sim_success, rec.progress, rec.proprio, rec.states)
+    return out
 
 
 def versions(env: str | None = None) -> dict:
@@ -105,14 +130,14 @@ def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, sho
     out = Path(out)
     plans = plan_episodes(cfg)
     plan_doc = {"format_version": layout.FORMAT_VERSION, "plan_version": PLAN_VERSION, "config": cfg.to_json(),
-                "config_hash": cfg.content_hash(), "episodes": [p.to_json() for p in plans]}
+                "recipe_hash": cfg.recipe_hash(), "episodes": [p.to_json() for p in plans]}
     plan_path = out / layout.PLAN
     if plan_path.exists() and not overwrite:
         old = json.loads(plan_path.read_text())
-        if old.get("config_hash") != plan_doc["config_hash"]:
+        if old.get("recipe_hash") != plan_doc["recipe_hash"]:
             raise ConfigError(
-                f"{out} holds a dataset generated with a different config (config hash {old.get('config_hash')}, "
-                f"requested {plan_doc['config_hash']}); choose another --out or pass --overwrite")
+                f"{out} holds a dataset of a different recipe (recipe hash {old.get('recipe_hash')}, "
+                f"requested {plan_doc['recipe_hash']}); choose another --out or pass --overwrite")
     if overwrite:
         for name in (layout.SHARD_DIR, layout.MANIFEST, layout.PLAN):
             p = out / name
@@ -151,7 +176,7 @@ def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, sho
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
     bar.close()
-    manifest = build_manifest(cfg, plan_doc["config_hash"], [records[s] for s in shards],
+    manifest = build_manifest(cfg, plan_doc["recipe_hash"], [records[s] for s in shards],
                               generation_s=time.perf_counter() - t0, resumed_shards=len(shards) - len(pending))
     tmp = out / (layout.MANIFEST + ".partial")
     tmp.write_text(json.dumps(manifest, indent=1))
@@ -159,7 +184,7 @@ def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, sho
     return manifest
 
 
-def build_manifest(cfg: DataConfig, config_hash: str, shard_records: list[dict], generation_s: float,
+def build_manifest(cfg: DataConfig, recipe: str, shard_records: list[dict], generation_s: float,
                    resumed_shards: int) -> dict:
     episodes = [e for r in shard_records for e in r["episodes"]]
     splits = {s: [e["episode_id"] for e in episodes if e["split"] == s] for s in layout.SPLITS}
@@ -167,13 +192,13 @@ def build_manifest(cfg: DataConfig, config_hash: str, shard_records: list[dict],
     rates: dict[str, dict[str, list]] = {}
     for e in episodes:
         rates.setdefault(e["task"], {}).setdefault(e["policy"], []).append(e["success"])
-    digest = hashlib.sha256((config_hash + "".join(r["sha256"] for r in shard_records)).encode()).hexdigest()
     return {
         "format_version": layout.FORMAT_VERSION,
         "plan_version": PLAN_VERSION,
-        "dataset_hash": digest[:16],
+        # what was asked for (the same on every machine) and what this machine generated (harness.data.identity)
+        "recipe_hash": recipe,
+        "content_hash": content_hash({e["episode_id"]: e["digests"] for e in episodes}),
         "config": cfg.to_json(),
-        "config_hash": config_hash,
         "versions": versions(cfg.env),
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "generation_seconds_this_call": round(generation_s, 2),

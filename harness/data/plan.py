@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass
 from harness.config import DataConfig
 from harness.data import layout
 
-# Bumped whenever the same config would give another plan; part of DataConfig.content_hash, so a dataset of an
+# Bumped whenever the same config would give another plan; part of DataConfig.recipe_hash, so a dataset of an
 # older plan is never taken from the cache for a newer one. 2: one policy rotation across tasks, and
 # failure_test_fraction.
 PLAN_VERSION = 2

@@ -86,7 +86,10 @@ class DatasetReader:
             self.manifest = json.loads(mpath.read_text())
         except json.JSONDecodeError as e:
             raise DatasetError(f"{mpath}: not valid JSON ({e})") from None
-        for key in ("format_version", "config", "shards", "splits", "dataset_hash"):
+        if "recipe_hash" not in self.manifest and "dataset_hash" in self.manifest:
+            raise DatasetError(f"{mpath}: made by an older harness (one hash of the shard files, no recipe and content "
+                               "identity); generate it again: harness data generate --overwrite (with its --out)")
+        for key in ("format_version", "config", "shards", "splits", "recipe_hash", "content_hash"):
             if key not in self.manifest:
                 raise DatasetError(f"{mpath}: missing key {key!r}")
         if self.manifest["format_version"] != layout.FORMAT_VERSION:
@@ -113,8 +116,18 @@ class DatasetReader:
         self._files: dict[str, h5py.File] = {}
 
     @property
-    def dataset_hash(self) -> str:
-        return self.manifest["dataset_hash"]
+    def recipe_hash(self) -> str:
+        """What was asked for: the same on every machine (``harness.data.identity``); checkpoints are keyed by it."""
+        return self.manifest["recipe_hash"]
+
+    @property
+    def content_hash(self) -> str:
+        """What this machine generated: a digest of every episode's arrays (``harness.data.identity``)."""
+        return self.manifest["content_hash"]
+
+    def episode_digests(self) -> dict[str, dict[str, str]]:
+        """Episode id -> the digest of each of its array groups (``harness.data.identity.ARRAY_GROUPS``)."""
+        return {e["episode_id"]: e["digests"] for shard in self.manifest["shards"] for e in shard["episodes"]}
 
     # ---- selection -----------------------------------------------------------------------------------------
     def episodes(self, split: str | None = None, task: str | None = None,

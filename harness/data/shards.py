@@ -12,6 +12,7 @@ import numpy as np
 
 from harness.data import layout
 from harness.data.episode import EpisodeRecord
+from harness.data.identity import episode_digests
 from harness.data.plan import EpisodePlan
 from harness.errors import DatasetError
 
@@ -60,7 +61,10 @@ def write_shard(path: Path, env_name: str, episodes: list[tuple[EpisodePlan, Epi
         "episodes": [
             {**plan.to_json(), "episode_id": plan.episode_id, "success": rec.success, "length": rec.length,
              "noise": rec.noise, "first_success_step": rec.attrs["first_success_step"],
-             "final_progress": float(rec.progress[-1])}
+             "final_progress": float(rec.progress[-1]),
+             # the content identity (harness.data.identity): a digest of each array group, from the arrays
+             "digests": episode_digests(rec.frames, rec.actions, rec.sim_success, rec.progress, rec.proprio,
+                                        rec.states)}
             for plan, rec in episodes
         ],
     }

@@ -15,7 +15,7 @@ the ground-truth frames of the dataset's **train** split, labelled with the simu
   final frames the suites judge, D_succ beside D_fail) and only over- or under-confidence is corrected. Without
   val episodes of both kinds T = 1, and ``calibration.json`` says it was not fitted.
 
-Checkpoint directory ``harness.paths.checkpoint_dir("success-judge", profile, dataset hash)``:
+Checkpoint directory ``harness.paths.checkpoint_dir("success-judge", profile, dataset recipe hash)``:
 ``judge.safetensors`` / ``judge.optim.safetensors`` / ``judge.json`` (``harness.checkpoints``: weights, AdamW
 state, vocabulary, view, resolution, progress), ``train_config.json`` (the ``[judge]`` table it was trained
 under), ``calibration.json`` (T and the val numbers), and ``complete.json`` written last, only when training
@@ -42,7 +42,7 @@ from harness.judges import JudgeError, SuccessJudge
 from harness.judges.evaluation import SplitFrames, binary_summary, fit_temperature, load_split_frames
 from harness.training import config_changes
 
-#: the checkpoint directory's model key: ``checkpoint_dir(JUDGE_MODEL, profile, dataset_hash)``
+#: the checkpoint directory's model key: ``checkpoint_dir(JUDGE_MODEL, profile, recipe_hash)``
 JUDGE_MODEL = "success-judge"
 WEIGHTS = "judge"  # the checkpoint stem (harness.checkpoints)
 TRAIN_CONFIG = "train_config.json"
@@ -72,7 +72,7 @@ def torch_threads(n: int):
 def judge_checkpoint_dir(profile: Profile, reader: DatasetReader) -> Path:
     from harness.paths import checkpoint_dir
 
-    return checkpoint_dir(JUDGE_MODEL, profile.name, reader.dataset_hash)
+    return checkpoint_dir(JUDGE_MODEL, profile.name, reader.recipe_hash)
 
 
 class FrameSuccessClassifier(SuccessJudge):
@@ -294,7 +294,7 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
 
     def meta() -> dict:
         return {"vocabulary": vocabulary, "view": view, "resolution": reader.resolution, "config": cfg.to_json(),
-                "dataset_hash": reader.dataset_hash, "seconds": seconds_before + time.time() - t0,
+                "recipe_hash": reader.recipe_hash, "seconds": seconds_before + time.time() - t0,
                 "losses": losses[-200:]}
 
     bar = tqdm(total=cfg.steps, initial=step, desc="success judge", unit="update", disable=not show_progress)
@@ -371,16 +371,16 @@ def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, sho
 
         shutil.rmtree(out)
     if not is_trained(out) and not restart:  # a fresh machine: the repository's own judge for this dataset, if any
-        use_shipped(JUDGE_MODEL, profile.name, reader.dataset_hash, out, say)
+        use_shipped(JUDGE_MODEL, profile.name, reader.recipe_hash, out, say)
     if not is_trained(out):
-        say(f"success judge: no finished checkpoint for profile {profile.name} and dataset {reader.dataset_hash}; "
+        say(f"success judge: no finished checkpoint for profile {profile.name} and dataset recipe {reader.recipe_hash}; "
             f"training one into {out} (at most {profile.judge.steps} updates or {profile.judge.seconds:.0f} s)")
         (out / COMPLETE).unlink(missing_ok=True)
         t0 = time.time()
         summary = train_success_judge(profile.judge, reader, view, out, resume=True, show_progress=show_progress,
                                       say=say)
         write_json(out / COMPLETE, {"model": JUDGE_MODEL, "profile": profile.name,
-                                    "dataset_hash": reader.dataset_hash,
+                                    "recipe_hash": reader.recipe_hash,
                                     "seconds_this_call": round(time.time() - t0, 2), **summary})
         say(f"success judge: trained in {time.time() - t0:.0f} s ({summary['steps']} updates, stopped by "
             f"{summary['stopped_by']}; temperature {summary['calibration']['temperature']:.3g}): {out}")

@@ -4,7 +4,7 @@ A world model returns images, not simulator states, so the policies that the pol
 frames only (``PolicyConfig.views``, the third-person view by default) — the same frames whether they come from
 the simulator (real success) or from a world model (imagined success). ``harness policies train`` trains the
 family (``harness.policies.training``); each saved snapshot is a policy with an id (``bc-cnn@600``,
-``alexnet-mlp@3000``) in ``policy_root(profile, dataset hash)/<id>/``: ``policy.safetensors`` (its weights) and
+``alexnet-mlp@3000``) in ``policy_root(profile, dataset recipe hash)/<id>/``: ``policy.safetensors`` (its weights) and
 ``policy.json`` (architecture, config, vocabulary, views, chunk, the update it was saved at, the dataset it was
 trained on). ``load_policy(directory)`` reads one back; nothing there is ever unpickled.
 
@@ -30,11 +30,11 @@ ARCHITECTURES = ("bc-cnn", "alexnet-mlp")
 POLICY_ID = re.compile(r"^(?P<family>[a-z][a-z0-9-]*)@(?P<step>\d+)$")
 
 
-def policy_root(profile: str, dataset_hash: str) -> Path:
+def policy_root(profile: str, recipe_hash: str) -> Path:
     """Where the trained policies of a profile and dataset live (one folder per policy id)."""
     from harness.paths import CHECKPOINTS, default_cache
 
-    return default_cache() / CHECKPOINTS / POLICIES / f"{profile}-{dataset_hash}"
+    return default_cache() / CHECKPOINTS / POLICIES / f"{profile}-{recipe_hash}"
 
 
 def parse_policy_id(policy_id: str) -> tuple[str, int]:

@@ -172,13 +172,13 @@ def check_views(cfg: PolicyConfig, reader: DatasetReader) -> None:
 def train_policies(profile: Profile, reader: DatasetReader, chunk: int | None = None, restart: bool = False,
                    show_progress: bool = True, say=print, root: Path | None = None) -> dict:
     """Train every family of ``profile.policies`` that is not finished yet (resuming unfinished ones); returns
-    ``{family: summary}``. Policies land in ``root`` (default ``policy_root(profile, dataset hash)``)."""
+    ``{family: summary}``. Policies land in ``root`` (default ``policy_root(profile, dataset recipe hash)``)."""
     from harness.judges.classifier import torch_threads
 
     cfg = profile.policies
     check_views(cfg, reader)
     chunk = profile.eval.chunk if chunk is None else chunk
-    root = policy_root(profile.name, reader.dataset_hash) if root is None else Path(root)
+    root = policy_root(profile.name, reader.recipe_hash) if root is None else Path(root)
     vocabulary = sorted(set(_instructions(reader)))
     pool = None  # the demonstrations, loaded when a family needs training
     out = {}
@@ -271,7 +271,7 @@ def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demos: 
     def meta(policy_id: str | None = None) -> dict:
         return {"policy_id": policy_id, "family": fam.name, "architecture": fam.architecture,
                 "vocabulary": vocabulary, "views": list(cfg.views), "resolution": reader.resolution, "chunk": chunk,
-                "action_dim": int(action_dim), "config": cfg.to_json(), "dataset_hash": reader.dataset_hash,
+                "action_dim": int(action_dim), "config": cfg.to_json(), "recipe_hash": reader.recipe_hash,
                 "data_fraction": fam.data_fraction, "demonstrations": demos.episodes,
                 "samples": int(len(demos.chunks)), "seconds": seconds_before + time.time() - t0,
                 "losses": losses[-100:], "feature_backbone": backbone, "rng_state": rng.bit_generator.state}

@@ -49,11 +49,11 @@ def resolve_policies(names: list[str] | None, profile: Profile, reader: DatasetR
     from harness.policies.learned import is_learned_policy_id, policy_root, read_policy_meta, trained_policy_ids
     from harness.policies.training import train_policies
 
-    root = policy_root(profile.name, reader.dataset_hash)
+    root = policy_root(profile.name, reader.recipe_hash)
     trained = trained_policy_ids(root)
     if names is None:
         if not trained:
-            say(f"no learned policies for profile {profile.name} and dataset {reader.dataset_hash}; training them "
+            say(f"no learned policies for profile {profile.name} and dataset recipe {reader.recipe_hash}; training them "
                 "first (`harness policies train`)")
             train_policies(profile, reader, show_progress=show_progress, say=say)
             trained = trained_policy_ids(root)
@@ -118,7 +118,7 @@ def _digest(doc) -> str:
 def real_store_dir(identity: dict, setting: dict) -> Path:
     """Where one policy's simulator results for one evaluation setting are cached."""
     digest = _digest([STORE_VERSION, identity, setting])
-    return default_cache() / "policy-real" / setting["dataset_hash"] / f"{identity['id']}-{digest}"
+    return default_cache() / "policy-real" / setting["recipe_hash"] / f"{identity['id']}-{digest}"
 
 
 class RealStore:
@@ -173,7 +173,7 @@ def run_real(ex: Executor, spec: WorkerSpec, policy_sources: dict, identities: d
 
 def evaluation_setting(reader: DatasetReader, env_name: str, chunk: int, episodes: list[EvalEpisode]) -> dict:
     """What a policy's simulator results depend on besides the policy (its store's key)."""
-    return {"env": env_name, "dataset_hash": reader.dataset_hash, "resolution": reader.resolution,
+    return {"env": env_name, "recipe_hash": reader.recipe_hash, "resolution": reader.resolution,
             "views": list(reader.views), "chunk": chunk, "episodes": [e.key for e in episodes],
             "n_chunks": [e.n_chunks for e in episodes]}
 
@@ -235,6 +235,7 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     env_name = reader.config["env"]
     third = base.third_person_view(reader)
     chunk = prof.eval.chunk
+    identity = base.dataset_identity(reader, prof, say)
     policy_sources = resolve_policies(policies, prof, reader, suite_obj.learned_policies_only, show_progress, say)
     episodes = _episodes(reader, env_name, cfg, chunk)
     if not episodes:
@@ -288,7 +289,7 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
                        profile=prof.name, config={**prof.eval.to_json(), "policies": cfg.to_json(),
                                                   "executor": ex_info},
                        seed=prof.eval.seed, metric_backbone=net_name, metric_provenance={},
-                       dataset={"path": str(data_dir), "dataset_hash": reader.dataset_hash, "env": env_name,
+                       dataset={"path": str(data_dir), **identity, "env": env_name,
                                 "name": env or env_name, "resolution": reader.resolution, "views": list(reader.views),
                                 "third_person_view": third},
                        skipped_models=skipped)

@@ -1,0 +1,67 @@
+"""Ground truth that does not depend on the machine: quick Meta-World episodes regenerated under two OpenBLAS
+kernel choices (a stand-in for two CPUs) equal, array by array, the dataset the shipped checkpoints were trained on.
+
+The record (``adapters/reference_checkpoints/datasets/quick-<recipe>.json``) holds every episode's array digests as
+the shipping machine generated them. The episodes checked here cover the scripted expert and every failure
+policy of the quick profile (the shortest of each), plus expert grasps on pick-place and peg-insertion. Each kernel
+runs in its own process (OpenBLAS reads ``OPENBLAS_CORETYPE`` once, when it loads); both kernels run on any x86-64
+CPU (Prescott: SSE3; Haswell: AVX2). No tolerance is allowed on any array: every digest must match.
+"""
+
+import json
+import os
+import platform
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from harness.data.identity import ARRAY_GROUPS
+
+KERNELS = ("Prescott", "Haswell")
+EXTRA_TASKS = ("pick-place-v3", "peg-insert-side-v3")  # expert grasps: the gripper opening changes a lot
+
+pytestmark = pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"),
+                                reason="OpenBLAS kernel names are x86-64's")
+
+
+def _chosen_episodes(record: dict) -> list[str]:
+    lengths, policies = record["episode_lengths"], record["episode_policies"]
+    shortest = {}
+    for eid in sorted(lengths):
+        key = policies[eid]
+        if key not in shortest or lengths[eid] < lengths[shortest[key]]:
+            shortest[key] = eid
+    for task in EXTRA_TASKS:
+        experts = [e for e in sorted(lengths) if e.startswith(task + "/") and policies[e] == "expert"]
+        shortest[task] = min(experts, key=lambda e: lengths[e])
+    return sorted(set(shortest.values()))
+
+
+def _regenerate(kernel: str, episodes: list[str], tmp_path) -> dict:
+    env = dict(os.environ, OPENBLAS_CORETYPE=kernel, HARNESS_CACHE=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-m", "harness.data.reproduce", "--profile", "quick", *episodes],
+                         env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, f"OPENBLAS_CORETYPE={kernel}: {out.stderr[-2000:]}"
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_quick_episodes_regenerate_bit_for_bit_under_two_blas_kernels(tmp_path):
+    from harness.config import data_config_for, load_profile
+    from harness.reference_checkpoints import read_dataset_record
+
+    recipe = data_config_for(load_profile("quick")).recipe_hash()
+    record = read_dataset_record("quick", recipe)
+    assert record is not None, f"no shipped dataset record for the quick recipe {recipe}"
+    episodes = _chosen_episodes(record)
+    assert {record["episode_policies"][e] for e in episodes} == \
+        {"expert", *load_profile("quick").data.failure_policies}
+    with ThreadPoolExecutor(len(KERNELS)) as pool:
+        runs = dict(zip(KERNELS, pool.map(lambda k: _regenerate(k, episodes, tmp_path), KERNELS)))
+    # the two kernels really order the BLAS sum differently here, so agreement below is not by accident
+    assert runs["Prescott"]["blas_fingerprint"] != runs["Haswell"]["blas_fingerprint"]
+    differences = [f"OPENBLAS_CORETYPE={kernel}: {eid} {group}"
+                   for kernel, run in runs.items() for eid in episodes for group in ARRAY_GROUPS
+                   if run["digests"][eid][group] != record["episodes"][eid][group]]
+    assert not differences, "regenerated episodes differ from the shipped dataset's record: " + "; ".join(differences)
