@@ -361,22 +361,36 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                        skipped_models=skipped)
     from tqdm import tqdm
 
+    def score_and_log(key: str, batch, outputs, episodes) -> None:
+        records = suite_obj.score(ctx, batch, outputs, episodes)
+        if key in judged:
+            judge_records(judge, batch, records, outputs, episodes, third)
+        for req, o, rec in zip(batch, outputs, records):
+            rec["model"] = key
+            if req.key in strip_keys:
+                gt = suite_obj.strip_ground_truth(ctx, req, episodes[req.ref.episode_id])
+                _save_strip(run_dir, key, req, o, gt, third, prof.eval.chunk)
+        log.append(records)  # after the strips: a record implies its files exist
+
+    # rows that are a function of another row's rollouts (tokenized-oracle of the oracle's) ride on its pass; what
+    # they still miss afterwards (a run resumed between the two) they imagine themselves in their own turn
+    riders = {key: [pm for pm in planned if pm.model.derived_from == key] for key in {pm.key for pm in planned}}
     for pm in planned:
-        todo = [r for r in requests if (pm.key, r.key) not in log.done]
+        todo = [r for r in requests if (pm.key, r.key) not in log.done
+                or any((rider.key, r.key) not in log.done for rider in riders[pm.key])]
         if todo:
             bar = tqdm(total=len(todo), desc=f"{suite} · {pm.key}", unit="rollout", disable=not show_progress,
                        file=sys.stderr)
             for batch, outputs, episodes in imagine(pm.model, todo, reader, views, prof.eval.chunk,
                                                     prof.eval.batch_size, env_name):
-                records = suite_obj.score(ctx, batch, outputs, episodes)
-                if pm.key in judged:
-                    judge_records(judge, batch, records, outputs, episodes, third)
-                for req, o, rec in zip(batch, outputs, records):
-                    rec["model"] = pm.key
-                    if req.key in strip_keys:
-                        gt = suite_obj.strip_ground_truth(ctx, req, episodes[req.ref.episode_id])
-                        _save_strip(run_dir, pm.key, req, o, gt, third, prof.eval.chunk)
-                log.append(records)  # after the strips: a record implies its files exist
+                own = [i for i, r in enumerate(batch) if (pm.key, r.key) not in log.done]
+                if own:
+                    score_and_log(pm.key, [batch[i] for i in own], [outputs[i] for i in own], episodes)
+                for rider in riders[pm.key]:
+                    missing = [i for i, r in enumerate(batch) if (rider.key, r.key) not in log.done]
+                    if missing:
+                        score_and_log(rider.key, [batch[i] for i in missing],
+                                      rider.model.derive([outputs[i] for i in missing]), episodes)
                 bar.update(len(batch))
             bar.close()
         caps = pm.model.capabilities()

@@ -205,6 +205,16 @@ class WorldModel(abc.ABC):
         bolded, as the oracle and copy-last rows."""
         return []
 
+    #: the result key of another model whose imagined rollouts determine this one's (None: none). A reference row
+    #: that is a function of, say, the oracle's frames is then computed from the oracle's rollouts in the same
+    #: pass (``derive``), not by a second simulation, whenever both run; on its own it runs as any model.
+    derived_from: str | None = None
+
+    def derive(self, outputs: list) -> list:
+        """This model's rollouts (``harness.suites.base.RolloutOutput``) from ``derived_from``'s for the same
+        requests, in order. Only models that set ``derived_from`` implement it."""
+        raise NotImplementedError(f"{self.name}: derived_from is not set; nothing to derive from")
+
     @property
     def display_name(self) -> str:
         if self.variant is None:

@@ -5,6 +5,9 @@ the same actions, and each of its frames is encoded to codebook ids and decoded 
 of the checkpoint being scored. What it scores is the error the tokenizer alone causes — the best any
 transformer over these tokens can do (up to the choice among codes) — so the share of dworldeval's error that
 is the transformer's is visible in every table. Its progress is the simulator's.
+
+Each frame is tokenized on its own, so the row is a function of the oracle's rollout: when the oracle runs in the
+same suite, the runner derives this row from the oracle's rollouts (``derive``) instead of simulating again.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from adapters.oracle import OracleAdapter
+from harness.suites.base import RolloutOutput
 from harness.world_model import Capabilities, Prediction, RolloutStart, WorldModel
 
 if TYPE_CHECKING:
@@ -22,6 +26,7 @@ if TYPE_CHECKING:
 
 class TokenizedOracleAdapter(WorldModel):
     name = "tokenized-oracle"
+    derived_from = OracleAdapter.name
 
     def __init__(self, model: "DWorldEvalModel") -> None:
         self.model = model
@@ -38,11 +43,24 @@ class TokenizedOracleAdapter(WorldModel):
     def start(self, batch: RolloutStart) -> None:
         self.oracle.start(batch)
 
+    def _tokenized(self, frames: np.ndarray) -> np.ndarray:
+        m = self.model
+        return m.decode_frames(m.encode_frames(frames), m.resolution)
+
     def step(self, actions: np.ndarray) -> Prediction:
         pred = self.oracle.step(actions)
-        m = self.model
-        frames = {v: m.decode_frames(m.encode_frames(f), m.resolution) for v, f in pred.frames.items()}
+        frames = {v: self._tokenized(f) for v, f in pred.frames.items()}
         return Prediction(session_ids=pred.session_ids, frames=frames, progress=pred.progress)
+
+    def derive(self, outputs: list[RolloutOutput]) -> list[RolloutOutput]:
+        """The oracle's rollouts with every imagined frame (not the real o_0 at index 0) through the tokenizer,
+        as ``step`` would have returned them; the simulator's progress unchanged."""
+        out = []
+        for o in outputs:
+            frames = {v: np.concatenate([f[:1], self._tokenized(f[1:])]) if len(f) > 1 else f.copy()
+                      for v, f in o.frames.items()}
+            out.append(RolloutOutput(frames=frames, progress=None if o.progress is None else o.progress.copy()))
+        return out
 
     def end(self) -> None:
         self.oracle.end()
