@@ -50,7 +50,7 @@ def cmd_data_generate(args) -> int:
     out = Path(args.out) if args.out else default_dataset_dir(cfg)
     print(f"dataset: {out}  (profile {profile.name}, {len(cfg.tasks)} tasks x {cfg.episodes_per_task} episodes, "
           f"{cfg.resolution}² {','.join(cfg.views)}, {cfg.workers} workers)", file=sys.stderr)
-    m = generate_dataset(cfg, out, overwrite=args.overwrite, show_progress=not args.quiet)
+    m = generate_dataset(cfg, out, overwrite=args.overwrite, show_progress=not args.quiet, splits=_csv(args.splits))
     _print_summary(m, out)
     return 0
 
@@ -380,6 +380,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help="dataset directory (default: the cache, keyed by config)")
     run.add_argument("--workers", type=int, metavar="N", help="worker processes")
     run.add_argument("--overwrite", action="store_true", help="discard an existing dataset in --out")
+    run.add_argument("--splits", metavar="A,B", help="generate only these splits (train, val, test; default all); "
+                     "a later call adds the others and keeps what is there")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_data_generate)
 

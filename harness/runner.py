@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.config import Profile, data_config_for, load_profile
+from harness.data.plan import plan_episodes
 from harness.data.reader import DatasetReader
 from harness.errors import ConfigError
 from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD, SuccessJudge
@@ -111,8 +112,11 @@ class PlannedModel:
 
 
 def ensure_dataset(profile: Profile, env: str | None, dataset: str | Path | None, show_progress: bool,
-                   say=print) -> Path:
-    """The dataset directory for the run: ``dataset`` if given, else the profile's, generated when missing."""
+                   say=print, splits: tuple[str, ...] | None = None) -> Path:
+    """The dataset directory for the run: ``dataset`` if given, else the profile's, generated when missing.
+
+    ``splits``: the splits the caller reads (default: all). Only those are generated when the dataset is missing;
+    a dataset that lacks some of them gets them added (what it has is kept)."""
     if dataset is not None:
         return Path(dataset)
     from harness.data import layout
@@ -120,17 +124,48 @@ def ensure_dataset(profile: Profile, env: str | None, dataset: str | Path | None
 
     cfg = data_config_for(profile, env=env)
     out = default_dataset_dir(cfg)
-    if not (out / layout.MANIFEST).exists():
-        say(f"no {cfg.env} dataset for profile {profile.name} at {out}; generating it first "
-            f"({len(cfg.tasks)} tasks x {cfg.episodes_per_task} episodes, {cfg.workers} workers)")
-        generate_dataset(cfg, out, show_progress=show_progress)
+    needed = tuple(layout.SPLITS if splits is None else splits)
+    have: tuple[str, ...] = ()
+    if (out / layout.MANIFEST).exists():
+        have = tuple(json.loads((out / layout.MANIFEST).read_text()).get("splits_generated", layout.SPLITS))
+    missing = [s for s in needed if s not in have]
+    if missing:
+        todo = tuple(s for s in layout.SPLITS if s in have or s in needed)
+        plans = [p for p in plan_episodes(cfg) if p.split in missing]
+        say(f"{'no' if not have else 'an incomplete'} {cfg.env} dataset for profile {profile.name} at {out}; "
+            f"generating its {', '.join(missing)} split{'s' if len(missing) > 1 else ''} first ({len(plans)} "
+            f"episodes of {len(cfg.tasks)} tasks, {cfg.workers} workers)")
+        generate_dataset(cfg, out, show_progress=show_progress, splits=todo)
     return out
+
+
+def splits_to_generate(suite: Suite, models: list[str] | None, profile: Profile, env: str | None,
+                       checkpoints: dict | None) -> tuple[str, ...] | None:
+    """The splits a run of ``suite`` must generate: only the test split when nothing has to be trained first
+    (every trainable model it runs has a finished or shipped checkpoint for this recipe, or is left out because
+    it has none, and so has the success judge when the suite needs one); else all (None)."""
+    from harness.judges.classifier import JUDGE_MODEL
+    from harness.reference_checkpoints import PROVENANCE, reference_dir
+
+    recipe = data_config_for(profile, env=env).recipe_hash()
+
+    def available(model: str) -> bool:
+        return is_trained(checkpoint_dir(model, profile.name, recipe)) or \
+            (reference_dir(model, profile.name, recipe) / PROVENANCE).exists()
+
+    named = [m for m in (models or ()) if ADAPTERS.get(m).trainable and m not in (checkpoints or {})]
+    if any(not available(m) for m in named):  # a model named in --models without a checkpoint is trained
+        return None
+    if suite.uses_imagined_success and not available(JUDGE_MODEL):  # the judge is trained when missing
+        return None
+    return ("test",)
 
 
 def dataset_identity(reader: DatasetReader, profile: Profile, say=print) -> dict:
     """The dataset's recipe and content hashes (``harness.data.identity``) and, where the repository ships
     checkpoints for its recipe, how its content compares with the dataset they were trained on (said once)."""
-    identity = {"recipe_hash": reader.recipe_hash, "content_hash": reader.content_hash}
+    identity = {"recipe_hash": reader.recipe_hash, "content_hash": reader.content_hash,
+                "test_content_hash": reader.content_hash_of("test"), "splits_generated": list(reader.splits_generated)}
     check = content_check(reader, profile.name)
     if check is not None:
         identity.update(shipped_content_hash=check["shipped_content_hash"], content_vs_shipped=check["summary"],
@@ -299,7 +334,8 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     for name in models or ():
         ADAPTERS.get(name)  # a typo fails now, not after minutes of data generation
     prof = profile if isinstance(profile, Profile) else load_profile(profile)
-    data_dir = ensure_dataset(prof, env, dataset, show_progress, say)
+    splits = splits_to_generate(suite_obj, models, prof, env, checkpoints) if dataset is None else None
+    data_dir = ensure_dataset(prof, env, dataset, show_progress, say, splits=splits)
     reader = DatasetReader(data_dir, verify=True)
     env_name = reader.config["env"]
     # a dataset the profile names is from the right platform by construction; a given one is checked
@@ -327,8 +363,10 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "eval": scoring,
                                          **({"checkpoints": {k: str(v) for k, v in sorted(checkpoints.items())}}
                                             if checkpoints else {}),
-                                         # a resumed run never mixes two datasets' content
-                                         "recipe_hash": reader.recipe_hash, "content_hash": reader.content_hash,
+                                         # a resumed run never mixes two datasets' content (of the split the
+                                         # suites read, whatever other splits are generated meanwhile)
+                                         "recipe_hash": reader.recipe_hash,
+                                         "test_content_hash": reader.content_hash_of("test"),
                                          "metric_backbone": net.name,
                                          # which trunk file: a resume never mixes two
                                          "metric_trunk": {k: net.provenance.get(k) for k in ("source", "sha256")}}))

@@ -138,12 +138,13 @@ def test_interrupted_generation_resumes(smoke_dataset, smoke_cfg, tmp_path):
     m2 = generate_dataset(smoke_cfg, dst, show_progress=False)
     assert m2["resumed_shards"] == len(manifest["shards"]) - 1
     assert all((dst / f).stat().st_mtime_ns == t for f, t in kept.items()), "finished shards are not rewritten"
-    assert m2["recipe_hash"] == manifest["recipe_hash"], "resumed dataset equals the uninterrupted one"
+    assert m2["content_hash"] == manifest["content_hash"], "resumed dataset equals the uninterrupted one"
+    assert m2["recipe_hash"] == manifest["recipe_hash"]
     # a corrupt finished shard is regenerated, not trusted
     (dst / victim).write_bytes(b"garbage")
     m3 = generate_dataset(smoke_cfg, dst, show_progress=False)
-    assert m3["resumed_shards"] == len(manifest["shards"]) - 1 and m3["recipe_hash"] == manifest["recipe_hash"]
-    with pytest.raises(ConfigError, match="different config"):
+    assert m3["resumed_shards"] == len(manifest["shards"]) - 1 and m3["content_hash"] == manifest["content_hash"]
+    with pytest.raises(ConfigError, match="different recipe"):
         generate_dataset(dataclasses.replace(smoke_cfg, seed=99), dst, show_progress=False)
 
 
@@ -180,18 +181,48 @@ def test_every_listed_failure_policy_appears_on_every_platform_dataset():
             assert set(cfg.failure_policies) <= used, (name, dataset, set(cfg.failure_policies) - used)
 
 
-def test_plan_version_is_part_of_the_config_hash(monkeypatch):
-    from harness.data import plan
+def test_plan_and_format_versions_are_part_of_the_recipe_hash(monkeypatch):
+    from harness.data import layout, plan
 
     cfg = load_profile("smoke").data
     before = cfg.recipe_hash()
+    assert dataclasses.replace(cfg, workers=cfg.workers + 1).recipe_hash() == before  # how, not what
     monkeypatch.setattr(plan, "PLAN_VERSION", plan.PLAN_VERSION + 1)
     assert cfg.recipe_hash() != before
+    monkeypatch.undo()
+    monkeypatch.setattr(layout, "FORMAT_VERSION", layout.FORMAT_VERSION + 1)
+    assert cfg.recipe_hash() != before
+
+
+def test_content_digests_come_from_the_arrays(smoke_dataset):
+    """Every episode's manifest record carries a digest of each array group, equal to one recomputed from the
+    arrays read back, and the content hash digests them (not the files' bytes)."""
+    from harness.data.identity import ARRAY_GROUPS, content_hash, episode_digests
+
+    root, manifest = smoke_dataset
+    reader = DatasetReader(root)
+    digests = reader.episode_digests()
+    assert content_hash(digests) == manifest["content_hash"] == reader.content_hash
+    for ref in reader.episodes()[:3]:
+        ep = reader.load_episode(ref)
+        again = episode_digests(ep.frames, ep.actions, ep.sim_success, ep.progress, ep.proprio, ep.states)
+        assert again == digests[ref.episode_id] and set(again) == set(ARRAY_GROUPS)
+    reader.close()
+
+
+def test_a_manifest_of_an_older_harness_is_refused_with_the_command(smoke_dataset, tmp_path):
+    root, manifest = smoke_dataset
+    dst = _copy(root, tmp_path)
+    old = {k: v for k, v in manifest.items() if k not in ("recipe_hash", "content_hash")}
+    (dst / layout.MANIFEST).write_text(json.dumps({**old, "dataset_hash": "63f60727a382c1d1"}))
+    with pytest.raises(DatasetError, match="made by an older harness.*--overwrite"):
+        DatasetReader(dst)
 
 
 def test_parallel_generation_equals_serial(smoke_dataset, smoke_cfg, tmp_path):
     m = generate_dataset(dataclasses.replace(smoke_cfg, workers=2), tmp_path / "par", show_progress=False)
     assert m["recipe_hash"] == smoke_dataset[1]["recipe_hash"]
+    assert m["content_hash"] == smoke_dataset[1]["content_hash"]
 
 
 def test_bad_config_values_are_named():
@@ -202,3 +233,25 @@ def test_bad_config_values_are_named():
         dataclasses.replace(cfg, failure_policies=("nosie-1",))
     with pytest.raises(UnknownNameError, match="Did you mean: reach-v3"):
         generate_dataset(dataclasses.replace(cfg, tasks=("reach-v2",)), "/nonexistent/never", show_progress=False)
+
+
+def test_only_the_splits_asked_for_are_generated_and_the_rest_is_added_later(smoke_dataset, smoke_cfg, tmp_path):
+    """A run that reads only the test split generates only its shards; a later call for every split keeps them,
+    adds the others, and ends with the same content as a dataset generated whole."""
+    root, full = smoke_dataset
+    out = tmp_path / "test-only"
+    m = generate_dataset(smoke_cfg, out, show_progress=False, splits=("test",))
+    assert m["splits_generated"] == ["test"] and not m["splits"]["train"] and not m["splits"]["val"]
+    assert m["splits"]["test"] == full["splits"]["test"] and m["test_failure"] == full["test_failure"]
+    reader = DatasetReader(out)
+    assert reader.content_hash_of("test") == DatasetReader(root).content_hash_of("test")
+    assert reader.splits_generated == ("test",) and not reader.episodes(split="train")
+    kept = {s["file"]: (out / s["file"]).stat().st_mtime_ns for s in m["shards"]}
+    assert all(f.endswith("_test.hdf5") for f in kept)
+    reader.close()
+    m2 = generate_dataset(smoke_cfg, out, show_progress=False)
+    assert m2["splits_generated"] == list(layout.SPLITS) and m2["resumed_shards"] == len(kept)
+    assert all((out / f).stat().st_mtime_ns == t for f, t in kept.items()), "test shards are not rewritten"
+    assert m2["content_hash"] == full["content_hash"] and m2["recipe_hash"] == full["recipe_hash"]
+    with pytest.raises(ConfigError, match="split 'dev': expected one of train, val, test"):
+        generate_dataset(smoke_cfg, out, show_progress=False, splits=("dev",))

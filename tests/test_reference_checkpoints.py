@@ -181,3 +181,21 @@ def test_content_check_names_the_groups_that_differ(suite_dataset, tmp_path, mon
     path.write_text(json.dumps(record))
     frames = rc.content_check(reader, "smoke")
     assert not frames["identical_for_metrics"] and "WHAT THE METRICS READ DIFFERS" in frames["summary"]
+
+
+def test_a_run_generates_only_the_test_split_when_nothing_must_be_trained():
+    """The main job on a fresh machine: every learned model and the judge are shipped for the quick recipe, so
+    only the test split (the one the suites read) is generated; naming a model that has no checkpoint anywhere
+    (smoke ships none) makes the run train it, which needs every split."""
+    from harness.config import load_profile
+    from harness.runner import splits_to_generate
+    from harness.suites import SUITES
+
+    controllability = SUITES.get("controllability")()
+    quick, smoke = load_profile("quick"), load_profile("smoke")
+    assert splits_to_generate(controllability, None, quick, None, None) == ("test",)
+    assert splits_to_generate(controllability, ["dworldeval", "oracle"], quick, None, None) == ("test",)
+    assert splits_to_generate(controllability, ["dworldeval"], smoke, None, None) is None
+    # a suite that may need the success judge, which is trained when missing (smoke ships none): every split
+    assert splits_to_generate(controllability, ["oracle"], smoke, None, None) is None
+    assert splits_to_generate(SUITES.get("sensitivity")(), ["oracle"], smoke, None, None) == ("test",)

@@ -122,8 +122,13 @@ def validate_config(cfg: DataConfig) -> None:
                               f"(see `harness envs {cfg.env}` for each task's family); leave them out of --tasks")
 
 
-def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, show_progress: bool = True) -> dict:
-    """Generate (or finish generating) the dataset ``cfg`` in ``out``; returns the manifest."""
+def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, show_progress: bool = True,
+                     splits: tuple[str, ...] | None = None) -> dict:
+    """Generate (or finish generating) the dataset ``cfg`` in ``out``; returns the manifest.
+
+    ``splits``: generate only the episodes of these splits (default: all). Shards are per split, so a later call
+    for more splits keeps what is there and adds the rest; the manifest lists every finished shard and names the
+    complete splits (``splits_generated``)."""
     from tqdm import tqdm
 
     validate_config(cfg)
@@ -145,17 +150,22 @@ def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, sho
     (out / layout.SHARD_DIR).mkdir(parents=True, exist_ok=True)
     plan_path.write_text(json.dumps(plan_doc, indent=1))
 
+    wanted = layout.SPLITS if splits is None else tuple(splits)
+    for split in wanted:
+        if split not in layout.SPLITS:
+            raise ConfigError(f"split {split!r}: expected one of {', '.join(layout.SPLITS)}")
     shards = group_by_shard(plans)
     records, pending = {}, []
     for shard, members in shards.items():
         rec = finished_shard(out, shard, members)
-        if rec is None:
-            pending.append(shard)
-        else:
+        if rec is not None:
             records[shard] = rec
+        elif members[0].split in wanted:
+            pending.append(shard)
     t0 = time.perf_counter()
     n_pending = sum(len(shards[s]) for s in pending)
-    bar = tqdm(total=len(plans), initial=len(plans) - n_pending, unit="ep", desc=f"generate {out.name}",
+    n_wanted = sum(p.split in wanted for p in plans)
+    bar = tqdm(total=n_wanted, initial=n_wanted - n_pending, unit="ep", desc=f"generate {out.name}",
                disable=not show_progress, file=sys.stderr)
     cfg_json = cfg.to_json()
     jobs = [(cfg_json, str(out), s, [p.to_json() for p in shards[s]]) for s in pending]
@@ -176,8 +186,10 @@ def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, sho
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise
     bar.close()
-    manifest = build_manifest(cfg, plan_doc["recipe_hash"], [records[s] for s in shards],
-                              generation_s=time.perf_counter() - t0, resumed_shards=len(shards) - len(pending))
+    complete = tuple(sp for sp in layout.SPLITS if all(s in records for s, m in shards.items() if m[0].split == sp))
+    manifest = build_manifest(cfg, plan_doc["recipe_hash"], [records[s] for s in shards if s in records],
+                              generation_s=time.perf_counter() - t0,
+                              resumed_shards=len(records) - len(pending), splits_generated=complete)
     tmp = out / (layout.MANIFEST + ".partial")
     tmp.write_text(json.dumps(manifest, indent=1))
     os.replace(tmp, out / layout.MANIFEST)
@@ -185,7 +197,7 @@ def generate_dataset(cfg: DataConfig, out: Path, *, overwrite: bool = False, sho
 
 
 def build_manifest(cfg: DataConfig, recipe: str, shard_records: list[dict], generation_s: float,
-                   resumed_shards: int) -> dict:
+                   resumed_shards: int, splits_generated: tuple[str, ...] = layout.SPLITS) -> dict:
     episodes = [e for r in shard_records for e in r["episodes"]]
     splits = {s: [e["episode_id"] for e in episodes if e["split"] == s] for s in layout.SPLITS}
     test = [e for e in episodes if e["split"] == "test"]
@@ -207,6 +219,7 @@ def build_manifest(cfg: DataConfig, recipe: str, shard_records: list[dict], gene
         "steps": int(sum(e["length"] for e in episodes)),
         "bytes": int(sum(r["bytes"] for r in shard_records)),
         "splits": splits,
+        "splits_generated": list(splits_generated),
         # Table 1's evaluation sets, by the simulator's verdict (harness.data.episode.episode_success)
         "test_success": [e["episode_id"] for e in test if e["success"]],
         "test_failure": [e["episode_id"] for e in test if not e["success"]],

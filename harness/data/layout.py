@@ -3,8 +3,10 @@
     DIR/
       manifest.json               MANIFEST: config, versions, splits, shards with sha256 (written last)
       plan.json                   PLAN: the config and the episode plan, written first (resume key)
-      shards/<task>_<k>.hdf5      one HDF5 file per shard (LIBERO/robomimic layout, below)
-      shards/<task>_<k>.json      SIDECAR: the shard's sha256 and episode summaries, written after it
+      shards/<task>_<k>_<split>.hdf5  one HDF5 file per shard: the episodes of one split among a task's k-th
+                                  ``shard_size`` indices (LIBERO/robomimic layout, below), so a run that reads
+                                  only the test split generates only its shards
+      shards/<task>_<k>_<split>.json  SIDECAR: the shard's sha256 and episode summaries, written after it
 
 HDF5 (robomimic/LIBERO layout; T actions per episode):
     data/                         attrs: env, format_version
@@ -33,12 +35,12 @@ SIM_SUCCESS_KEY = "sim_success"
 SPLITS = ("train", "val", "test")
 
 
-def shard_stem(task: str, k: int) -> str:
-    return f"{task}_{k:03d}"
+def shard_stem(task: str, k: int, split: str) -> str:
+    return f"{task}_{k:03d}_{split}"
 
 
-def shard_file(task: str, k: int) -> str:
-    return f"{SHARD_DIR}/{shard_stem(task, k)}.hdf5"
+def shard_file(task: str, k: int, split: str) -> str:
+    return f"{SHARD_DIR}/{shard_stem(task, k, split)}.hdf5"
 
 
 def episode_id(task: str, index: int) -> str:

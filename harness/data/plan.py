@@ -76,7 +76,7 @@ def plan_episodes(cfg: DataConfig) -> list[EpisodePlan]:
         dealt += len(failure)
         for i in range(n):
             plans.append(EpisodePlan(task=task, index=i, seed=cfg.seed + i, policy=policy[i], split=split[i],
-                                     shard=layout.shard_file(task, i // cfg.shard_size)))
+                                     shard=layout.shard_file(task, i // cfg.shard_size, split[i])))
     return plans
 
 

@@ -125,6 +125,20 @@ class DatasetReader:
         """What this machine generated: a digest of every episode's arrays (``harness.data.identity``)."""
         return self.manifest["content_hash"]
 
+    @property
+    def splits_generated(self) -> tuple[str, ...]:
+        """The splits whose every episode is in this dataset (a run that reads only the test split may generate
+        only that one: ``harness.data.generate.generate_dataset(splits=...)``)."""
+        return tuple(self.manifest.get("splits_generated", layout.SPLITS))
+
+    def content_hash_of(self, split: str) -> str:
+        """The content hash of one split's episodes: what a run reading that split depends on, whichever other
+        splits are present."""
+        from harness.data.identity import content_hash
+
+        ids = {r.episode_id for r in self.episodes(split=split)}
+        return content_hash({e: d for e, d in self.episode_digests().items() if e in ids})
+
     def episode_digests(self) -> dict[str, dict[str, str]]:
         """Episode id -> the digest of each of its array groups (``harness.data.identity.ARRAY_GROUPS``)."""
         return {e["episode_id"]: e["digests"] for shard in self.manifest["shards"] for e in shard["episodes"]}
