@@ -235,3 +235,58 @@ def test_training_resumes_from_its_last_checkpoint(trained, smoke_profile, tmp_p
     assert any("resuming the denoiser at step 30" in m for m in said)
     assert not any("training the baselines' shared VAE" in m for m in said)
     assert summary["denoiser_steps"] == 40 and [p["step"] for p in summary["diagnostic_curve"]][-2:] == [30, 40]
+
+
+def _full_window_sample(model, context, has_context, actions, steps_mask, text, gen, scale):
+    """The sampler as written before the context frames were cached: every step (and both passes of guidance)
+    runs the network over the whole window. The reference the cached sampler must equal."""
+    obj, cfg = model.objective, model.cfg
+    b, fc = context.shape[:2]
+    ctx_level = torch.full((b, fc), float(cfg.context_noise if cfg.context_noise else obj.clean_level))
+    if cfg.context_noise:
+        context = obj.corrupt(context, torch.randn(context.shape, generator=gen), ctx_level)
+    has = torch.cat([has_context, torch.ones(b, 1, dtype=torch.bool)], dim=1)
+    levels = obj.levels(cfg.sampling_steps)
+    x = obj.start((b, 1, *context.shape[2:]), gen)
+    for lv, nxt in zip(levels[:-1], levels[1:]):
+        z = torch.cat([context, x], dim=1)
+        level = torch.cat([ctx_level, torch.full((b, 1), float(lv))], dim=1)
+        pred = model.predict(z, level, actions, steps_mask, has, text)[:, -1:]
+        if scale != 1.0:
+            un = has.clone()
+            un[:, -1] = False
+            pred_u = model.predict(z, level, actions, steps_mask, un, text)[:, -1:]
+            pred = pred_u + scale * (pred - pred_u)
+        x = obj.step(x, pred, lv, nxt)
+    return x[:, 0]
+
+
+@pytest.mark.parametrize("name", BASELINES)
+def test_the_cached_sampler_equals_the_full_window_one(name, trained):
+    """sample_next computes the history and o_t once per conditioning (temporal attention is causal) and
+    denoises only the target frame: the same latents as running the network over the whole window at every step,
+    with guidance on (Ctrl-World's 1.5) and off, on weights perturbed away from AdaLN-Zero's identity init."""
+    from adapters.latent_diffusion.model import LatentVideoModel
+
+    ctx, _ = trained[name]
+    cls = ADAPTERS.get(name)
+    model = LatentVideoModel.load(ctx.checkpoint_dir, cls.config_class, cls.design)
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in model.net.parameters():
+            p.add_(torch.randn(p.shape, generator=g) * 0.05)
+    cfg = model.cfg
+    b, fc = 3, cfg.frames - 1
+    context = torch.randn((b, fc, len(model.views), *model.latent_shape), generator=g)
+    has_context = torch.tensor([[True] * fc, [False] + [True] * (fc - 1), [False] * fc])[:, :fc]
+    actions = torch.randn((b, cfg.frames, cfg.chunk_max, model.action_dim), generator=g)
+    steps_mask = torch.ones(b, cfg.chunk_max, dtype=torch.bool)
+    steps_mask[2, 2:] = False
+    text = torch.as_tensor(np.stack([model.encode_text("open the drawer")] * b)) if cls.design.language else None
+    for scale in (1.0, 1.5):
+        cached = model.sample_next(context, has_context, actions, steps_mask, text, torch.Generator().manual_seed(1),
+                                   guidance_scale=scale)
+        full = _full_window_sample(model, context, has_context, actions, steps_mask, text,
+                                   torch.Generator().manual_seed(1), scale)
+        assert cached.shape == full.shape == (b, len(model.views), *model.latent_shape)
+        assert torch.allclose(cached, full, atol=1e-4, rtol=1e-4), (name, scale, (cached - full).abs().max())

@@ -54,6 +54,13 @@ class Attention(nn.Module):
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, is_causal=causal and mask is None)
         return self.out(rearrange(y, "b h n e -> b n (h e)"))
 
+    def attend(self, x: torch.Tensor, ctx: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """x (B, n, d) attending to ctx (B, l, d) under a bool (n, l) mask (True = may attend)."""
+        q = rearrange(self.q(x), "b n (h e) -> b h n e", h=self.heads)
+        k, v = rearrange(self.kv(ctx), "b l (two h e) -> two b h l e", two=2, h=self.heads)
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+        return self.out(rearrange(y, "b h n e -> b n (h e)"))
+
 
 def modulate(x: torch.Tensor, shift: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
     """x (b, f, n, d); shift/scale (b, f, d)."""
@@ -76,15 +83,29 @@ class VideoDiTBlock(nn.Module):
         nn.init.zeros_(self.ada[1].bias)
 
     def forward(self, x: torch.Tensor, c: torch.Tensor, context: torch.Tensor | None,
-                context_padding: torch.Tensor | None) -> torch.Tensor:
-        """x (b, f, n, d); c (b, f, d); context (b, f, l, d) or None; context_padding bool (b, f, l) or None."""
+                context_padding: torch.Tensor | None, past: torch.Tensor | None = None,
+                keep: list | None = None) -> torch.Tensor:
+        """x (b, f, n, d); c (b, f, d); context (b, f, l, d) or None; context_padding bool (b, f, l) or None.
+
+        ``past`` (b, p, n, d): the temporal-attention inputs of p earlier frames, computed before (``keep``);
+        ``x`` is then the frames after them, which attend to those p frames as well as to themselves. ``keep``: a
+        list to append this call's temporal-attention inputs to, for a later call's ``past``."""
         b, f, n, d = x.shape
         sh_s, sc_s, g_s, sh_t, sc_t, g_t, sh_m, sc_m, g_m = self.ada(c).chunk(9, dim=-1)
         h = modulate(self.norm_s(x), sh_s, sc_s).reshape(b * f, n, d)
         x = x + g_s[:, :, None] * self.attn_s(h).reshape(b, f, n, d)
-        h = rearrange(modulate(self.norm_t(x), sh_t, sc_t), "b f n d -> (b n) f d")
-        h = rearrange(self.attn_t(h, causal=True), "(b n) f d -> b f n d", b=b)
-        x = x + g_t[:, :, None] * h
+        ht = modulate(self.norm_t(x), sh_t, sc_t)
+        if keep is not None:
+            keep.append(ht)
+        q = rearrange(ht, "b f n d -> (b n) f d")
+        if past is None:
+            h = self.attn_t(q, causal=True)
+        else:  # frames after ``past`` see all of it; among themselves, still causally
+            seq = rearrange(torch.cat([past, ht], dim=1), "b f n d -> (b n) f d")
+            p = past.shape[1]
+            mask = torch.ones(f, p + f, dtype=torch.bool, device=x.device).tril(p)
+            h = self.attn_t.attend(q, seq, mask)
+        x = x + g_t[:, :, None] * rearrange(h, "(b n) f d -> b f n d", b=b)
         if self.cross is not None and context is not None:
             pad = None if context_padding is None else context_padding.reshape(b * f, -1)
             h = self.cross(self.norm_c(x).reshape(b * f, n, d), context.reshape(b * f, -1, d), key_padding=pad)
@@ -134,12 +155,23 @@ class LatentVideoDiT(nn.Module):
         return rearrange(x, pattern, v=self.views, h=h // p, w=w // p, c=c, p=p, q=p)
 
     def forward(self, z: torch.Tensor, cond: torch.Tensor, context: torch.Tensor | None = None,
-                context_padding: torch.Tensor | None = None) -> torch.Tensor:
+                context_padding: torch.Tensor | None = None, past: list[torch.Tensor] | None = None,
+                keep: list[torch.Tensor] | None = None) -> torch.Tensor | None:
+        """The prediction for every frame of ``z``.
+
+        Temporal attention is causal, so earlier frames never depend on later ones: a sampler that denoises only
+        the last frame computes the frames before it once (``keep``: a list that receives each block's
+        temporal-attention inputs; nothing is predicted then, None is returned) and passes them as ``past`` to
+        every denoising call of the frames after them, which then cost one frame's pass, not the whole window's.
+        Up to floating-point rounding the outputs are those of one call over all frames."""
+        p = 0 if past is None else past[0].shape[1]
         f = z.shape[1]
-        if f > self.frames:
-            raise ValueError(f"{f} frames: this model was built for at most {self.frames}")
-        x = self.embed(self.patchify(z)) + self.pos + self.time_pos[:f, None]
-        for block in self.blocks:
-            x = block(x, cond, context, context_padding)
+        if p + f > self.frames:
+            raise ValueError(f"{p + f} frames: this model was built for at most {self.frames}")
+        x = self.embed(self.patchify(z)) + self.pos + self.time_pos[p:p + f, None]
+        for i, block in enumerate(self.blocks):
+            x = block(x, cond, context, context_padding, past=None if past is None else past[i], keep=keep)
+        if keep is not None:
+            return None
         shift, scale = self.final_ada(cond).chunk(2, dim=-1)
         return self.unpatchify(self.head(modulate(self.final_norm(x), shift, scale)))

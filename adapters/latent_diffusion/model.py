@@ -38,6 +38,11 @@ def words(text: str) -> list[str]:
     return _WORD.findall(text.lower())
 
 
+def _frames(t: torch.Tensor | None, start: int, stop: int | None) -> torch.Tensor | None:
+    """Frames ``start:stop`` of a per-frame tensor (b, f, ...), or None."""
+    return None if t is None else t[:, start:stop]
+
+
 class Denoiser(nn.Module):
     def __init__(self, dit: LatentVideoDiT, cond: Conditioner) -> None:
         super().__init__()
@@ -127,14 +132,26 @@ class LatentVideoModel:
         has = torch.cat([context_has_action, torch.ones(b, 1, dtype=torch.bool)], dim=1)
         levels = obj.levels(steps)
         x = obj.start((b, 1, *context.shape[2:]), gen)
-        for lv, nxt in zip(levels[:-1], levels[1:]):
-            z = torch.cat([context, x], dim=1)
+        un = has.clone()
+        un[:, -1] = False  # the unconditional pass of guidance: the target's chunk dropped
+        past: dict[bool, list[torch.Tensor]] = {}
+
+        def predict_target(lv: float, conditional: bool) -> torch.Tensor:
+            """The network's output for the target frame: the context frames (causal, so independent of the target)
+            run once per conditioning and are reused by every sampling step (``LatentVideoDiT.forward``)."""
             level = torch.cat([ctx_level, torch.full((b, 1), float(lv))], dim=1)
-            pred = self.predict(z, level, actions, steps_mask, has, text)[:, -1:]
+            cond, ctx, pad = self.net.cond(obj.net_level(level), actions, steps_mask, has if conditional else un, text)
+            if conditional not in past:
+                past[conditional] = []
+                self.net.dit(obj.net_input(context, ctx_level), cond[:, :-1], _frames(ctx, 0, -1),
+                             _frames(pad, 0, -1), keep=past[conditional])
+            return self.net.dit(obj.net_input(x, level[:, -1:]), cond[:, -1:], _frames(ctx, -1, None),
+                                _frames(pad, -1, None), past=past[conditional])
+
+        for lv, nxt in zip(levels[:-1], levels[1:]):
+            pred = predict_target(lv, True)
             if scale != 1.0:
-                un = has.clone()
-                un[:, -1] = False
-                pred_u = self.predict(z, level, actions, steps_mask, un, text)[:, -1:]
+                pred_u = predict_target(lv, False)
                 pred = pred_u + scale * (pred - pred_u)
             x = obj.step(x, pred, lv, nxt)
         return x[:, 0]
