@@ -112,9 +112,9 @@ def verify(directory: Path, recipe_hash: str | None = None) -> dict:
     directory = Path(directory)
     prov = read_provenance(directory)
     if recipe_hash is not None and prov["recipe_hash"] != recipe_hash:
-        raise CheckpointError(f"{directory}: this reference checkpoint was trained on dataset {prov['recipe_hash']}, "
-                              f"not on this run's dataset recipe {recipe_hash}; it cannot stand for a model of another "
-                              "dataset (train one: harness train)")
+        raise CheckpointError(f"{directory}: this reference checkpoint was trained on a dataset of recipe "
+                              f"{prov['recipe_hash']}, not of this run's recipe {recipe_hash}; it cannot stand for a "
+                              "model of another dataset (train one: harness train)")
     for name, digest in prov["files"].items():
         f = directory / name
         if not f.is_file():

@@ -104,7 +104,9 @@ def provenance_line(result: RunResult) -> str:
     pf = result.platform
     return (f"{pf.get('env', '?')} on {pf.get('machine', '?')}/{pf.get('device', '?')}, suite {result.suite}, "
             f"profile {result.profile}, backbone {result.metric_backbone}, "
-            f"dataset recipe {result.dataset.get('recipe_hash', '?')}, content {result.dataset.get('content_hash', '?')}, git {(result.git_hash or 'unknown')[:12]}")
+            f"dataset recipe {result.dataset.get('recipe_hash', '?')}"
+            + (f", content {result.dataset['content_hash']}" if result.dataset.get("content_hash") else "")
+            + f", git {(result.git_hash or 'unknown')[:12]}")
 
 
 def rollout_strip(title: str, rollouts: list[Rollout], footer: str = "") -> Image.Image:

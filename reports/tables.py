@@ -155,8 +155,9 @@ def provenance(result: RunResult) -> list[str]:
         f"Platform: env {p.get('env', '?')}, machine {p.get('machine', '?')}, device {p.get('device', '?')}"
         + (f" ({versions})." if versions else "."),
         f"Dataset: {d.get('env', '?')}" + (f", {res}² frames" if res else "")
-        + f", views {', '.join(d.get('views', [])) or '?'}; dataset recipe {d.get('recipe_hash', '?')}, content "
-        + f"{d.get('content_hash', '?')}" + (f" ({d['content_vs_shipped']})" if d.get("content_vs_shipped") else "") + ".",
+        + f", views {', '.join(d.get('views', [])) or '?'}; dataset recipe {d.get('recipe_hash', '?')}"
+        + (f", content {d['content_hash']}" if d.get("content_hash") else "")
+        + (f" ({d['content_vs_shipped']})" if d.get("content_vs_shipped") else "") + ".",
         f"Metric backbone: {result.metric_backbone}"
         + (" (randomly initialised AlexNet)." if is_random_backbone(result) else " (pretrained AlexNet, LPIPS v0.1)."),
     ]

@@ -241,11 +241,13 @@ def test_only_the_splits_asked_for_are_generated_and_the_rest_is_added_later(smo
     root, full = smoke_dataset
     out = tmp_path / "test-only"
     m = generate_dataset(smoke_cfg, out, show_progress=False, splits=("test",))
-    assert m["splits_generated"] == ["test"] and not m["splits"]["train"] and not m["splits"]["val"]
+    # complete: the test split, and any split the plan leaves empty (smoke has no val episodes)
+    assert m["splits_generated"] == [s for s in layout.SPLITS if s == "test" or not full["splits"][s]]
+    assert not m["splits"]["train"] and not m["splits"]["val"] and full["splits"]["train"]
     assert m["splits"]["test"] == full["splits"]["test"] and m["test_failure"] == full["test_failure"]
     reader = DatasetReader(out)
     assert reader.content_hash_of("test") == DatasetReader(root).content_hash_of("test")
-    assert reader.splits_generated == ("test",) and not reader.episodes(split="train")
+    assert "train" not in reader.splits_generated and not reader.episodes(split="train")
     kept = {s["file"]: (out / s["file"]).stat().st_mtime_ns for s in m["shards"]}
     assert all(f.endswith("_test.hdf5") for f in kept)
     reader.close()

@@ -167,7 +167,7 @@ def test_platform_defaults_and_suite_expansion():
     quick = load_profile("quick")
     cfg = data_config_for(quick, env="libero")
     assert cfg.env == "libero" and cfg.views == VIEWS and len(cfg.tasks) == 10  # [platforms.libero]: LIBERO-Object
-    assert data_config_for(quick, env="libero", tasks=tuple(cfg.tasks)).content_hash() == cfg.recipe_hash()
+    assert data_config_for(quick, env="libero", tasks=tuple(cfg.tasks)).recipe_hash() == cfg.recipe_hash()
     assert data_config_for(quick) == quick.data  # the profile's own platform is untouched
 
 

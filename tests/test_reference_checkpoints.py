@@ -183,7 +183,7 @@ def test_content_check_names_the_groups_that_differ(suite_dataset, tmp_path, mon
     assert not frames["identical_for_metrics"] and "WHAT THE METRICS READ DIFFERS" in frames["summary"]
 
 
-def test_a_run_generates_only_the_test_split_when_nothing_must_be_trained():
+def test_a_run_generates_only_the_test_split_when_nothing_must_be_trained(tmp_path, monkeypatch):
     """The main job on a fresh machine: every learned model and the judge are shipped for the quick recipe, so
     only the test split (the one the suites read) is generated; naming a model that has no checkpoint anywhere
     (smoke ships none) makes the run train it, which needs every split."""
@@ -191,6 +191,7 @@ def test_a_run_generates_only_the_test_split_when_nothing_must_be_trained():
     from harness.runner import splits_to_generate
     from harness.suites import SUITES
 
+    monkeypatch.setenv("HARNESS_CACHE", str(tmp_path))  # an empty cache: only what the repository ships
     controllability = SUITES.get("controllability")()
     quick, smoke = load_profile("quick"), load_profile("smoke")
     assert splits_to_generate(controllability, None, quick, None, None) == ("test",)

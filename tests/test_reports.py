@@ -222,7 +222,7 @@ def test_random_backbone_warning_only_where_random(reports):
 def test_provenance_and_baselines_labelled(reports):
     md = (reports["controllability"] / "controllability_main.md").read_text()
     for text in ("git 0123abcd", "profile smoke", "created 2026-01-01T00:00:00+00:00", "device cpu",
-                 "dataset hash feedbeef", "Metric backbone: lpips[alex]", "Not run in this suite: ctrlworld",
+                 "dataset recipe feedbeef", "Metric backbone: lpips[alex]", "Not run in this suite: ctrlworld",
                  "| oracle (floor: replays the simulator) |", "| copy-last (no-dynamics baseline) |",
                  "LPIPS column: LPIPS on the Expert subset", "Source: dWorldEval paper Table 1"):
         assert text in md, text

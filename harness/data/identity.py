@@ -5,7 +5,7 @@
 - the *content*: per episode, a digest of each array group the harness records (``ARRAY_GROUPS``), taken from the
   arrays themselves, so neither HDF5's or zlib's bytes nor the grouping of episodes into shard files enter it.
   ``content_hash`` digests them all. Two machines that generate the same recipe should produce the same content
-  (``docs/datasets.md#machine-independence`` says how far that holds); where they do not, ``compare_content``
+  (``docs/design.md#machine-independence`` says how far that holds); where they do not, ``compare_content``
   says which groups differ in how many episodes, with what the metrics read (frames, actions, success,
   progress) apart from what they do not (proprio, states).
 """

@@ -11,7 +11,7 @@ Facts this file relies on (docs/platforms.md, checked against metaworld 3.1.1):
 - the observation's gripper opening (``obs[3]``, and ``obs[21]``, its previous frame) is Meta-World's
   ``np.linalg.norm`` of the finger offset, which goes through BLAS ``ddot``: its summation order and its use of
   FMA depend on the kernel OpenBLAS picks for the CPU, so the recorded proprio differed by one ulp from machine to
-  machine. ``deterministic_observations`` computes it without BLAS (docs/datasets.md#machine-independence).
+  machine. ``deterministic_observations`` computes it without BLAS (docs/design.md#machine-independence).
 """
 
 from __future__ import annotations
