@@ -205,7 +205,7 @@ def test_content_digests_come_from_the_arrays(smoke_dataset):
     assert content_hash(digests) == manifest["content_hash"] == reader.content_hash
     for ref in reader.episodes()[:3]:
         ep = reader.load_episode(ref)
-        again = episode_digests(ep.frames, ep.actions, ep.sim_success, ep.progress, ep.proprio, ep.states)
+        again = episode_digests(ep)
         assert again == digests[ref.episode_id] and set(again) == set(ARRAY_GROUPS)
     reader.close()
 

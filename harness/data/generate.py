@@ -38,21 +38,25 @@ def _backend(cfg: DataConfig):
     return _WORKER_ENV[key]
 
 
-def _generate_shard(cfg_json: dict, out: str, shard: str, plans_json: list[dict]) -> dict:
-    """Worker entry point (picklable arguments only)."""
+def _record_planned(env, cfg: DataConfig, plan: EpisodePlan):
+    """Roll out one planned episode in ``env`` (its policy, seed and step limit from the plan and config)."""
     from harness.data.episode import record_episode
     from harness.policies import make_policy, parse_policy_spec
 
+    spec = env.task_spec(plan.task)
+    max_steps = min(spec.max_steps, cfg.max_steps) if cfg.max_steps else spec.max_steps
+    return record_episode(env, make_policy(plan.policy, env), plan.task, plan.seed, cfg.views, max_steps,
+                          cfg.success_hold, noise=parse_policy_spec(plan.policy)[1])
+
+
+def _generate_shard(cfg_json: dict, out: str, shard: str, plans_json: list[dict]) -> dict:
+    """Worker entry point (picklable arguments only)."""
     cfg = DataConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg_json.items()})
     env = _backend(cfg)
     episodes = []
     for pj in plans_json:
         plan = EpisodePlan(**pj)
-        spec = env.task_spec(plan.task)
-        max_steps = min(spec.max_steps, cfg.max_steps) if cfg.max_steps else spec.max_steps
-        rec = record_episode(env, make_policy(plan.policy, env), plan.task, plan.seed, cfg.views, max_steps,
-                             cfg.success_hold, noise=parse_policy_spec(plan.policy)[1])
-        episodes.append((plan, rec))
+        episodes.append((plan, _record_planned(env, cfg, plan)))
     root = Path(out)
     record = write_shard(root / shard, cfg.env, episodes, cfg.compression_level)
     write_sidecar((root / shard).with_suffix(".json"), record)
@@ -63,9 +67,7 @@ def planned_episode_digests(cfg: DataConfig, episode_ids: list[str]) -> dict[str
     """Roll the planned episodes ``episode_ids`` of ``cfg`` out in this process, exactly as generation does, and
     return each one's array digests (``harness.data.identity``) without writing anything: what a check of
     machine-independence compares with a dataset's content record (``harness.data.reproduce``)."""
-    from harness.data.episode import record_episode
     from harness.data.identity import episode_digests
-    from harness.policies import make_policy, parse_policy_spec
 
     plans = {p.episode_id: p for p in plan_episodes(cfg)}
     unknown = [e for e in episode_ids if e not in plans]
@@ -75,12 +77,8 @@ def planned_episode_digests(cfg: DataConfig, episode_ids: list[str]) -> dict[str
     env = _backend(cfg)
     out = {}
     for eid in episode_ids:
-        plan = plans[eid]
-        spec = env.task_spec(plan.task)
-        max_steps = min(spec.max_steps, cfg.max_steps) if cfg.max_steps else spec.max_steps
-        rec = record_episode(env, make_policy(plan.policy, env), plan.task, plan.seed, cfg.views, max_steps,
-                             cfg.success_hold, noise=parse_policy_spec(plan.policy)[1])
-        out[eid] = episode_digests(rec.frames, rec.actions, rec.sim_success, rec.progress, rec.proprio, rec.states)
+        rec = _record_planned(env, cfg, plans[eid])
+        out[eid] = episode_digests(rec)
     return out
 
 

@@ -41,17 +41,18 @@ def _digest(*arrays: np.ndarray) -> str:
     return h.hexdigest()[:DIGEST_CHARS]
 
 
-def episode_digests(frames: dict[str, np.ndarray], actions: np.ndarray, sim_success: np.ndarray,
-                    progress: np.ndarray, proprio: np.ndarray, states: np.ndarray) -> dict[str, str]:
-    """One digest per array group of one episode (views in name order)."""
-    views = sorted(frames)
+def episode_digests(episode) -> dict[str, str]:
+    """One digest per array group of one episode: anything with ``frames`` ({view: array}, digested in view-name
+    order), ``actions``, ``sim_success``, ``progress``, ``proprio`` and ``states`` (an episode as recorded,
+    ``harness.data.episode.EpisodeRecord``, or as read back, ``harness.data.reader.Episode``)."""
+    views = sorted(episode.frames)
     return {
-        "frames": _digest(np.frombuffer(",".join(views).encode(), np.uint8), *(frames[v] for v in views)),
-        "actions": _digest(actions),
-        "success": _digest(np.asarray(sim_success, dtype=bool)),
-        "progress": _digest(progress),
-        "proprio": _digest(proprio),
-        "states": _digest(states),
+        "frames": _digest(np.frombuffer(",".join(views).encode(), np.uint8), *(episode.frames[v] for v in views)),
+        "actions": _digest(episode.actions),
+        "success": _digest(np.asarray(episode.sim_success, dtype=bool)),
+        "progress": _digest(episode.progress),
+        "proprio": _digest(episode.proprio),
+        "states": _digest(episode.states),
     }
 
 

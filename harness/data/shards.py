@@ -63,8 +63,7 @@ def write_shard(path: Path, env_name: str, episodes: list[tuple[EpisodePlan, Epi
              "noise": rec.noise, "first_success_step": rec.attrs["first_success_step"],
              "final_progress": float(rec.progress[-1]),
              # the content identity (harness.data.identity): a digest of each array group, from the arrays
-             "digests": episode_digests(rec.frames, rec.actions, rec.sim_success, rec.progress, rec.proprio,
-                                        rec.states)}
+             "digests": episode_digests(rec)}
             for plan, rec in episodes
         ],
     }
