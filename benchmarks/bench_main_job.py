@@ -74,13 +74,68 @@ def parts(lines: list[tuple[float, str]], total: float) -> dict[str, float]:
     return out
 
 
+def table1_of(result) -> dict:
+    table = {}
+    for key, m in result.models.items():
+        row = {}
+        for name in ("lpips_expert", "lpips_failure", "delta_lpips_expert", "delta_lpips_failure",
+                     "success_accuracy_expert", "success_accuracy_failure"):
+            v = m.metrics.get(name)
+            if v is not None:
+                row[name] = {"value": round(v.value, 4), "ci_low": round(v.ci_low, 4), "ci_high": round(v.ci_high, 4),
+                             "n": v.n}
+        row["success_judge"] = m.progress_judge
+        table[key] = row
+    return table
+
+
+COLUMNS = (("lpips_expert", "LPIPS E"), ("delta_lpips_expert", "ΔLPIPS Expert"), ("delta_lpips_failure", "ΔLPIPS Failure"),
+           ("success_accuracy_expert", "success acc. E"), ("success_accuracy_failure", "success acc. F"))
+
+
+def write_summary(doc: dict, path: Path) -> None:
+    """The runs side by side: wall time per part, then Table 1 of each."""
+    lines = ["# The README's main command on a fresh machine (quick, Meta-World, lpips[alex])", "",
+             "Written by `benchmarks/bench_main_job.py` from `main_job_quick.json` (every line the command printed is "
+             "there). Each run: a clean clone's venv, an empty `HARNESS_CACHE` (the set-up's LPIPS trunk only), "
+             "2 CPU cores.", ""]
+    runs = doc["runs"]
+    parts = list(dict.fromkeys(k for r in runs for k in r["parts_seconds"]))
+    lines += ["## Wall time (seconds)", "", "| part | " + " | ".join(r["label"] for r in runs) + " |",
+              "|---|" + "---:|" * len(runs)]
+    for part in parts:
+        lines.append(f"| {part} | " + " | ".join(str(r["parts_seconds"].get(part, "–")) for r in runs) + " |")
+    lines.append("| **the command** | " + " | ".join(f"**{r['seconds_total']}**" for r in runs) + " |")
+    lines.append("| set-up (`bash scripts/setup.sh`) | " + " | ".join(str(r.get("setup_seconds") or "–") for r in runs) + " |")
+    lines.append("| **set-up + command, minutes** | " + " | ".join(
+        f"**{(r['seconds_total'] + (r.get('setup_seconds') or 0)) / 60:.1f}**" for r in runs) + " |")
+    lines += ["", "Settings: " + "; ".join(f"{r['label']}: {r.get('settings', '')}" for r in runs), ""]
+    for r in runs:
+        lines += [f"## Table 1 — {r['label']}", "",
+                  f"Dataset recipe {r['dataset'].get('recipe_hash')}, content {r['dataset'].get('content_hash')}"
+                  + (f"; {r['dataset']['content_vs_shipped']}" if r["dataset"].get("content_vs_shipped") else "")
+                  + (f"; OPENBLAS_CORETYPE={r['OPENBLAS_CORETYPE']}" if r.get("OPENBLAS_CORETYPE") else "") + ".", "",
+                  "| model | " + " | ".join(c for _, c in COLUMNS) + " | judge |", "|---|" + "---|" * (len(COLUMNS) + 1)]
+        for key, row in r["table1"].items():
+            cells = [f"{row[k]['value']:.3f} [{row[k]['ci_low']:.3f}, {row[k]['ci_high']:.3f}]" if k in row else "–"
+                     for k, _ in COLUMNS]
+            lines.append(f"| {key} | " + " | ".join(cells) + f" | {row.get('success_judge') or '–'} |")
+        lines.append("")
+    path.write_text("\n".join(lines) + "\n")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--label", default="default kernel")
+    p.add_argument("--settings", default="", help="what this run's code and profile set (for the summary)")
+    p.add_argument("--summary-only", action="store_true", help="only rewrite the .md summary from --out")
     p.add_argument("--blas-kernel", help="OPENBLAS_CORETYPE for the run (another CPU's kernel)")
     p.add_argument("--setup-seconds", type=float, help="the set-up's measured wall time, to record beside")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "main_job_quick.json")
     args = p.parse_args()
+    if args.summary_only:
+        write_summary(json.loads(args.out.read_text()), args.out.with_suffix(".md"))
+        return
     from harness.paths import default_cache
     from harness.results import RunResult
 
@@ -101,18 +156,8 @@ def main() -> None:
         print("\n".join(said[-40:]), file=sys.stderr)
         raise SystemExit(f"the main command failed (exit {rc})")
     result = RunResult.load(run_dir / "results.json")
-    table = {}
-    for key, m in result.models.items():
-        row = {}
-        for name in ("lpips_expert", "lpips_failure", "delta_lpips_expert", "delta_lpips_failure", "success_accuracy_expert",
-                     "success_accuracy_failure"):
-            v = m.metrics.get(name)
-            if v is not None:
-                row[name] = {"value": round(v.value, 4), "ci_low": round(v.ci_low, 4), "ci_high": round(v.ci_high, 4),
-                             "n": v.n}
-        row["success_judge"] = m.progress_judge
-        table[key] = row
-    entry = {"label": args.label, "command": "harness run --suite controllability (empty HARNESS_CACHE)",
+    table = table1_of(result)
+    entry = {"label": args.label, "settings": args.settings, "command": "harness run --suite controllability (empty HARNESS_CACHE)",
              "OPENBLAS_CORETYPE": env.get("OPENBLAS_CORETYPE"), "seconds_total": round(total, 1),
              "setup_seconds": args.setup_seconds,
              "seconds_total_with_setup": round(total + args.setup_seconds, 1) if args.setup_seconds else None,
@@ -123,6 +168,7 @@ def main() -> None:
     doc = json.loads(args.out.read_text()) if args.out.exists() else {"runs": []}
     doc["runs"] = [r for r in doc["runs"] if r["label"] != args.label] + [entry]
     args.out.write_text(json.dumps(doc, indent=1) + "\n")
+    write_summary(doc, args.out.with_suffix(".md"))
     print(json.dumps({k: entry[k] for k in ("label", "seconds_total", "parts_seconds", "models")}, indent=1))
     shutil.rmtree(cache, ignore_errors=True)
 

@@ -65,3 +65,32 @@ def test_quick_episodes_regenerate_bit_for_bit_under_two_blas_kernels(tmp_path):
                    for kernel, run in runs.items() for eid in episodes for group in ARRAY_GROUPS
                    if run["digests"][eid][group] != record["episodes"][eid][group]]
     assert not differences, "regenerated episodes differ from the shipped dataset's record: " + "; ".join(differences)
+
+
+def test_an_episode_does_not_depend_on_the_episode_before_it_in_the_process():
+    """Generation reuses one simulator per task in a worker process, and which episode ran before depends on how
+    shards were dealt to workers. push-v3 moves its goal marker after its reset's forward pass, so without one
+    more forward pass the first frame drew the previous episode's marker (push-v3/0009 after 0008: 2 pixels of
+    the corner view, 21 of the wrist view). Recorded after another episode, or first, an episode is the same."""
+    import numpy as np
+
+    from harness.config import data_config_for, load_profile
+    from harness.data import generate
+    from harness.data.identity import episode_digests
+    from harness.data.plan import plan_episodes
+
+    cfg = data_config_for(load_profile("quick"))
+    plans = {p.episode_id: p for p in plan_episodes(cfg)}
+
+    def last_of(sequence):
+        generate._WORKER_ENV.clear()  # a new worker process: a new simulator per task
+        env = generate._backend(cfg)
+        for eid in sequence:
+            rec = generate._record_planned(env, cfg, plans[eid])
+        return rec
+
+    alone, after = last_of(["push-v3/0009"]), last_of(["push-v3/0008", "push-v3/0009"])
+    for view in alone.frames:
+        assert np.array_equal(alone.frames[view], after.frames[view]), view
+    assert episode_digests(alone) == episode_digests(after)
+    generate._WORKER_ENV.clear()

@@ -66,6 +66,15 @@ def make_raw_env(task: str):
     return env
 
 
+def _forward_keeping_state(env) -> None:
+    """Derived quantities (body and site poses for rendering, contacts) from a forward pass, which must not leave
+    anything behind in the integration state, so the state is set once more after it."""
+    physics = np.empty(mujoco.mj_stateSize(env.model, _STATE_SPEC), dtype=np.float64)
+    mujoco.mj_getState(env.model, env.data, physics, _STATE_SPEC)
+    mujoco.mj_forward(env.model, env.data)
+    mujoco.mj_setState(env.model, env.data, physics, _STATE_SPEC)
+
+
 def _fma(a: float, b: float, c: float) -> float:
     """``a * b + c`` rounded once, as a fused multiply-add does (exact rational arithmetic, then one rounding)."""
     return float(Fraction(a) * Fraction(b) + Fraction(c))
@@ -158,6 +167,11 @@ class MetaWorldBackend(EnvBackend):
         env = self._raw(task)
         env.seed(int(seed))
         obs, _ = env.reset()
+        # Some resets move a site after their last forward pass (push-v3 sets its goal marker's position after
+        # placing the puck), so until the first step the renderer would draw it where the previous episode of
+        # this simulator left it: the first frame of an episode depended on the episode before it in the
+        # process. A forward pass makes every derived position the current episode's.
+        _forward_keeping_state(env)
         self._env, self._task, self._seed = env, task, int(seed)
         # Evaluate the reset state with a no-op action: success flag and quantities the labeller references.
         _, info = env.evaluate_state(obs, np.zeros(4, dtype=np.float32))
@@ -210,10 +224,7 @@ class MetaWorldBackend(EnvBackend):
         if state.physics.shape != (expected,):
             raise ValueError(f"metaworld: state of {state.task} has {state.physics.shape} values, expected {expected}")
         mujoco.mj_setState(env.model, env.data, state.physics, _STATE_SPEC)
-        # Derived quantities (body poses for rendering, contacts) need a forward pass; it must not leave
-        # anything behind in the integration state, so the state is set once more after it.
-        mujoco.mj_forward(env.model, env.data)
-        mujoco.mj_setState(env.model, env.data, state.physics, _STATE_SPEC)
+        _forward_keeping_state(env)
         env.curr_path_length = state.extra["curr_path_length"]
         env._prev_obs = np.array(state.extra["prev_obs"], copy=True)
         lso = state.extra["last_stable_obs"]
