@@ -5,7 +5,10 @@ The record (``adapters/reference_checkpoints/datasets/quick-<recipe>.json``) hol
 the shipping machine generated them. The episodes checked here cover the scripted expert and every failure
 policy of the quick profile (the shortest of each), plus expert grasps on pick-place and peg-insertion. Each kernel
 runs in its own process (OpenBLAS reads ``OPENBLAS_CORETYPE`` once, when it loads); both kernels run on any x86-64
-CPU (Prescott: SSE3; Haswell: AVX2). No tolerance is allowed on any array: every digest must match.
+CPU (Prescott: SSE3; Haswell: AVX2). Between the two kernels every array group must match exactly. Against the
+record every group but ``first_frame`` must: the record's first frames predate the fix of the reset (the previous
+episode's markers and objects showed in o_0 of 239 of its 300 episodes; docs/design.md#machine-independence), and
+that fix is tested below.
 """
 
 import json
@@ -61,9 +64,11 @@ def test_quick_episodes_regenerate_bit_for_bit_under_two_blas_kernels(tmp_path):
         runs = dict(zip(KERNELS, pool.map(lambda k: _regenerate(k, episodes, tmp_path), KERNELS)))
     # the two kernels really order the BLAS sum differently here, so agreement below is not by accident
     assert runs["Prescott"]["blas_fingerprint"] != runs["Haswell"]["blas_fingerprint"]
-    differences = [f"OPENBLAS_CORETYPE={kernel}: {eid} {group}"
-                   for kernel, run in runs.items() for eid in episodes for group in ARRAY_GROUPS
-                   if run["digests"][eid][group] != record["episodes"][eid][group]]
+    between = [f"{eid} {group}" for eid in episodes for group in ARRAY_GROUPS
+               if runs["Prescott"]["digests"][eid][group] != runs["Haswell"]["digests"][eid][group]]
+    assert not between, "the two BLAS kernels generate different episodes: " + "; ".join(between)
+    differences = [f"{eid} {group}" for eid in episodes for group in ARRAY_GROUPS if group != "first_frame"
+                   and runs["Haswell"]["digests"][eid][group] != record["episodes"][eid][group]]
     assert not differences, "regenerated episodes differ from the shipped dataset's record: " + "; ".join(differences)
 
 

@@ -17,11 +17,12 @@ import json
 
 import numpy as np
 
-#: the array groups of an episode, each digested on its own
-ARRAY_GROUPS = ("frames", "actions", "success", "progress", "proprio", "states")
+#: the array groups of an episode, each digested on its own: the first frame (o_0 of every view, rendered right
+#: after the reset) apart from the frames after it, so a difference at the reset is told from one in the dynamics
+ARRAY_GROUPS = ("first_frame", "frames", "actions", "success", "progress", "proprio", "states")
 #: what the world models, the suites and the metrics read of a dataset; proprio and states are recorded for
 #: policies and the simulator's exact replay but read by no metric
-READ_BY_METRICS = ("frames", "actions", "success", "progress")
+READ_BY_METRICS = ("first_frame", "frames", "actions", "success", "progress")
 DIGEST_CHARS = 16
 
 
@@ -46,8 +47,10 @@ def episode_digests(episode) -> dict[str, str]:
     order), ``actions``, ``sim_success``, ``progress``, ``proprio`` and ``states`` (an episode as recorded,
     ``harness.data.episode.EpisodeRecord``, or as read back, ``harness.data.reader.Episode``)."""
     views = sorted(episode.frames)
+    names = np.frombuffer(",".join(views).encode(), np.uint8)
     return {
-        "frames": _digest(np.frombuffer(",".join(views).encode(), np.uint8), *(episode.frames[v] for v in views)),
+        "first_frame": _digest(names, *(episode.frames[v][:1] for v in views)),
+        "frames": _digest(names, *(episode.frames[v][1:] for v in views)),
         "actions": _digest(episode.actions),
         "success": _digest(np.asarray(episode.sim_success, dtype=bool)),
         "progress": _digest(episode.progress),
