@@ -83,7 +83,7 @@ def _fma(a: float, b: float, c: float) -> float:
 def finger_distance(offset) -> float:
     """The length of a 3-vector in one fixed order of operations, independent of the CPU and of BLAS:
     ``sqrt(fma(z, z, fma(y, y, x * x)))``. This is the order (and the FMA) of the kernel that generated the
-    datasets the shipped reference checkpoints were trained on, so those datasets are reproduced bit for bit on
+    datasets the shipped reference checkpoints were trained on, so their proprio is reproduced bit for bit on
     any machine (``tests/test_reproducibility.py``)."""
     x, y, z = (float(v) for v in offset)
     return float(np.sqrt(_fma(z, z, _fma(y, y, x * x))))
