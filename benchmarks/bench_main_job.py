@@ -105,10 +105,13 @@ def write_summary(doc: dict, path: Path) -> None:
               "|---|" + "---:|" * len(runs)]
     for part in parts:
         lines.append(f"| {part} | " + " | ".join(str(r["parts_seconds"].get(part, "–")) for r in runs) + " |")
-    lines.append("| **the command** | " + " | ".join(f"**{r['seconds_total']}**" for r in runs) + " |")
+    lines.append("| **the command** | " + " | ".join(f"**{r['seconds_total']}**" if r["seconds_total"] else "–"
+                                                    for r in runs) + " |")
     lines.append("| set-up (`bash scripts/setup.sh`) | " + " | ".join(str(r.get("setup_seconds") or "–") for r in runs) + " |")
     lines.append("| **set-up + command, minutes** | " + " | ".join(
-        f"**{(r['seconds_total'] + (r.get('setup_seconds') or 0)) / 60:.1f}**" for r in runs) + " |")
+        f"**{(r['seconds_total'] + r['setup_seconds']) / 60:.1f}**" if r["seconds_total"] and r.get("setup_seconds")
+        else "–" for r in runs) + " |")
+    lines += [""] + sorted({f"Set-up: {r['setup_note']}." for r in runs if r.get("setup_note")})
     lines += ["", "Settings: " + "; ".join(f"{r['label']}: {r.get('settings', '')}" for r in runs), ""]
     for r in runs:
         lines += [f"## Table 1 — {r['label']}", "",
