@@ -40,6 +40,11 @@ def reference_dir(model: str, profile: str, recipe_hash: str) -> Path:
     return reference_root() / model / f"{profile}-{recipe_hash}"
 
 
+def is_shipped(model: str, profile: str, recipe_hash: str) -> bool:
+    """Whether the repository ships a checkpoint of ``model`` for this profile and dataset recipe."""
+    return (reference_dir(model, profile, recipe_hash) / PROVENANCE).exists()
+
+
 def dataset_record_path(profile: str, recipe_hash: str) -> Path:
     return reference_root() / DATASET_RECORDS / f"{profile}-{recipe_hash}.json"
 
@@ -137,9 +142,9 @@ def install(model: str, profile: str, recipe_hash: str, dest: Path) -> dict | No
     (``complete.json`` says where it came from)."""
     from harness.training import COMPLETE
 
-    src = reference_dir(model, profile, recipe_hash)
-    if not (src / PROVENANCE).exists():
+    if not is_shipped(model, profile, recipe_hash):
         return None
+    src = reference_dir(model, profile, recipe_hash)
     prov = verify(src, recipe_hash)
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)

@@ -34,7 +34,7 @@ from harness.errors import ConfigError
 from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD, SuccessJudge
 from harness.models import ADAPTERS
 from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
-from harness.reference_checkpoints import content_check, use_shipped
+from harness.reference_checkpoints import content_check, is_shipped, use_shipped
 from harness.results import ModelResult, RunResult
 from harness.rollout import imagine
 from harness.suites import SUITES, Suite, SuiteContext
@@ -145,13 +145,11 @@ def splits_to_generate(suite: Suite, models: list[str] | None, profile: Profile,
     (every trainable model it runs has a finished or shipped checkpoint for this recipe, or is left out because
     it has none, and so has the success judge when the suite needs one); else all (None)."""
     from harness.judges.classifier import JUDGE_MODEL
-    from harness.reference_checkpoints import PROVENANCE, reference_dir
 
     recipe = data_config_for(profile, env=env).recipe_hash()
 
     def available(model: str) -> bool:
-        return is_trained(checkpoint_dir(model, profile.name, recipe)) or \
-            (reference_dir(model, profile.name, recipe) / PROVENANCE).exists()
+        return is_trained(checkpoint_dir(model, profile.name, recipe)) or is_shipped(model, profile.name, recipe)
 
     named = [m for m in (models or ()) if ADAPTERS.get(m).trainable and m not in (checkpoints or {})]
     if any(not available(m) for m in named):  # a model named in --models without a checkpoint is trained
@@ -366,7 +364,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                                          # a resumed run never mixes two datasets' content (of the split the
                                          # suites read, whatever other splits are generated meanwhile)
                                          "recipe_hash": reader.recipe_hash,
-                                         "test_content_hash": reader.content_hash_of("test"),
+                                         "test_content_hash": identity["test_content_hash"],
                                          "metric_backbone": net.name,
                                          # which trunk file: a resume never mixes two
                                          "metric_trunk": {k: net.provenance.get(k) for k in ("source", "sha256")}}))
