@@ -167,10 +167,10 @@ class MetaWorldBackend(EnvBackend):
         env = self._raw(task)
         env.seed(int(seed))
         obs, _ = env.reset()
-        # Some resets move a site after their last forward pass (push-v3 sets its goal marker's position after
-        # placing the puck), so until the first step the renderer would draw it where the previous episode of
-        # this simulator left it: the first frame of an episode depended on the episode before it in the
-        # process. A forward pass makes every derived position the current episode's.
+        # Meta-World's resets set some model parameters after their last forward pass (push-v3's goal marker,
+        # objects and goals of 8 of the 10 quick tasks), so until the first step the derived positions are those
+        # the previous episode of this simulator left: its first frame and the progress labeller's reference
+        # depended on the episode before it in the process. A forward pass makes them the current episode's.
         _forward_keeping_state(env)
         self._env, self._task, self._seed = env, task, int(seed)
         # Evaluate the reset state with a no-op action: success flag and quantities the labeller references.
