@@ -225,6 +225,8 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
             continue
         planned.append(PlannedModel(model, model.result_key, ctx))
         for reference in model.reference_models():  # e.g. tokenized-oracle beside dworldeval
+            if any(pm.key == reference.result_key for pm in planned):
+                continue  # one row per reference: the baselines of one dataset share their VAE and its vae-oracle
             if not reference.capabilities().problems(views, ev.chunk, reader.resolution,
                                                      need_progress=suite.need_progress):
                 planned.append(PlannedModel(reference, reference.result_key))

@@ -128,8 +128,7 @@ def judge_note(result: RunResult, keys: list[str]) -> str | None:
 
 
 #: the reference rows' roles in a ranking (the video tables' "floor" oracle is the ceiling here)
-POLICY_ROLES = {"oracle": "ceiling: the simulator itself", "copy-last": "no-dynamics baseline",
-                "tokenized-oracle": "the simulator through the model's image tokenizer"}
+POLICY_ROLES = {"oracle": "ceiling: the simulator itself", "copy-last": "no-dynamics baseline"}
 
 
 def model_label(model: ModelResult) -> str:

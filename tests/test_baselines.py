@@ -290,3 +290,46 @@ def test_the_cached_sampler_equals_the_full_window_one(name, trained):
                                    torch.Generator().manual_seed(1), scale)
         assert cached.shape == full.shape == (b, len(model.views), *model.latent_shape)
         assert torch.allclose(cached, full, atol=1e-4, rtol=1e-4), (name, scale, (cached - full).abs().max())
+
+
+def test_the_vae_oracle_rows_are_the_shared_vaes_reconstruction_and_change(trained, suite_dataset):
+    """Each baseline brings vae-oracle and vae-oracle[residual]: the VAE's round trip of the simulator's frames,
+    and the same decoded as changes (the previous frame exactly where the decoded change is below the gate)."""
+    from adapters import change_coding
+    from adapters.latent_diffusion.reference import GATE_MARGIN_PX
+    from adapters.oracle import OracleAdapter
+
+    reader = DatasetReader(suite_dataset)
+    keys = {name: [r.result_key for r in ADAPTERS.get(name).load(trained[name][0]).reference_models()]
+            for name in BASELINES}
+    assert all(k == ["vae-oracle", "vae-oracle[residual]"] for k in keys.values())
+    plain, residual = ADAPTERS.get("worldgym").load(trained["worldgym"][0]).reference_models()
+    assert "VAE" in plain.display_name and "decoded as changes" in residual.display_name
+    req = _requests(reader, n=1)
+    (_, (truth,), _), = list(imagine(OracleAdapter(), req, reader, reader.views, 4, 8, "metaworld"))
+    (_, (got,), _), = list(imagine(residual, req, reader, reader.views, 4, 8, "metaworld"))
+    (_, (rec,), _), = list(imagine(plain, req, reader, reader.views, 4, 8, "metaworld"))
+    vae = plain.vae
+    for v in reader.views:
+        true = truth.frames[v]
+        decoded = np.concatenate([vae.decode(vae.encode(f[None])) for f in true])
+        assert np.array_equal(rec.frames[v][1:], decoded[1:])
+        out = got.frames[v]
+        assert np.array_equal(out[0], true[0])
+        for k in range(1, len(true)):
+            change = change_coding.decoded_change(decoded[k:k + 1], decoded[k - 1:k])
+            closed = ~change_coding.pixel_gate(change, change_coding.CHANGE_THRESHOLD, GATE_MARGIN_PX)[0]
+            assert np.array_equal(out[k][closed], out[k - 1][closed])
+        assert np.array_equal(residual.derive([truth])[0].frames[v], out)
+
+
+def test_baselines_sharing_one_vae_give_one_row_of_each_vae_oracle(trained, suite_dataset, smoke_profile, tmp_path):
+    from harness.results import RunResult
+    from harness.runner import run_suite
+
+    run_suite("sensitivity", models=["oracle", "worldgym", "ctrlworld"], profile=smoke_profile, dataset=suite_dataset,
+              out=tmp_path, checkpoints={n: trained[n][0].checkpoint_dir for n in ("worldgym", "ctrlworld")},
+              show_progress=False, report=False, say=lambda m: None)
+    res = RunResult.load(tmp_path)
+    assert set(res.models) == {"oracle", "worldgym", "ctrlworld", "vae-oracle", "vae-oracle[residual]"}
+    assert res.models["vae-oracle"].metrics["lpips_own"].value > 1e-3

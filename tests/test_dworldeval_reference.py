@@ -3,6 +3,8 @@
 import numpy as np
 import pytest
 
+from adapters.change_coding import dilate, upsample
+
 from harness.errors import ConfigError
 from harness.results import RunResult
 from harness.runner import run_suite
@@ -44,12 +46,13 @@ def test_tokenized_oracle_frames_are_the_tokenizers_reconstruction_of_the_simula
 
     ctx, _ = dworldeval_smoke
     reader = DatasetReader(suite_dataset)
-    (tok,) = DWorldEvalAdapter.load(ctx).reference_models()
+    tok, residual = DWorldEvalAdapter.load(ctx).reference_models()
+    assert (tok.result_key, residual.result_key) == ("tokenized-oracle", "tokenized-oracle[residual]")
     ref = sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[0]
     actions = reader.load_episode(ref, views=()).actions
     req = RolloutRequest(key="t/x", ref=ref, chunks=actions[4:12].reshape(2, 4, -1), start=4)  # a[4:12] from o_4
     outs = {}
-    for name, model in (("tok", tok), ("oracle", OracleAdapter())):
+    for name, model in (("tok", tok), ("residual", residual), ("oracle", OracleAdapter())):
         (_, (o,), _), = list(imagine(model, [req], reader, reader.views, 4, 4, "metaworld"))
         outs[name] = o
         model.close()
@@ -62,6 +65,18 @@ def test_tokenized_oracle_frames_are_the_tokenizers_reconstruction_of_the_simula
         expected = np.concatenate([m.decode_frames(m.encode_frames(f[None]), m.resolution)
                                    for f in outs["oracle"].frames[v][1:]])
         assert np.array_equal(outs["tok"].frames[v][1:], expected)
+        # decoded as changes, in a session (one frame per call) and derived from the oracle's rollout (one batch):
+        # exactly the previous frame wherever no code within one cell changed, and not the plain decoding
+        true, grid = outs["oracle"].frames[v], m.image.tokens_shape(m.resolution)
+        (derived,) = residual.derive([outs["oracle"]])
+        one_by_one = np.stack([m.encode_frames(f[None])[0] for f in true]).reshape(-1, *grid)
+        for frames, codes in ((outs["residual"].frames[v], one_by_one),
+                              (derived.frames[v], m.encode_frames(true).reshape(-1, *grid))):
+            assert np.array_equal(frames[0], true[0])
+            for k in range(1, len(true)):
+                closed = ~upsample(dilate((codes[k - 1] != codes[k])[None], 1), m.image.downsample)[0]
+                assert np.array_equal(frames[k][closed], frames[k - 1][closed])
+        assert not np.array_equal(outs["residual"].frames[v][1:], outs["tok"].frames[v][1:])
     assert np.array_equal(outs["tok"].progress, outs["oracle"].progress)
     assert DWorldEvalAdapter.load(ctx).without_memory().reference_models() == []  # one row per checkpoint
 

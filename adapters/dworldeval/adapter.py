@@ -53,10 +53,13 @@ class DWorldEvalAdapter(WorldModel):
         return cls(DWorldEvalModel.load(ctx.checkpoint_dir))
 
     def reference_models(self) -> list[WorldModel]:
-        """The tokenized-oracle row: what this checkpoint's image tokenizer alone costs (``reference.py``)."""
+        """The tokenized-oracle rows: what this checkpoint's image tokenizer alone costs, its codes decoded as
+        frames and as changes (``reference.py``)."""
         from adapters.dworldeval.reference import TokenizedOracleAdapter
 
-        return [TokenizedOracleAdapter(self.model)] if self.use_memory else []
+        if not self.use_memory:
+            return []
+        return [TokenizedOracleAdapter(self.model), TokenizedOracleAdapter(self.model, residual=True)]
 
     def without_memory(self) -> "DWorldEvalAdapter":
         return DWorldEvalAdapter(self.model, use_memory=False, seed=self.seed)

@@ -1,13 +1,12 @@
-"""``tokenized-oracle``: the simulator's frames passed through dWorldEval's own image tokenizer.
+"""``tokenized-oracle`` and ``tokenized-oracle[residual]``: the simulator's frames through dWorldEval's own image
+tokenizer (``adapters/coded_oracle.py``).
 
-A reference row that comes with every dworldeval row (``WorldModel.reference_models``): the oracle executes
-the same actions, and each of its frames is encoded to codebook ids and decoded again by the image tokenizer
-of the checkpoint being scored. What it scores is the error the tokenizer alone causes — the best any
-transformer over these tokens can do (up to the choice among codes) — so the share of dworldeval's error that
-is the transformer's is visible in every table. Its progress is the simulator's.
-
-Each frame is tokenized on its own, so the row is a function of the oracle's rollout: when the oracle runs in the
-same suite, the runner derives this row from the oracle's rollouts (``derive``) instead of simulating again.
+They come with every dworldeval row (``WorldModel.reference_models``). ``tokenized-oracle`` decodes each frame's
+codes: the best any transformer over these tokens can do (up to the choice among codes), so the share of
+dworldeval's error that is the transformer's is visible in every table. ``tokenized-oracle[residual]`` reads the
+same codes as a change: D(c_{t+Δ}) − D(c_t) written onto the previous frame inside the cells whose code changed
+(dilated by one cell), the previous frame copied exactly elsewhere — the ceiling of a transformer over these
+tokens whose frames are decoded as changes.
 """
 
 from __future__ import annotations
@@ -16,54 +15,30 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from adapters.oracle import OracleAdapter
-from harness.suites.base import RolloutOutput
-from harness.world_model import Capabilities, Prediction, RolloutStart, WorldModel
+from adapters import change_coding
+from adapters.coded_oracle import CodedOracle
 
 if TYPE_CHECKING:
     from adapters.dworldeval.model import DWorldEvalModel
 
+GATE_MARGIN_CELLS = 1  # the gate opens one cell around every changed code: a moving edge may cross a cell border
 
-class TokenizedOracleAdapter(WorldModel):
+
+class TokenizedOracleAdapter(CodedOracle):
     name = "tokenized-oracle"
-    derived_from = OracleAdapter.name
+    code_name = "dworldeval's image tokenizer"
 
-    def __init__(self, model: "DWorldEvalModel") -> None:
+    def __init__(self, model: "DWorldEvalModel", residual: bool = False) -> None:
+        super().__init__(model.resolution, residual)
         self.model = model
-        self.oracle = OracleAdapter()
 
-    @property
-    def display_name(self) -> str:
-        return "tokenized-oracle (dworldeval's image tokenizer)"
-
-    def capabilities(self) -> Capabilities:
-        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True,
-                            resolutions=(self.model.resolution,))
-
-    def start(self, batch: RolloutStart) -> None:
-        self.oracle.start(batch)
-
-    def _tokenized(self, frames: np.ndarray) -> np.ndarray:
+    def code(self, frames: np.ndarray) -> np.ndarray:
+        """int64 (b, h, w) codebook ids."""
         m = self.model
-        return m.decode_frames(m.encode_frames(frames), m.resolution)
+        return m.encode_frames(frames).reshape(len(frames), *m.image.tokens_shape(m.resolution))
 
-    def step(self, actions: np.ndarray) -> Prediction:
-        pred = self.oracle.step(actions)
-        frames = {v: self._tokenized(f) for v, f in pred.frames.items()}
-        return Prediction(session_ids=pred.session_ids, frames=frames, progress=pred.progress)
+    def decode(self, code: np.ndarray) -> np.ndarray:
+        return self.model.decode_frames(code.reshape(len(code), -1), self.model.resolution)
 
-    def derive(self, outputs: list[RolloutOutput]) -> list[RolloutOutput]:
-        """The oracle's rollouts with every imagined frame (not the real o_0 at index 0) through the tokenizer,
-        as ``step`` would have returned them; the simulator's progress unchanged."""
-        out = []
-        for o in outputs:
-            frames = {v: np.concatenate([f[:1], self._tokenized(f[1:])]) if len(f) > 1 else f.copy()
-                      for v, f in o.frames.items()}
-            out.append(RolloutOutput(frames=frames, progress=None if o.progress is None else o.progress.copy()))
-        return out
-
-    def end(self) -> None:
-        self.oracle.end()
-
-    def close(self) -> None:
-        self.oracle.close()
+    def gate(self, code_before, decoded_before, code_after, decoded_after) -> np.ndarray:
+        return change_coding.code_gate(code_before, code_after, self.model.image.downsample, GATE_MARGIN_CELLS)

@@ -43,6 +43,16 @@ class LatentVideoAdapter(WorldModel, abstract=True):
 
         return cls(LatentVideoModel.load(ctx.checkpoint_dir, cls.config_class, cls.design))
 
+    def reference_models(self) -> list[WorldModel]:
+        """The vae-oracle rows: what the shared VAE alone costs, decoded as frames and as changes
+        (``reference.py``; the runner keeps one of each for the baselines that share the VAE)."""
+        from adapters.latent_diffusion.reference import VaeOracleAdapter
+
+        if not self.use_memory:
+            return []
+        m = self.model
+        return [VaeOracleAdapter(m.vae, m.resolution), VaeOracleAdapter(m.vae, m.resolution, residual=True)]
+
     def without_memory(self) -> "LatentVideoAdapter":
         if not self.model.cfg.history_offsets:
             return super().without_memory()

@@ -1,0 +1,120 @@
+"""``CodedOracle``: the simulator's frames passed through a model's own image code, as a reference row.
+
+The oracle executes the imagined actions, and each of its frames is encoded and decoded again by the code a
+learned model predicts in (dworldeval's image tokenizer, the baselines' shared VAE). The row scores what that code
+alone costs: the best any predictor over it can do, so each table shows how much of a model's error is its
+representation's. Its progress is the simulator's.
+
+With ``residual`` the same code is read as a change (``adapters/change_coding.py``): each imagined frame is the
+row's own previous frame plus D(E(o_{t+Δ})) − D(E(o_t)) where the subclass's gate is open, and that previous frame
+exactly elsewhere; in a one-chunk probe from real frames the previous frame is the real o_t.
+
+Every imagined frame depends only on the oracle's frames, so the row is a function of the oracle's rollout: when
+the oracle runs in the same suite the runner derives it from the oracle's rollouts (``derive``) instead of
+simulating again.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import numpy as np
+
+from adapters import change_coding
+from adapters.oracle import OracleAdapter
+from harness.suites.base import RolloutOutput
+from harness.world_model import Capabilities, Prediction, RolloutStart, WorldModel
+
+RESIDUAL = "residual"
+
+
+class CodedOracle(WorldModel, abstract=True):
+    derived_from = OracleAdapter.name
+    code_name: str  # what the frames pass through, for the displayed name
+
+    def __init__(self, resolution: int, residual: bool = False) -> None:
+        self.resolution, self.residual = int(resolution), residual
+        self.variant = RESIDUAL if residual else None
+        self.oracle = OracleAdapter()
+        self._s = None
+
+    # ---- what a subclass provides ----------------------------------------------------------------------
+    @abc.abstractmethod
+    def code(self, frames: np.ndarray):
+        """The code of uint8 frames (b, H, W, 3), in whatever form ``gate`` compares."""
+
+    @abc.abstractmethod
+    def decode(self, code) -> np.ndarray:
+        """uint8 (b, H, W, 3) frames of a ``code``."""
+
+    @abc.abstractmethod
+    def gate(self, code_before, decoded_before: np.ndarray, code_after, decoded_after: np.ndarray) -> np.ndarray:
+        """bool (b, H, W): where the change from one code to the next is written onto the previous frame."""
+
+    # ---- the row ---------------------------------------------------------------------------------------
+    @property
+    def display_name(self) -> str:
+        how = ", decoded as changes" if self.residual else ""
+        return f"{self.name} ({self.code_name}{how})"
+
+    def capabilities(self) -> Capabilities:
+        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True,
+                            resolutions=(self.resolution,))
+
+    def _after(self, state: dict, frames: np.ndarray) -> np.ndarray:
+        """The imagined frames for the true ``frames``; ``state`` (previous output, its code and decoding)
+        advances."""
+        code = self.code(frames)
+        decoded = self.decode(code)
+        if not self.residual:
+            return decoded
+        gate = self.gate(state["code"], state["decoded"], code, decoded)
+        out = change_coding.composite(state["frame"], change_coding.decoded_change(decoded, state["decoded"]), gate)
+        state.update(frame=out, code=code, decoded=decoded)
+        return out
+
+    def _state(self, frames: np.ndarray) -> dict:
+        if not self.residual:
+            return {}
+        code = self.code(frames)
+        return {"frame": frames.copy(), "code": code, "decoded": self.decode(code)}
+
+    def start(self, batch: RolloutStart) -> None:
+        self.oracle.start(batch)
+        self._s = {v: self._state(f) for v, f in batch.frames.items()}
+
+    def step(self, actions: np.ndarray) -> Prediction:
+        pred = self.oracle.step(actions)
+        frames = {v: self._after(self._s[v], f) for v, f in pred.frames.items()}
+        return Prediction(session_ids=pred.session_ids, frames=frames, progress=pred.progress)
+
+    def derive(self, outputs: list[RolloutOutput]) -> list[RolloutOutput]:
+        """The oracle's rollouts with every imagined frame (not the real o_0 at index 0) as ``step`` would have
+        returned it; the simulator's progress unchanged. A rollout's frames are coded in one batch."""
+        out = []
+        for o in outputs:
+            frames = {v: self._imagined(f) for v, f in o.frames.items()}
+            out.append(RolloutOutput(frames=frames, progress=None if o.progress is None else o.progress.copy()))
+        return out
+
+    def _imagined(self, true: np.ndarray) -> np.ndarray:
+        """uint8 (K+1, H, W, 3): the real o_0, then the row's frame after each later true frame."""
+        if len(true) < 2:
+            return true.copy()
+        code = self.code(true)
+        decoded = self.decode(code)
+        if not self.residual:
+            return np.concatenate([true[:1], decoded[1:]])
+        gates = self.gate(code[:-1], decoded[:-1], code[1:], decoded[1:])
+        out = [true[:1]]
+        for i in range(1, len(true)):
+            change = change_coding.decoded_change(decoded[i:i + 1], decoded[i - 1:i])
+            out.append(change_coding.composite(out[-1], change, gates[i - 1:i]))
+        return np.concatenate(out)
+
+    def end(self) -> None:
+        self.oracle.end()
+        self._s = None
+
+    def close(self) -> None:
+        self.oracle.close()
