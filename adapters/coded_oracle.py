@@ -29,6 +29,9 @@ RESIDUAL = "residual"
 
 
 class CodedOracle(WorldModel, abstract=True):
+    """A reference row: the oracle's frames through a code. A subclass says how the next imagined frame follows
+    from the row's state and the next true frame (``initial`` / ``after``)."""
+
     derived_from = OracleAdapter.name
     code_name: str  # what the frames pass through, for the displayed name
 
@@ -38,7 +41,62 @@ class CodedOracle(WorldModel, abstract=True):
         self.oracle = OracleAdapter()
         self._s = None
 
-    # ---- what a subclass provides ----------------------------------------------------------------------
+    @abc.abstractmethod
+    def initial(self, frames: np.ndarray) -> dict:
+        """The state of sessions that start from the real uint8 frames (b, H, W, 3) of one view."""
+
+    @abc.abstractmethod
+    def after(self, state: dict, frames: np.ndarray) -> np.ndarray:
+        """The imagined frames uint8 (b, H, W, 3) for the next true ``frames``; advances ``state``."""
+
+    # ---- the row ---------------------------------------------------------------------------------------
+    @property
+    def display_name(self) -> str:
+        how = ", decoded as changes" if self.residual else ""
+        return f"{self.name} ({self.code_name}{how})"
+
+    def capabilities(self) -> Capabilities:
+        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True,
+                            resolutions=(self.resolution,))
+
+    def start(self, batch: RolloutStart) -> None:
+        self.oracle.start(batch)
+        self._s = {v: self.initial(f) for v, f in batch.frames.items()}
+
+    def step(self, actions: np.ndarray) -> Prediction:
+        pred = self.oracle.step(actions)
+        frames = {v: self.after(self._s[v], f) for v, f in pred.frames.items()}
+        return Prediction(session_ids=pred.session_ids, frames=frames, progress=pred.progress)
+
+    def derive(self, outputs: list[RolloutOutput]) -> list[RolloutOutput]:
+        """The oracle's rollouts with every imagined frame (not the real o_0 at index 0) as sessions would have
+        returned them; the simulator's progress unchanged. Rollouts of one length run as one batch."""
+        frames: list[dict] = [{} for _ in outputs]
+        by_length: dict[int, list[int]] = {}
+        for i, o in enumerate(outputs):
+            by_length.setdefault(len(next(iter(o.frames.values()))), []).append(i)
+        for group in by_length.values():
+            for v in outputs[group[0]].frames:
+                true = np.stack([outputs[i].frames[v] for i in group])  # (g, K+1, H, W, 3)
+                state = self.initial(true[:, 0])
+                seq = [true[:, 0]] + [self.after(state, true[:, k]) for k in range(1, true.shape[1])]
+                for j, i in enumerate(group):
+                    frames[i][v] = np.stack([f[j] for f in seq])
+        return [RolloutOutput(frames=f, progress=None if o.progress is None else o.progress.copy())
+                for f, o in zip(frames, outputs)]
+
+    def end(self) -> None:
+        self.oracle.end()
+        self._s = None
+
+    def close(self) -> None:
+        self.oracle.close()
+
+
+class FrameCodedOracle(CodedOracle, abstract=True):
+    """Each frame coded on its own (``code`` / ``decode``); with ``residual`` the decoded change between two
+    frames' codes is written onto the row's previous frame where ``gate`` is open."""
+
     @abc.abstractmethod
     def code(self, frames: np.ndarray):
         """The code of uint8 frames (b, H, W, 3), in whatever form ``gate`` compares."""
@@ -51,19 +109,13 @@ class CodedOracle(WorldModel, abstract=True):
     def gate(self, code_before, decoded_before: np.ndarray, code_after, decoded_after: np.ndarray) -> np.ndarray:
         """bool (b, H, W): where the change from one code to the next is written onto the previous frame."""
 
-    # ---- the row ---------------------------------------------------------------------------------------
-    @property
-    def display_name(self) -> str:
-        how = ", decoded as changes" if self.residual else ""
-        return f"{self.name} ({self.code_name}{how})"
+    def initial(self, frames: np.ndarray) -> dict:
+        if not self.residual:
+            return {}
+        code = self.code(frames)
+        return {"frame": frames.copy(), "code": code, "decoded": self.decode(code)}
 
-    def capabilities(self) -> Capabilities:
-        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True,
-                            resolutions=(self.resolution,))
-
-    def _after(self, state: dict, frames: np.ndarray) -> np.ndarray:
-        """The imagined frames for the true ``frames``; ``state`` (previous output, its code and decoding)
-        advances."""
+    def after(self, state: dict, frames: np.ndarray) -> np.ndarray:
         code = self.code(frames)
         decoded = self.decode(code)
         if not self.residual:
@@ -72,49 +124,3 @@ class CodedOracle(WorldModel, abstract=True):
         out = change_coding.composite(state["frame"], change_coding.decoded_change(decoded, state["decoded"]), gate)
         state.update(frame=out, code=code, decoded=decoded)
         return out
-
-    def _state(self, frames: np.ndarray) -> dict:
-        if not self.residual:
-            return {}
-        code = self.code(frames)
-        return {"frame": frames.copy(), "code": code, "decoded": self.decode(code)}
-
-    def start(self, batch: RolloutStart) -> None:
-        self.oracle.start(batch)
-        self._s = {v: self._state(f) for v, f in batch.frames.items()}
-
-    def step(self, actions: np.ndarray) -> Prediction:
-        pred = self.oracle.step(actions)
-        frames = {v: self._after(self._s[v], f) for v, f in pred.frames.items()}
-        return Prediction(session_ids=pred.session_ids, frames=frames, progress=pred.progress)
-
-    def derive(self, outputs: list[RolloutOutput]) -> list[RolloutOutput]:
-        """The oracle's rollouts with every imagined frame (not the real o_0 at index 0) as ``step`` would have
-        returned it; the simulator's progress unchanged. A rollout's frames are coded in one batch."""
-        out = []
-        for o in outputs:
-            frames = {v: self._imagined(f) for v, f in o.frames.items()}
-            out.append(RolloutOutput(frames=frames, progress=None if o.progress is None else o.progress.copy()))
-        return out
-
-    def _imagined(self, true: np.ndarray) -> np.ndarray:
-        """uint8 (K+1, H, W, 3): the real o_0, then the row's frame after each later true frame."""
-        if len(true) < 2:
-            return true.copy()
-        code = self.code(true)
-        decoded = self.decode(code)
-        if not self.residual:
-            return np.concatenate([true[:1], decoded[1:]])
-        gates = self.gate(code[:-1], decoded[:-1], code[1:], decoded[1:])
-        out = [true[:1]]
-        for i in range(1, len(true)):
-            change = change_coding.decoded_change(decoded[i:i + 1], decoded[i - 1:i])
-            out.append(change_coding.composite(out[-1], change, gates[i - 1:i]))
-        return np.concatenate(out)
-
-    def end(self) -> None:
-        self.oracle.end()
-        self._s = None
-
-    def close(self) -> None:
-        self.oracle.close()

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from adapters import change_coding
-from adapters.coded_oracle import CodedOracle
+from adapters.coded_oracle import FrameCodedOracle
 
 if TYPE_CHECKING:
     from adapters.dworldeval.model import DWorldEvalModel
@@ -24,7 +24,7 @@ if TYPE_CHECKING:
 GATE_MARGIN_CELLS = 1  # the gate opens one cell around every changed code: a moving edge may cross a cell border
 
 
-class TokenizedOracleAdapter(CodedOracle):
+class TokenizedOracleAdapter(FrameCodedOracle):
     name = "tokenized-oracle"
     code_name = "dworldeval's image tokenizer"
 

@@ -15,12 +15,12 @@ import numpy as np
 import torch
 
 from adapters import change_coding
-from adapters.coded_oracle import CodedOracle
+from adapters.coded_oracle import FrameCodedOracle
 
 GATE_MARGIN_PX = 2  # dilation of the gate in pixels: the decoder blurs an edge over about two pixels
 
 
-class VaeOracleAdapter(CodedOracle):
+class VaeOracleAdapter(FrameCodedOracle):
     name = "vae-oracle"
     code_name = "the baselines' shared VAE"
 
