@@ -92,9 +92,11 @@ def flicker(gate_cells: np.ndarray, current, nxt, cell: int, margin: int = 1) ->
     ``gate_cells``: bool (b, h, w), the cells the representation marks changed between frames ``current`` and
     ``nxt`` (uint8 (b, H, W, 3)). A cell is *static* when every pixel of it and of its ``margin``-cell
     neighbourhood is identical in the two frames. Returns the share of all cells that are static yet marked
-    (``flicker``), the share of marked cells that are static (``flicker_of_marked``), and the shares of marked
-    and of truly changed cells, for context."""
+    (``flicker``), the share of marked cells that are static (``flicker_of_marked``), the share of cells with a
+    change of at least CHANGE_THRESHOLD grey levels that are not marked (``missed``: a code too coarse to see
+    them), and the shares of marked and of changed cells, for context."""
     truly = cells_of(changed_pixels(current, nxt, threshold=1), cell)
+    visible = cells_of(changed_pixels(current, nxt), cell)
     static = ~dilate(truly, margin)
     gate_cells = np.asarray(gate_cells, dtype=bool)
     if gate_cells.shape != truly.shape:
@@ -103,4 +105,5 @@ def flicker(gate_cells: np.ndarray, current, nxt, cell: int, margin: int = 1) ->
     wrong = int((gate_cells & static).sum())
     return {"cells": int(truly.size), "flicker": wrong / truly.size,
             "flicker_of_marked": wrong / marked if marked else 0.0,
-            "marked": marked / truly.size, "changed": float(truly.mean())}
+            "missed": float((visible & ~gate_cells).sum() / max(int(visible.sum()), 1)),
+            "marked": marked / truly.size, "changed": float(truly.mean()), "visibly_changed": float(visible.mean())}

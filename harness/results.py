@@ -110,10 +110,13 @@ class ModelResult:
     capabilities: dict[str, Any] = field(default_factory=dict)
     progress_judge: str | None = None
     metrics: dict[str, MetricValue] = field(default_factory=dict)
+    #: the settings where the model departs from its paper's recipe (``WorldModel.levers``); empty: none
+    levers: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict:
         return {"display_name": self.display_name, "adapter": self.adapter, "variant": self.variant,
                 "capabilities": self.capabilities, "progress_judge": self.progress_judge,
+                **({"levers": self.levers} if self.levers else {}),
                 "metrics": {k: m.to_json() for k, m in self.metrics.items()}}
 
     @classmethod
@@ -123,7 +126,7 @@ class ModelResult:
                 raise ResultsError(f"{where}: missing field {k!r}")
         return cls(display_name=d["display_name"], adapter=d["adapter"], variant=d.get("variant"),
                    capabilities=dict(d.get("capabilities", {})), progress_judge=d.get("progress_judge"),
-                   metrics={k: MetricValue.from_json(m, f"{where}.metrics.{k}") for k, m in d["metrics"].items()})
+                   levers=dict(d.get("levers") or {}), metrics={k: MetricValue.from_json(m, f"{where}.metrics.{k}") for k, m in d["metrics"].items()})
 
 
 @dataclass

@@ -436,6 +436,7 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
         success_judge = judge.name if pm.key in judged else PROGRESS_TOKEN_JUDGE if caps.progress else None
         result.models[pm.key] = ModelResult(
             display_name=pm.model.display_name, adapter=pm.model.name, variant=pm.model.variant,
+            levers=pm.model.levers(),
             capabilities=caps.to_json(), progress_judge=success_judge,
             metrics=suite_obj.aggregate(ctx, log.of(pm.key), success_judge is not None))
         result.rollouts = _strip_entries(run_dir, result.models, third, strip_refs)

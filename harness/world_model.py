@@ -215,6 +215,11 @@ class WorldModel(abc.ABC):
         requests, in order. Only models that set ``derived_from`` implement it."""
         raise NotImplementedError(f"{self.name}: derived_from is not set; nothing to derive from")
 
+    def levers(self) -> dict:
+        """The settings where this model departs from its paper's recipe, ``{key: value}`` (none by default).
+        A model with levers names them in its ``display_name``; ``results.json`` keeps them."""
+        return {}
+
     @property
     def display_name(self) -> str:
         if self.variant is None:

@@ -68,5 +68,7 @@ def test_flicker_counts_marked_cells_whose_pixels_and_neighbours_are_identical()
     assert got["cells"] == 16 and got["flicker"] == pytest.approx(1 / 16)
     assert got["flicker_of_marked"] == pytest.approx(1 / 3)
     assert got["changed"] == pytest.approx(1 / 16) and got["marked"] == pytest.approx(3 / 16)
+    assert got["missed"] == 0.0
+    assert cc.flicker(np.zeros_like(marked), a, b, cell=4)["missed"] == 1.0  # the one visible change, unmarked
     with pytest.raises(ValueError, match="gate_cells"):
         cc.flicker(marked[:, :2], a, b, cell=4)

@@ -395,7 +395,7 @@ def test_changed_cell_weight_weighs_changed_cells_and_keeps_the_mean():
     tokens[:, LAYOUT.target_start: LAYOUT.target_start + 3] = cur[:, :3]  # three cells unchanged per window
     changed = cur != tokens[:, LAYOUT.target_start: LAYOUT.target_start + frames]
     assert changed.any() and (~changed).any()
-    w = changed_cell_weights(tokens, LAYOUT, 5.0)
+    w = changed_cell_weights(tokens, LAYOUT, VOCAB, 5.0)
     assert float(w.mean()) == pytest.approx(1.0)
     assert torch.allclose(w[changed] / w[~changed].mean(), torch.tensor(5.0))
     torch.manual_seed(0)
@@ -540,3 +540,82 @@ def test_action_broadcast_starts_as_the_paper_model_and_then_reads_the_actions()
         net.action_summary.weight.zero_()
     assert torch.allclose(net(tokens)[0], net(other)[0], atol=1e-6)  # with attention cut, nothing else reads them
     assert "action_summary.weight" not in plain.state_dict()
+
+
+def test_change_tokens_train_decode_onto_the_last_frame_and_bring_their_ceiling(trained, suite_dataset, smoke_profile,
+                                                                              tmp_path):
+    """target_code "change": the change tokenizer trains after the image tokenizer (shared here), the future views
+    are change tokens (their own id range, NULL last), a rollout decodes them onto the session's last frames, and
+    the reference row is the change tokenizer's ceiling; the display name says "change tokens"."""
+    import shutil
+
+    from adapters import change_coding
+    from adapters.dworldeval.adapter import DWorldEvalAdapter
+    from adapters.dworldeval.model import DWorldEvalModel
+    from adapters.dworldeval.train import train
+    from harness.data.reader import DatasetReader
+
+    ctx, _ = trained
+    out = tmp_path / "change"
+    out.mkdir()
+    shutil.copytree(ctx.checkpoint_dir / "image_tokenizer", out / "image_tokenizer")
+    cfg = dataclasses.replace(smoke_profile.model_config("dworldeval"), steps=4, checkpoint_every=2,
+                              target_code="change", change_tokenizer_steps=6, change_lfq_bits=4, copy_bias=True,
+                              diagnostic_every=2, diagnostic_windows=8)
+    summary = train(cfg, suite_dataset, out, "corner", show_progress=False, log=lambda m: None)
+    assert summary["change_tokenizer"]["steps"] == 6 and set(summary["change_tokenizer"]["per_view"]) == {"corner",
+                                                                                                     "gripperPOV"}
+    assert summary["transformer_steps"] == 4 and 0 < summary["validation"]["copy_current_acc"] < 1
+    model = DWorldEvalModel.load(out)
+    v = model.vocab
+    assert v.change_size == 2 ** 4 + 1 and v.target0 == v.progress0 + v.progress_size and v.null == 16
+    assert model.net.visual_bias.shape == (17,)
+    adapter = DWorldEvalAdapter(model, recipe="smoke")
+    assert "change tokens" in adapter.display_name and adapter.levers()["target_code"] == "change"
+    (row,) = adapter.reference_models()
+    assert row.result_key == "tokenized-oracle[change]" and "change tokenizer" in row.display_name
+    reader = DatasetReader(suite_dataset)
+    outputs = _rollout(adapter, reader, steps=2)
+    for o in outputs:
+        for view in reader.views:
+            assert o.frames[view].shape == (3, 32, 32, 3)
+    # the ceiling codes each true frame against its own previous output, NULL cells copied exactly
+    tok = model.change
+    ref = sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[0]
+    f = reader.load_episode(ref, views=("corner",)).frames["corner"][[0, 4, 8]]
+    from harness.suites.base import RolloutOutput
+
+    (derived,) = row.derive([RolloutOutput(frames={"corner": f}, progress=None)])
+    prev = f[0]
+    for k in (1, 2):
+        ids = tok.encode(f[k][None], prev[None])
+        assert np.array_equal(derived.frames["corner"][k], tok.decode(ids, prev[None])[0])
+        null = change_coding.upsample(ids == tok.null_id, tok.downsample)[0]
+        assert np.array_equal(derived.frames["corner"][k][null], prev[null])
+        prev = derived.frames["corner"][k]
+
+
+def test_change_tokenizer_nulls_exactly_the_unchanged_cells_and_copies_them():
+    from adapters import change_coding
+    from adapters.dworldeval.change_tokenizer import ChangeTokenizer, ChangeTokenizerConfig
+
+    torch.manual_seed(0)
+    tok = ChangeTokenizer(ChangeTokenizerConfig(channels=(8, 16), lfq_bits=4)).eval()
+    rng = np.random.default_rng(0)
+    ref = rng.integers(0, 256, (2, 16, 16, 3), dtype=np.uint8)
+    target = ref.copy()
+    target[0, 0:3, 0:3] = 255 - target[0, 0:3, 0:3]  # cell (0, 0) of the 4-pixel grid changes
+    target[1, 9, 13, 1] = np.uint8((int(ref[1, 9, 13, 1]) + 2) % 256)  # 2 levels (or a wrap): see below
+    ids = tok.encode(target, ref)
+    visible = change_coding.cells_of(change_coding.changed_pixels(ref, target), 4)
+    assert np.array_equal(ids != tok.null_id, visible)
+    out = tok.decode(ids, ref)
+    gate = change_coding.upsample(visible, 4)
+    assert np.array_equal(out[~gate], ref[~gate])
+    with pytest.raises(ValueError, match="NULL"):
+        tok.decode(np.full((2, 4, 4), tok.null_id + 1), ref)
+    with pytest.raises(ValueError, match="uint8"):
+        tok.encode(target.astype(np.float32), ref)
+    frames = [torch.from_numpy(x).permute(0, 3, 1, 2).float() / 127.5 - 1 for x in (ref, target, target)]
+    loss, stats = tok.train().training_loss(frames)
+    assert torch.isfinite(loss) and 0 < stats["coded_share"] < 1

@@ -1,7 +1,7 @@
 """``DWorldEvalAdapter``: the trained dWorldEval behind the harness's ``WorldModel`` interface.
 
 A session holds, per imagined rollout, the codes of its current frame (every view; its own last prediction
-after the first step), its keyframe memory (the most recent K frames at stride Δ, history view only, at
+after the first step; with change tokens also the frames themselves, which the next tokens change), its keyframe memory (the most recent K frames at stride Δ, history view only, at
 reduced resolution, with their absolute frame indices: Sec. 3.2.2) and the instruction's text ids. ``step``
 builds the unified sequences of the batch, decodes future views and progress jointly with 16-step parallel
 decoding (Sec. 3.3) and detokenises the frames. ``without_memory()`` is the same weights with K = 0 (Table 2).
@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from adapters.dworldeval.config import DWorldEvalConfig
+from adapters.dworldeval.config import DWorldEvalConfig, lever_labels
 from harness.world_model import Capabilities, LoadContext, Prediction, RolloutStart, WorldModel
 
 if TYPE_CHECKING:
@@ -28,8 +28,8 @@ class DWorldEvalAdapter(WorldModel):
     trainable = True
     config_class = DWorldEvalConfig
 
-    def __init__(self, model: DWorldEvalModel, use_memory: bool = True, seed: int = 0) -> None:
-        self.model, self.use_memory, self.seed = model, use_memory, seed
+    def __init__(self, model: DWorldEvalModel, use_memory: bool = True, seed: int = 0, recipe: str = "") -> None:
+        self.model, self.use_memory, self.seed, self.recipe = model, use_memory, seed, recipe
         self.variant = None if use_memory else "no-memory"
         self._s = None
 
@@ -50,19 +50,33 @@ class DWorldEvalAdapter(WorldModel):
     def load(cls, ctx: LoadContext) -> "DWorldEvalAdapter":
         from adapters.dworldeval.model import DWorldEvalModel
 
-        return cls(DWorldEvalModel.load(ctx.checkpoint_dir))
+        return cls(DWorldEvalModel.load(ctx.checkpoint_dir), recipe=ctx.profile.name)
 
     def reference_models(self) -> list[WorldModel]:
-        """The tokenized-oracle rows: what this checkpoint's image tokenizer alone costs, its codes decoded as
-        frames and as changes (``reference.py``)."""
-        from adapters.dworldeval.reference import TokenizedOracleAdapter
+        """The tokenized-oracle rows: what this checkpoint's tokens alone cost (``reference.py``). Image-code
+        targets: the codes decoded as frames and as changes; change tokens: the change tokenizer's row."""
+        from adapters.dworldeval.reference import ChangeTokenizedOracleAdapter, TokenizedOracleAdapter
 
         if not self.use_memory:
             return []
+        if self.model.change is not None:
+            return [ChangeTokenizedOracleAdapter(self.model.change, self.model.resolution)]
         return [TokenizedOracleAdapter(self.model), TokenizedOracleAdapter(self.model, residual=True)]
 
     def without_memory(self) -> "DWorldEvalAdapter":
-        return DWorldEvalAdapter(self.model, use_memory=False, seed=self.seed)
+        return DWorldEvalAdapter(self.model, use_memory=False, seed=self.seed, recipe=self.recipe)
+
+    def levers(self) -> dict:
+        """The checkpoint's settings outside the paper's recipe (``config.lever_labels``), with their values."""
+        cfg = self.model.cfg.to_json()
+        return {k: cfg[k] for k in lever_labels(self.model.cfg)}
+
+    @property
+    def display_name(self) -> str:
+        """``dworldeval``, or with levers ``dworldeval (quick recipe: change tokens, action broadcast, …)``."""
+        labels = list(dict.fromkeys(lever_labels(self.model.cfg).values()))
+        name = self.name if not labels else f"{self.name} ({self.recipe or 'own'} recipe: {', '.join(labels)})"
+        return name if self.use_memory else f"{name} (w/o memory)"
 
     def capabilities(self) -> Capabilities:
         cfg = self.model.cfg
@@ -85,6 +99,8 @@ class DWorldEvalAdapter(WorldModel):
             "ids": list(batch.session_ids), "chunk": batch.chunk, "t": 0,
             "text": [m.encode_instruction(s) for s in batch.instructions],
             "current": current,
+            # with change tokens: the frames the next step's tokens change (o_0, then the model's own last frames)
+            "frames": {v: np.array(batch.frames[v], copy=True) for v in m.views} if m.change is not None else None,
             # memory: (frame index, history codes) of every frame so far; the window picks t - kΔ from it
             "memory": [{0: hist0[i]} for i in range(b)],
             "gen": torch.Generator().manual_seed(self.seed),
@@ -114,9 +130,14 @@ class DWorldEvalAdapter(WorldModel):
         codes, prog, _ = decode(m.net, tokens, m.cfg.decode_steps, m.cfg.decode_temperature, s["gen"],
                                 guidance_scale=m.cfg.guidance_scale)
         codes = codes.numpy().reshape(b, len(m.views), -1)
-        frames = {v: m.decode_frames(codes[:, i], m.resolution) for i, v in enumerate(m.views)}
+        if m.change is None:
+            frames = {v: m.decode_frames(codes[:, i], m.resolution) for i, v in enumerate(m.views)}
+            s["current"] = codes
+        else:  # change tokens act on the last frames; the next step reads the new frames' image codes
+            frames = {v: m.decode_targets(codes[:, i], s["frames"][v]) for i, v in enumerate(m.views)}
+            s["frames"] = frames
+            s["current"] = np.stack([m.encode_frames(frames[v]) for v in m.views], axis=1)
         s["t"] = t + d
-        s["current"] = codes
         hist = m.encode_frames(downsample_frames(frames[m.history_view], m.cfg.history_resolution))
         for i in range(b):
             s["memory"][i][s["t"]] = hist[i]

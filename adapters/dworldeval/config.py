@@ -14,6 +14,9 @@ from dataclasses import dataclass
 from harness.errors import ConfigError
 
 
+TARGET_CODES = ("frame", "change")
+
+
 @dataclass(frozen=True)
 class DWorldEvalConfig:
     """``DWorldEvalAdapter.config_class``: the profile's ``[models.dworldeval]`` table is read into it (keys and
@@ -28,6 +31,16 @@ class DWorldEvalConfig:
     tokenizer_lr: float = 1e-3
     tokenizer_entropy_weight: float = 0.02  # LFQ entropy term; 0.1 kept every code in use but cost ~1 dB PSNR
     tokenizer_seconds: float = 300.0  # wall-clock cap (quick: "each trains in <= 10 min")
+    # -- what the future views are coded as (docs/change_coding.md) --
+    # "frame": image codes of the future frame (the paper). "change": change tokens of a second tokenizer that
+    # codes the future frame given the current one (NULL where nothing changes, copied bit-exactly); the current
+    # views and the history stay image codes
+    target_code: str = "frame"
+    change_tokenizer_steps: int = 100000  # in practice bounded by change_tokenizer_seconds
+    change_tokenizer_seconds: float = 300.0
+    change_lfq_bits: int = 10  # 1024 change codes + NULL
+    change_pixel_weight: float = 4.0  # loss weight of the pixels that really changed, inside the coded cells
+    change_unroll: int = 2  # coding steps per training sample; after the first, against its own reconstruction
     # -- action tokenizer (FAST) --
     # 0: the alphabet size, i.e. no BPE merges: each token is one quantised DCT coefficient at a fixed place
     # of the frequency-major order, so a token's meaning does not depend on its neighbours (a lever against
@@ -109,6 +122,11 @@ class DWorldEvalConfig:
             (self.guidance_scale == 1.0 or self.action_dropout > 0.0, "guidance_scale",
              "1 when action_dropout is 0 (guidance needs an unconditional model, trained on action-dropped "
              "windows)"),
+            (self.target_code in TARGET_CODES, "target_code", f"one of {', '.join(map(repr, TARGET_CODES))}"),
+            (1 <= self.change_lfq_bits <= 14, "change_lfq_bits", "in 1..14"),
+            (self.change_pixel_weight > 0, "change_pixel_weight", "> 0"),
+            (self.change_unroll >= 1, "change_unroll", ">= 1"),
+            (self.change_tokenizer_steps >= 0, "change_tokenizer_steps", ">= 0"),
             (self.diagnostic_every >= 0, "diagnostic_every", ">= 0 (0 disables the diagnostic)"),
             (self.diagnostic_windows >= 1, "diagnostic_windows", ">= 1"),
         ]
@@ -119,3 +137,33 @@ class DWorldEvalConfig:
 
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
+
+
+def lever_labels(cfg: DWorldEvalConfig) -> dict[str, str]:
+    """{key: short label} of every setting of ``cfg`` that departs from the paper's recipe (the defaults above)
+    in a way that changes what the model does, sizes and budgets aside; in the order they act."""
+    paper, out = DWorldEvalConfig(), {}
+    if (cfg.chunk_min, cfg.chunk_max) != (paper.chunk_min, paper.chunk_max):
+        d = f"Δ = {cfg.chunk_min}" if cfg.chunk_min == cfg.chunk_max else f"Δ {cfg.chunk_min}–{cfg.chunk_max}"
+        out["chunk_min"] = out["chunk_max"] = d
+    if cfg.fast_vocab_size != paper.fast_vocab_size:
+        out["fast_vocab_size"] = "FAST without merges" if cfg.fast_vocab_size == 0 else f"FAST {cfg.fast_vocab_size}"
+    if cfg.target_code != paper.target_code:
+        out["target_code"] = "change tokens"
+    if cfg.full_mask_share != paper.full_mask_share:
+        out["full_mask_share"] = f"{cfg.full_mask_share:.0%} fully masked windows"
+    if cfg.changed_cell_weight != paper.changed_cell_weight:
+        out["changed_cell_weight"] = f"changed cells ×{cfg.changed_cell_weight:g}"
+    if cfg.copy_bias != paper.copy_bias:
+        out["copy_bias"] = "NULL bias" if cfg.target_code == "change" else "copy bias"
+    if cfg.ordinal_action_init != paper.ordinal_action_init:
+        out["ordinal_action_init"] = "ordinal action init"
+    if cfg.action_broadcast != paper.action_broadcast:
+        out["action_broadcast"] = "action broadcast"
+    if cfg.action_dropout != paper.action_dropout:
+        out["action_dropout"] = f"{cfg.action_dropout:.0%} action dropout"
+    if cfg.guidance_scale != paper.guidance_scale:
+        out["guidance_scale"] = f"guidance {cfg.guidance_scale:g}"
+    if cfg.decode_steps != paper.decode_steps:
+        out["decode_steps"] = f"{cfg.decode_steps} decode steps"
+    return out

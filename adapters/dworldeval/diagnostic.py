@@ -12,9 +12,9 @@ condition of the action segment:
 - ``own_guided``: the own actions under classifier-free guidance, when ``guidance_scale`` != 1.
 
 Per condition: cross-entropy and argmax accuracy over the visual target cells, split into the cells whose
-code changes (target code != current code at the same view and cell) and those that do not; the progress
-token's cross-entropy and accuracy; the share of cells that change in the truth and the share the argmax
-predicts to change (argmax != current code). The gaps ``gap_shuffled_ce_changed`` and ``gap_zeroed_ce_changed``
+code changes (target code != current code at the same view and cell; for change tokens, target != NULL) and
+those that do not; the progress token's cross-entropy and accuracy; the share of cells that change in the truth
+and the share the argmax predicts to change. The gaps ``gap_shuffled_ce_changed`` and ``gap_zeroed_ce_changed``
 (that condition's ``ce_changed`` minus own's) are above 0 only when the model uses its actions where things
 move; "predict no change" scores well on the unchanged cells whatever the actions say.
 """
@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 
 from adapters.dworldeval.diffusion import guided_logits
-from adapters.dworldeval.sequence import MASK, PAD
+from adapters.dworldeval.sequence import MASK, PAD, no_change_targets
 
 CONDITIONS = ("own", "shuffled", "zeroed")
 WINDOW_SEED = 20240613  # one constant, not cfg.seed: variants and seeds are all scored on the same windows
@@ -92,15 +92,14 @@ def score_condition(net, inputs: torch.Tensor, truth: torch.Tensor, guidance_sca
     """Teacher-forced scores of one condition: ``inputs`` int64 (N, n) (target [MASK]), ``truth`` int64 (N, t)."""
     layout, vocab = net.layout, net.vocab
     device = next(net.parameters()).device
-    frames = layout.views * layout.frame_tokens
     keys = ("ce_changed", "ok_changed", "n_changed", "ce_unchanged", "ok_unchanged", "n_unchanged",
             "pred_changed", "progress_ce", "progress_ok", "n")
     s = dict.fromkeys(keys, 0.0)
     for i in range(0, inputs.shape[0], batch):
         x, y = inputs[i: i + batch].to(device), truth[i: i + batch].to(device)
         vis, prog = guided_logits(net, x, guidance_scale)
-        vis_y, prog_y = y[:, :-1] - vocab.image0, y[:, -1] - vocab.progress0
-        current = x[:, layout.current_start: layout.current_start + frames] - vocab.image0
+        vis_y, prog_y = y[:, :-1] - vocab.target0, y[:, -1] - vocab.progress0
+        current = no_change_targets(x, layout, vocab)  # the current code, or NULL for change tokens
         ce = F.cross_entropy(vis.float().transpose(1, 2), vis_y, reduction="none")  # (b, t-1)
         pred = vis.argmax(-1)
         ok, changed = pred == vis_y, vis_y != current

@@ -24,7 +24,7 @@ import math
 import torch
 import torch.nn.functional as F
 
-from adapters.dworldeval.sequence import MASK, PAD
+from adapters.dworldeval.sequence import MASK, PAD, unchanged_targets
 
 
 def mask_rate(lam: torch.Tensor, min_rate: float) -> torch.Tensor:
@@ -72,18 +72,15 @@ def drop_actions(tokens: torch.Tensor, layout, share: float,
     return out
 
 
-def changed_cell_weights(tokens: torch.Tensor, layout, weight: float) -> torch.Tensor:
+def changed_cell_weights(tokens: torch.Tensor, layout, vocab, weight: float) -> torch.Tensor:
     """Loss weight float (b, t-1) of every visual target cell of the clean ``tokens`` int64 (b, n): ``weight``
-    where the target code differs from the current code at the same view and cell, 1 elsewhere, divided by
+    where the target says something changes (``unchanged_targets``), 1 elsewhere, divided by
     the batch's mean over every visual target cell (masked or not).
 
     Why that normaliser: the mean visual weight stays 1, so the loss keeps the scale of the paper's uniform
     weights (and w_visual / w_progress their balance); taking every cell rather than the masked ones keeps it
     independent of the mask draw."""
-    frames = layout.views * layout.frame_tokens
-    current = tokens[:, layout.current_start: layout.current_start + frames]
-    target = tokens[:, layout.target_start: layout.target_start + frames]
-    w = torch.where(current != target, float(weight), 1.0)
+    w = torch.where(unchanged_targets(tokens, layout, vocab), 1.0, float(weight))
     return w / w.mean()
 
 
@@ -99,11 +96,11 @@ def mdd_loss(model, tokens: torch.Tensor, w_visual: float, w_progress: float, mi
     noisy, masked, m = corrupt(tokens, layout.target_start, min_rate, generator, full_mask_share)
     vis_logits, prog_logits = model(noisy)
     target = tokens[:, layout.target_start:]
-    vis_y = target[:, :-1] - vocab.image0
+    vis_y = target[:, :-1] - vocab.target0
     prog_y = target[:, -1] - vocab.progress0
     vis_ce = F.cross_entropy(vis_logits.transpose(1, 2), vis_y, reduction="none")  # (b, t-1)
     if changed_cell_weight != 1.0:
-        vis_ce = vis_ce * changed_cell_weights(tokens, layout, changed_cell_weight)
+        vis_ce = vis_ce * changed_cell_weights(tokens, layout, vocab, changed_cell_weight)
     prog_ce = F.cross_entropy(prog_logits, prog_y, reduction="none")  # (b,)
     ce = torch.cat([w_visual * vis_ce, w_progress * prog_ce[:, None]], dim=1) * masked
     loss = (ce.sum(dim=1) / m).mean() / target.shape[1]
@@ -151,7 +148,7 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
            guidance_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Iterative parallel decoding of the target segment of ``tokens`` int64 (b, n) (target = ``[MASK]``).
 
-    Returns (image codes int64 (b, t-1), progress class int64 (b,), progress probabilities float (b, 11)).
+    Returns (future-view tokens int64 (b, t-1): image codes or change tokens, progress class int64 (b,), progress probabilities float (b, 11)).
     ``temperature`` 0 picks the most likely token at each position; > 0 samples from the tempered softmax.
     ``guidance_scale`` != 1 decodes from the guided logits (``guided_logits``; twice the batch per forward).
     """
@@ -178,7 +175,7 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
         else:
             pick_v, pick_p = probs_v.argmax(-1), probs_p.argmax(-1)
         conf = torch.cat([probs_v.gather(-1, pick_v[..., None])[..., 0], probs_p.gather(-1, pick_p[:, None])], 1)
-        ids = torch.cat([pick_v + vocab.image0, (pick_p + vocab.progress0)[:, None]], 1)
+        ids = torch.cat([pick_v + vocab.target0, (pick_p + vocab.progress0)[:, None]], 1)
         # positions already decoded keep their token; among the masked ones, the least confident stay masked
         conf = torch.where(masked, conf, torch.full_like(conf, float("inf")))
         order = conf.argsort(dim=1)  # ascending: least confident first
@@ -192,4 +189,4 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
         x[:, ts:] = cur
         masked = still
     target = x[:, ts:].cpu()
-    return target[:, :-1] - vocab.image0, target[:, -1] - vocab.progress0, prog_probs.cpu()
+    return target[:, :-1] - vocab.target0, target[:, -1] - vocab.progress0, prog_probs.cpu()

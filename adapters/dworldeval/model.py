@@ -5,6 +5,7 @@ the two cannot drift).
 A checkpoint directory holds (all safetensors + JSON):
     action_tokenizer*.json   FAST (BPE) + normalisation statistics     text_tokenizer.json
     image_tokenizer/         the LFQ autoencoder                         transformer.{safetensors,json}
+    change_tokenizer/        with target_code "change": the change tokenizer of the future views
     model.json               config, views, layout
 """
 
@@ -18,6 +19,7 @@ import numpy as np
 import torch
 
 from adapters.dworldeval.action_tokenizer import FastActionTokenizer
+from adapters.dworldeval.change_tokenizer import ChangeTokenizer
 from harness.checkpoints import load_checkpoint
 from adapters.dworldeval.config import DWorldEvalConfig
 from adapters.dworldeval.image_tokenizer import ImageTokenizer
@@ -32,22 +34,31 @@ MODEL_JSON = "model.json"
 # instead of failing inside load_state_dict. 2: shared current/target position embeddings, tied image head.
 ARCHITECTURE = 2
 IMAGE_DIR = "image_tokenizer"
+CHANGE_DIR = "change_tokenizer"
 TRANSFORMER = "transformer"
 
 
 class DWorldEvalModel:
     def __init__(self, cfg: DWorldEvalConfig, views: tuple[str, ...], history_view: str, resolution: int,
                  image_tokenizer: ImageTokenizer, action_tokenizer: FastActionTokenizer,
-                 text_tokenizer: TextTokenizer, action_len: int) -> None:
+                 text_tokenizer: TextTokenizer, action_len: int, change_tokenizer: ChangeTokenizer | None = None) -> None:
         self.cfg, self.views, self.history_view, self.resolution = cfg, tuple(views), history_view, resolution
         self.image, self.actions, self.text = image_tokenizer, action_tokenizer, text_tokenizer
+        if (cfg.target_code == "change") != (change_tokenizer is not None):
+            raise ValueError(f"change_tokenizer: expected one exactly when target_code is 'change' "
+                             f"(target_code {cfg.target_code!r})")
+        self.change = change_tokenizer
+        if change_tokenizer is not None and change_tokenizer.tokens_shape(resolution) != \
+                image_tokenizer.tokens_shape(resolution):
+            raise ValueError("change_tokenizer: its cell grid must be the image tokenizer's (one target per cell)")
         h, w = image_tokenizer.tokens_shape(resolution)
         hh, hw = image_tokenizer.tokens_shape(cfg.history_resolution)
         self.layout = SequenceLayout(text_len=cfg.max_text_tokens, history_frames=cfg.history_frames,
                                      history_tokens=hh * hw, views=len(views), frame_tokens=h * w,
                                      action_len=action_len)
         self.vocab = Vocab(text_size=text_tokenizer.vocab_size, codebook_size=image_tokenizer.codebook_size,
-                           action_size=action_tokenizer.vocab_size)
+                           action_size=action_tokenizer.vocab_size,
+                           change_size=change_tokenizer.vocab_size if change_tokenizer is not None else 0)
         self.digit_ids = [text_tokenizer.encode_frame_index(d)[-1] for d in range(10)]
         # the init follows cfg.seed alone: without this it follows whatever drew from the global RNG earlier in
         # the process, and two trainings of one config (or of two seeds) start from uncontrolled weights
@@ -112,6 +123,19 @@ class DWorldEvalModel:
         with torch.inference_mode():
             return self.image.decode(torch.as_tensor(codes, dtype=torch.long).reshape(-1, h, w))
 
+    def encode_changes(self, frames: np.ndarray, references: np.ndarray) -> np.ndarray:
+        """uint8 (b, H, W, 3) future frames given references -> change tokens int64 (b, h*w) (NULL = ``vocab.null``)."""
+        return self.change.encode(frames, references).reshape(len(frames), -1)
+
+    def decode_targets(self, tokens: np.ndarray, references: np.ndarray) -> np.ndarray:
+        """Future-view tokens int (b, h*w) -> uint8 frames (b, H, W, 3): image codes decoded on their own, or
+        change tokens decoded onto ``references`` (uint8 (b, H, W, 3), the frames they change)."""
+        if self.change is None:
+            return self.decode_frames(tokens, self.resolution)
+        h, w = self.change.tokens_shape(self.resolution)
+        with torch.inference_mode():
+            return self.change.decode(np.asarray(tokens).reshape(-1, h, w), references)
+
     # ---- files -----------------------------------------------------------------------------------------
     def meta(self) -> dict:
         return {"architecture": ARCHITECTURE, "config": self.cfg.to_json(), "views": list(self.views),
@@ -125,13 +149,16 @@ class DWorldEvalModel:
         cfg = config_from_table(DWorldEvalConfig, meta["config"], f"{directory / MODEL_JSON} config")
         model = cls(cfg, tuple(meta["views"]), meta["history_view"], int(meta["resolution"]),
                     ImageTokenizer.load(directory / IMAGE_DIR), FastActionTokenizer.load(directory),
-                    TextTokenizer.load(directory), int(meta["action_len"]))
+                    TextTokenizer.load(directory), int(meta["action_len"]),
+                    ChangeTokenizer.load(directory / CHANGE_DIR) if cfg.target_code == "change" else None)
         if with_weights:
             load_checkpoint(directory, TRANSFORMER, model.net)
         if torch.cuda.is_available():  # inference on a GPU when one is present (decode moves tokens to it)
             model.net.to("cuda")
         model.net.eval()
         model.image.eval()
+        if model.change is not None:
+            model.change.eval()
         return model
 
 

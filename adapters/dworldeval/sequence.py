@@ -28,12 +28,17 @@ N_MODALITIES = 7
 
 @dataclass(frozen=True)
 class Vocab:
-    """Offsets of each modality in the unified id space."""
+    """Offsets of each modality in the unified id space.
+
+    ``change_size`` 0 (the paper): the future views are image codes, as the current ones. Otherwise they are
+    change tokens (``change_tokenizer.py``): ``change_size`` ids after the progress ids, the last of them NULL
+    ("unchanged"), so current-view codes and future-view tokens never share an id."""
 
     text_size: int
     codebook_size: int
     action_size: int
     progress_size: int = 11
+    change_size: int = 0
 
     @property
     def text0(self) -> int:
@@ -52,8 +57,23 @@ class Vocab:
         return self.action0 + self.action_size
 
     @property
+    def target0(self) -> int:
+        """First id of the future-view tokens."""
+        return self.progress0 + self.progress_size if self.change_size else self.image0
+
+    @property
+    def target_size(self) -> int:
+        """How many tokens a future-view cell chooses from (the visual head's width)."""
+        return self.change_size or self.codebook_size
+
+    @property
+    def null(self) -> int | None:
+        """The NULL change token, relative to ``target0`` (None for image-code targets)."""
+        return self.change_size - 1 if self.change_size else None
+
+    @property
     def size(self) -> int:
-        return self.progress0 + self.progress_size
+        return self.progress0 + self.progress_size + self.change_size
 
 
 @dataclass(frozen=True)
@@ -137,7 +157,8 @@ def assemble(layout: SequenceLayout, vocab: Vocab, text: np.ndarray, chunk_digit
     ``text``: int (b, text_len) text-vocab ids (padded with the text tokenizer's pad, mapped to [PAD] here if
     ``< 0``); ``chunk_digit``: int (b,) text-vocab id of the chunk length Δ; ``history_index``: int
     (b, K, INDEX_DIGITS) text-vocab digit ids; ``history_codes``: int (b, K, hh*hw); ``history_present``: bool
-    (b, K) — absent keyframes become [PAD]; ``current_codes``, ``target_codes``: int (b, v, h*w) codebook ids;
+    (b, K) — absent keyframes become [PAD]; ``current_codes``: int (b, v, h*w) codebook ids; ``target_codes``:
+    the same shape, codebook ids or change tokens (``Vocab.change_size``);
     ``actions``: per sample a list of FAST ids (at most ``layout.action_len``); ``progress``: int (b,) in 0..10.
     """
     b = current_codes.shape[0]
@@ -170,7 +191,7 @@ def assemble(layout: SequenceLayout, vocab: Vocab, text: np.ndarray, chunk_digit
         out[i, layout.action_start: layout.action_start + len(a)] = np.asarray(a, dtype=np.int64) + vocab.action0
     out[:, layout.target_start:] = MASK
     if target_codes is not None:
-        out[:, layout.target_start: layout.length - 1] = target_codes.reshape(b, -1) + vocab.image0
+        out[:, layout.target_start: layout.length - 1] = target_codes.reshape(b, -1) + vocab.target0
     if progress is not None:
         out[:, layout.length - 1] = progress + vocab.progress0
     return out
@@ -181,3 +202,19 @@ def digits(value: int, digit_ids: list[int]) -> list[int]:
     if not 0 <= value < 10 ** INDEX_DIGITS:
         raise ValueError(f"frame index {value} outside 0..{10 ** INDEX_DIGITS - 1}")
     return [digit_ids[int(c)] for c in f"{value:0{INDEX_DIGITS}d}"]
+
+
+def no_change_targets(tokens, layout: SequenceLayout, vocab: Vocab):
+    """int (b, v*h*w): per future-view cell of ``tokens`` (b, n) the target id (relative to ``vocab.target0``)
+    that says "nothing changes here": the current code at the same cell for image-code targets, NULL for
+    change tokens. Torch or numpy in, same out."""
+    frames = layout.views * layout.frame_tokens
+    current = tokens[:, layout.current_start: layout.current_start + frames] - vocab.image0
+    return current * 0 + vocab.null if vocab.change_size else current
+
+
+def unchanged_targets(tokens, layout: SequenceLayout, vocab: Vocab):
+    """bool (b, v*h*w): the future-view cells of clean ``tokens`` (b, n) whose target is ``no_change_targets``."""
+    frames = layout.views * layout.frame_tokens
+    target = tokens[:, layout.target_start: layout.target_start + frames] - vocab.target0
+    return target == no_change_targets(tokens, layout, vocab)

@@ -26,8 +26,13 @@ from adapters.dworldeval.diagnostic import ActionDiagnostic, Window, fixed_windo
 from adapters.dworldeval.diffusion import drop_actions, mdd_loss
 from adapters.dworldeval.image_tokenizer import (ImageTokenizer, ImageTokenizerConfig, downsample_frames,
                                                  train_image_tokenizer)
-from adapters.dworldeval.model import IMAGE_DIR, MODEL_JSON, TRANSFORMER, DWorldEvalModel, read_model_meta
+from adapters.dworldeval.change_tokenizer import SUMMARY_FILE as CHANGE_SUMMARY
+from adapters.dworldeval.change_tokenizer import ChangeTokenizer, ChangeTokenizerConfig, train_change_tokenizer
+from adapters.dworldeval.change_tokenizer import is_trained as change_is_trained
+from adapters.dworldeval.model import (CHANGE_DIR, IMAGE_DIR, MODEL_JSON, TRANSFORMER, DWorldEvalModel,
+                                       read_model_meta)
 from harness.schedule import budget_fraction, warmup_cosine
+from adapters.dworldeval.sequence import unchanged_targets
 from adapters.dworldeval.text_tokenizer import TextTokenizer, progress_to_token
 from harness.data.reader import DatasetReader
 from harness.envs import make_env
@@ -48,7 +53,8 @@ def training_chunks(reader: DatasetReader, refs, lo: int, hi: int) -> list[np.nd
 
 
 class TokenCache:
-    """Codebook ids of every frame of the training (and validation) episodes, computed once."""
+    """Codebook ids of every frame of the training (and validation) episodes, computed once; with change tokens
+    also the change tokens of every frame t + Δ against frame t (``chg<view>|<Δ>``, indexed by t)."""
 
     def __init__(self, model: DWorldEvalModel, reader: DatasetReader, refs, path: Path, log) -> None:
         if path.exists():
@@ -65,6 +71,11 @@ class TokenCache:
                 arrays[f"{key}|cur{i}"] = model.encode_frames(ep.frames[v]).astype(np.int16)
             hist = downsample_frames(ep.frames[model.history_view], model.cfg.history_resolution)
             arrays[f"{key}|hist"] = model.encode_frames(hist).astype(np.int16)
+            if model.change is not None:  # the future views' change tokens, against o_t, for every trained Δ
+                for i, v in enumerate(views):
+                    f = ep.frames[v]
+                    for d in range(model.cfg.chunk_min, min(model.cfg.chunk_max, len(f) - 1) + 1):
+                        arrays[f"{key}|chg{i}|{d}"] = model.encode_changes(f[d:], f[:-d]).astype(np.int16)
             arrays[f"{key}|progress"] = ep.progress.astype(np.float32)
             arrays[f"{key}|actions"] = ep.actions.astype(np.float32)
         tmp = path.with_name(path.name + ".tmp.npz")
@@ -80,11 +91,14 @@ TRAIN_CONFIG = "train_config.json"
 # Keys a resumed training may change: budgets and inference settings. Every other key shapes a stage's output
 # (a tokenizer, the layout, the weights), so a checkpoint trained under other values is refused, never mixed.
 RESUMABLE_KEYS = frozenset({"steps", "seconds", "tokenizer_steps", "tokenizer_seconds", "checkpoint_every",
+                            "change_tokenizer_steps", "change_tokenizer_seconds",
                             "decode_steps", "decode_temperature", "precision", "guidance_scale", "diagnostic_every"})
 # Keys added after checkpoints were first recorded. Each defaults to the behaviour before it existed, so a
 # recorded config without one of them was trained under its default (and resumes under it).
 LATER_KEYS = frozenset({"copy_bias", "full_mask_share", "changed_cell_weight", "action_dropout", "guidance_scale",
-                        "ordinal_action_init", "diagnostic_every", "diagnostic_windows", "action_broadcast"})
+                        "ordinal_action_init", "diagnostic_every", "diagnostic_windows", "action_broadcast",
+                        "target_code", "change_tokenizer_steps", "change_tokenizer_seconds", "change_lfq_bits",
+                        "change_pixel_weight", "change_unroll"})
 
 
 def check_resumable_config(cfg: DWorldEvalConfig, out: Path, resume: bool) -> None:
@@ -138,7 +152,10 @@ def window_tokens(model: DWorldEvalModel, cache: TokenCache, instructions: dict,
         hist = cache.get(ep, "hist")
         hcodes.append(hist[np.maximum(idx, 0)] if K else np.zeros((0, hist.shape[1]), np.int16))
         cur.append(np.stack([cache.get(ep, f"cur{i}")[t] for i in range(V)]))
-        tgt.append(np.stack([cache.get(ep, f"cur{i}")[t + d] for i in range(V)]))
+        if model.change is not None:
+            tgt.append(np.stack([cache.get(ep, f"chg{i}|{d}")[t] for i in range(V)]))
+        else:
+            tgt.append(np.stack([cache.get(ep, f"cur{i}")[t + d] for i in range(V)]))
         prog.append(progress_to_token(float(cache.get(ep, "progress")[t + d])))
         acts.append(cache.get(ep, "actions")[t: t + d])
     return model.sequences(texts, np.array(chunks), np.stack(hidx) if K else np.zeros((batch, 0), np.int64),
@@ -216,7 +233,26 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     image = ImageTokenizer.load(out / IMAGE_DIR)
     image.eval()
 
-    model = DWorldEvalModel(cfg, views, history_view, reader.resolution, image, fast, text, action_len)
+    # 3b. with change tokens: the change tokenizer of the future views (change_tokenizer.py)
+    delta = min(max(int(eval_chunk), cfg.chunk_min), cfg.chunk_max)  # validation's Δ: the suites', clamped
+    change = None
+    if cfg.target_code == "change":
+        t0 = time.time()
+        change_cfg = ChangeTokenizerConfig(channels=cfg.tokenizer_channels, res_blocks=cfg.tokenizer_res_blocks,
+                                           lfq_bits=cfg.change_lfq_bits, entropy_weight=cfg.tokenizer_entropy_weight,
+                                           changed_pixel_weight=cfg.change_pixel_weight, unroll=cfg.change_unroll,
+                                           lr=cfg.tokenizer_lr, batch_size=cfg.tokenizer_batch_size,
+                                           steps=cfg.change_tokenizer_steps, seed=cfg.seed)
+        if not change_is_trained(out / CHANGE_DIR):
+            summary["change_tokenizer"] = train_change_tokenizer(
+                reader, change_cfg, out / CHANGE_DIR, views, (cfg.chunk_min, cfg.chunk_max), delta, resume=resume,
+                show_progress=show_progress, time_budget_s=cfg.change_tokenizer_seconds, log=log)
+        else:
+            summary["change_tokenizer"] = json.loads((out / CHANGE_DIR / CHANGE_SUMMARY).read_text())
+        summary["change_tokenizer_seconds_this_call"] = round(time.time() - t0, 1)
+        change = ChangeTokenizer.load(out / CHANGE_DIR)
+
+    model = DWorldEvalModel(cfg, views, history_view, reader.resolution, image, fast, text, action_len, change)
     if resume and exists(out, TRANSFORMER):
         read_model_meta(out)  # an older architecture's transformer is refused, not loaded into this one
     (out / MODEL_JSON).write_text(json.dumps(model.meta(), indent=1) + "\n")
@@ -228,7 +264,6 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     summary["tokenize_seconds"] = round(time.time() - t0, 1)
     instructions = {r.episode_id: model.encode_instruction(reader.load_episode(r, views=()).instruction)
                     for r in train_refs + val_refs}
-    delta = min(max(int(eval_chunk), cfg.chunk_min), cfg.chunk_max)
     windows = fixed_windows(val_refs, delta, cfg.diagnostic_windows) if cfg.diagnostic_every else []
     diagnostic = None
     if len(windows) >= 2:  # the shuffled condition needs another window to take actions from
@@ -314,8 +349,8 @@ def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict
     clamped into the training range). The loss is the paper's (uniform masking and weights) whatever levers
     the training used, so variants compare on one measure.
 
-    Two diagnostics say what the accuracies mean: ``copy_current_acc`` is the share of target tokens equal to
-    the current frame's token at the same cell (what "predict no change" scores), and ``action_loss_gap`` is
+    Two diagnostics say what the accuracies mean: ``copy_current_acc`` is the share of target tokens that say
+    "no change" (the current frame's token at the same cell, or NULL: what predicting no change scores), and ``action_loss_gap`` is
     the loss with each window's action tokens swapped for another window's (same masks) minus the loss with
     its own — above 0 only when the model uses its actions (the shuffle suite's question, asked per token).
     """
@@ -326,9 +361,6 @@ def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict
     device = next(model.net.parameters()).device
     chunk = min(max(int(chunk), cfg.chunk_min), cfg.chunk_max)
     acts = slice(layout.action_start, layout.target_start)
-    frames = layout.views * layout.frame_tokens
-    current = slice(layout.current_start, layout.current_start + frames)
-    future = slice(layout.target_start, layout.target_start + frames)
     stats, shuffled, copy = [], [], []
     for _ in range(batches):
         tokens = sample_batch(model, cache, refs, instructions, rng, cfg.batch_size, 0.0, chunk=chunk).to(device)
@@ -338,7 +370,7 @@ def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict
         other = tokens.clone()
         other[:, acts] = tokens.roll(1, dims=0)[:, acts]
         shuffled.append(mdd_loss(model.net, other, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1]["loss"])
-        copy.append(float((tokens[:, current] == tokens[:, future]).float().mean()))
+        copy.append(float(unchanged_targets(tokens, layout, model.vocab).float().mean()))
     out = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
     out.update(shuffled_actions_loss=float(np.mean(shuffled)), copy_current_acc=float(np.mean(copy)),
                chunk=chunk)

@@ -9,7 +9,7 @@ attends to the unchanged code at its cell already scores that code highest. Acti
 cross-attention, no AdaLN.
 
 Two opt-in levers (``DWorldEvalConfig``; off in the paper's recipe): ``copy_bias`` adds a learned per-view
-scalar times the one-hot of the current code at the same cell to the visual logits, and
+scalar times the one-hot of the current code at the same cell to the visual logits (of NULL, for change tokens), and
 ``init_ordinal_actions`` starts the FAST base symbols' embeddings in value order. A third,
 ``action_broadcast``, departs from "actions as tokens only": a summary of the action segment (each slot
 projected to a few features, concatenated in slot order, one linear map to d; zero at initialisation) is
@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from adapters.dworldeval.sequence import N_MODALITIES, PAD, SequenceLayout, Vocab
+from adapters.dworldeval.sequence import N_MODALITIES, PAD, SequenceLayout, Vocab, no_change_targets
 from harness.compute import bf16_matmuls_are_fast
 
 ACTION_SLOT_FEATURES = 16  # features per action slot in the action_broadcast summary
@@ -72,7 +72,7 @@ class MaskedDiffusionTransformer(nn.Module):
                                            activation="gelu", batch_first=True, norm_first=True)
         self.blocks = nn.TransformerEncoder(block, layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(d_model)
-        self.visual_bias = nn.Parameter(torch.zeros(vocab.codebook_size))
+        self.visual_bias = nn.Parameter(torch.zeros(vocab.target_size))
         self.progress_head = nn.Linear(d_model, vocab.progress_size)
         # only registered when on, so the checkpoints of the paper's recipe keep exactly their parameters
         self.copy_scale = nn.Parameter(torch.ones(layout.views)) if copy_bias else None
@@ -100,11 +100,11 @@ class MaskedDiffusionTransformer(nn.Module):
         return visual, progress.float()
 
     def _add_copy_bias(self, visual: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
-        """``visual`` (b, t-1, c) plus ``copy_scale[view]`` at the current frame's code of every target cell."""
+        """``visual`` (b, t-1, c) plus ``copy_scale[view]`` at the "no change" token of every target cell: the
+        current frame's code there, or NULL for change tokens (``no_change_targets``)."""
         layout = self.layout
-        frames = layout.views * layout.frame_tokens
-        current = tokens[:, layout.current_start: layout.current_start + frames] - self.vocab.image0  # (b, t-1)
-        if current.min() < 0 or current.max() >= self.vocab.codebook_size:
+        current = no_change_targets(tokens, layout, self.vocab)  # (b, t-1)
+        if current.min() < 0 or current.max() >= self.vocab.target_size:
             raise ValueError(f"tokens: the current-view segment must hold image codes (ids {self.vocab.image0}.."
                              f"{self.vocab.image0 + self.vocab.codebook_size - 1}) for the copy bias")
         scale = self.copy_scale.repeat_interleave(layout.frame_tokens)  # (t-1,): one scalar per view
@@ -144,7 +144,7 @@ class MaskedDiffusionTransformer(nn.Module):
         for layer in self.blocks.layers:
             x = encoder_block(layer, x, attend)
         target = self.norm(x[:, self.layout.target_start:])
-        codes = self.token.weight[self.vocab.image0: self.vocab.image0 + self.vocab.codebook_size]
+        codes = self.token.weight[self.vocab.target0: self.vocab.target0 + self.vocab.target_size]
         visual = F.linear(target[:, :-1], codes, self.visual_bias)
         return visual, self.progress_head(target[:, -1])
 

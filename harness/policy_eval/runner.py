@@ -302,7 +302,8 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
         metrics_ = suite_obj.aggregate(ctx, recs, True)
         _add_timing(metrics_, recs, real, policy_sources)
         result.models[pm.key] = ModelResult(display_name=pm.model.display_name, adapter=pm.model.name,
-                                            variant=pm.model.variant, capabilities=caps.to_json(),
+                                            variant=pm.model.variant, levers=pm.model.levers(),
+                                            capabilities=caps.to_json(),
                                             progress_judge=how, metrics=metrics_)
     result.policies = {p: {**identities[p], "real_store": str(stores[p].dir)} for p in policy_sources}
     result.save(run_dir / base.RESULTS)

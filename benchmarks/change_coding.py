@@ -1,0 +1,140 @@
+"""Change coding at quick (Meta-World): code flicker and the ceilings of each representation in the suites.
+
+    .venv/bin/python benchmarks/change_coding.py flicker [--change-tokenizer DIR]
+    .venv/bin/python benchmarks/change_coding.py suite --suite sensitivity [--change-tokenizer DIR] [--tag T]
+
+``flicker``: over every chunk boundary (t, t + Δ) of the test split, both views, the share of cells that a
+representation marks changed although their pixels and those of their one-cell neighbourhood are identical
+(``adapters.change_coding.flicker``): dworldeval's frame tokenizer (a changed code), the baselines' VAE (a decoded
+change of at least CHANGE_THRESHOLD grey levels, at its 4-pixel latent cell) and, with ``--change-tokenizer``, the
+change tokenizer (a non-NULL cell; NULL is decided from the pixels, so its flicker is 0 by construction). The
+frame tokenizer and VAE are the shipped quick checkpoints'. Writes ``results/change_coding/flicker.json``.
+
+``suite``: the suite with the oracle, copy-last, dworldeval and worldgym rows, so every ceiling row comes with them
+(tokenized-oracle and [residual], vae-oracle and [residual]); ``--change-tokenizer`` adds
+tokenized-oracle[change] of that change tokenizer. Writes every entry of every row, with its interval, to
+``results/change_coding/<suite>[_<tag>].json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent
+OUT = ROOT / "results" / "change_coding"
+CHANGE_TOKENIZER_ENV = "HARNESS_BENCH_CHANGE_TOKENIZER"
+
+
+def shipped(model: str) -> Path:
+    from harness.config import data_config_for, load_profile
+
+    recipe = data_config_for(load_profile("quick")).recipe_hash()
+    return ROOT.parent / "adapters" / "reference_checkpoints" / model / f"quick-{recipe}"
+
+
+def flicker(change_dir: Path | None) -> dict:
+    from adapters import change_coding as cc
+    from adapters.dworldeval.model import DWorldEvalModel
+    from adapters.latent_diffusion.vae import ConvVAE
+    from harness.config import data_config_for, load_profile
+    from harness.paths import default_dataset_dir
+    from harness.data.reader import DatasetReader
+
+    prof = load_profile("quick")
+    reader = DatasetReader(default_dataset_dir(data_config_for(prof)))
+    d = prof.eval.chunk
+    dw = DWorldEvalModel.load(shipped("dworldeval"), with_weights=False)
+    vae = ConvVAE.load(shipped("worldgym") / "vae")
+    change = None
+    if change_dir:
+        from adapters.dworldeval.change_tokenizer import ChangeTokenizer
+
+        change = ChangeTokenizer.load(change_dir)
+    rows: dict = {}
+    for v in reader.views:
+        pairs = []
+        for ref in sorted(reader.episodes(split="test"), key=lambda r: r.episode_id):
+            f = reader.load_episode(ref, views=(v,)).frames[v]
+            starts = np.arange(0, len(f) - d, d)
+            pairs.append((f[starts], f[starts + d]))
+        a = np.concatenate([p[0] for p in pairs])
+        b = np.concatenate([p[1] for p in pairs])
+        grid = dw.image.tokens_shape(reader.resolution)
+        ca = dw.encode_frames(a).reshape(-1, *grid)
+        cb = dw.encode_frames(b).reshape(-1, *grid)
+        rows.setdefault("frame tokenizer (8-px cells, a changed code)", {})[v] = cc.flicker(ca != cb, a, b, dw.image.downsample)
+        change_px = cc.decoded_change(vae.decode(vae.encode(b)), vae.decode(vae.encode(a)))
+        marked = cc.cells_of((np.abs(change_px) >= cc.CHANGE_THRESHOLD).any(-1), vae.factor)
+        rows.setdefault(f"VAE ({vae.factor}-px cells, a decoded change >= {cc.CHANGE_THRESHOLD} levels)", {})[v] = \
+            cc.flicker(marked, a, b, vae.factor)
+        if change is not None:
+            ids = change.encode(b, a)
+            rows.setdefault("change tokenizer (8-px cells, not NULL)", {})[v] = \
+                cc.flicker(ids != change.null_id, a, b, change.downsample)
+    return {"chunk": d, "pairs_per_view": int(len(a)), "dataset": reader.recipe_hash, "representations": rows,
+            "checkpoints": {"dworldeval": str(shipped("dworldeval").relative_to(ROOT.parent)),
+                            "vae": str((shipped("worldgym") / "vae").relative_to(ROOT.parent)),
+                            "change_tokenizer": str(change_dir) if change_dir else None}}
+
+
+def register_change_oracle() -> None:
+    """tokenized-oracle[change] as a model of its own (it normally comes with a dworldeval trained on change
+    tokens), reading the change tokenizer named by CHANGE_TOKENIZER_ENV."""
+    from adapters.dworldeval.change_tokenizer import ChangeTokenizer
+    from adapters.dworldeval.reference import ChangeTokenizedOracleAdapter
+    from harness.models import ADAPTERS
+
+    class BenchChangeOracle(ChangeTokenizedOracleAdapter):
+        @classmethod
+        def load(cls, ctx):
+            return cls(ChangeTokenizer.load(os.environ[CHANGE_TOKENIZER_ENV]), ctx.resolution)
+
+    ADAPTERS.register(ChangeTokenizedOracleAdapter.name, BenchChangeOracle)
+
+
+def suite(name: str, change_dir: Path | None, tag: str) -> dict:
+    from harness.results import RunResult
+    from harness.runner import run_suite
+
+    models = ["oracle", "copy-last", "dworldeval", "worldgym"]
+    if change_dir:
+        os.environ[CHANGE_TOKENIZER_ENV] = str(change_dir)
+        register_change_oracle()
+        models.append("tokenized-oracle")
+    out = Path("runs") / "change-coding" / f"{name}{'-' + tag if tag else ''}"
+    t0 = time.time()
+    run_suite(name, models=models, profile="quick", out=out, show_progress=False, report=True, overwrite=True)
+    res = RunResult.load(out)
+    return {"suite": name, "run_dir": str(out), "seconds": round(time.time() - t0, 1),
+            "change_tokenizer": str(change_dir) if change_dir else None, "metric_backbone": res.metric_backbone,
+            "models": {k: {"display_name": m.display_name,
+                           "metrics": {e: {"value": x.value, "ci_low": x.ci_low, "ci_high": x.ci_high, "n": x.n,
+                                           "labels": x.labels} for e, x in m.metrics.items()}}
+                       for k, m in res.models.items()}}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("what", choices=("flicker", "suite"))
+    p.add_argument("--suite", default="sensitivity")
+    p.add_argument("--change-tokenizer", type=Path)
+    p.add_argument("--tag", default="")
+    a = p.parse_args()
+    OUT.mkdir(parents=True, exist_ok=True)
+    if a.what == "flicker":
+        doc, dest = flicker(a.change_tokenizer), OUT / "flicker.json"
+    else:
+        doc = suite(a.suite, a.change_tokenizer, a.tag)
+        dest = OUT / f"{a.suite}{'_' + a.tag if a.tag else ''}.json"
+    dest.write_text(json.dumps(doc, indent=1, default=float) + "\n")
+    print(f"wrote {dest}")
+
+
+if __name__ == "__main__":
+    main()
