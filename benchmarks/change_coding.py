@@ -111,7 +111,10 @@ def suite(name: str, change_dir: Path | None, tag: str) -> dict:
     t0 = time.time()
     run_suite(name, models=models, profile="quick", out=out, show_progress=False, report=True, overwrite=True)
     res = RunResult.load(out)
-    return {"suite": name, "run_dir": str(out), "seconds": round(time.time() - t0, 1),
+    tokenizer = None
+    if change_dir and (change_dir / "change_tokenizer_summary.json").is_file():
+        tokenizer = json.loads((change_dir / "change_tokenizer_summary.json").read_text())
+    return {"suite": name, "change_tokenizer_summary": tokenizer, "run_dir": str(out), "seconds": round(time.time() - t0, 1),
             "change_tokenizer": str(change_dir) if change_dir else None, "metric_backbone": res.metric_backbone,
             "models": {k: {"display_name": m.display_name,
                            "metrics": {e: {"value": x.value, "ci_low": x.ci_low, "ci_high": x.ci_high, "n": x.n,

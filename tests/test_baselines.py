@@ -333,3 +333,47 @@ def test_baselines_sharing_one_vae_give_one_row_of_each_vae_oracle(trained, suit
     res = RunResult.load(tmp_path)
     assert set(res.models) == {"oracle", "worldgym", "ctrlworld", "vae-oracle", "vae-oracle[residual]"}
     assert res.models["vae-oracle"].metrics["lpips_own"].value > 1e-3
+
+
+def test_change_prediction_samples_the_latent_change_and_writes_it_onto_the_last_frames(trained, suite_dataset,
+                                                                                       smoke_profile, tmp_path):
+    """predict = "change": the denoiser's target is the scaled latent change; a session adds the sample to z_t and
+    writes the decoded change onto its last frames where it reaches the gate, copying them exactly elsewhere;
+    the displayed name says so and results keep the lever."""
+    import shutil
+
+    from adapters import change_coding
+    from adapters.latent_diffusion.reference import GATE_MARGIN_PX
+
+    reader = DatasetReader(suite_dataset)
+    ctx0, _ = trained["worldgym"]
+    out = tmp_path / "worldgym-change"
+    out.mkdir()
+    shutil.copytree(ctx0.checkpoint_dir / "vae", out / "vae")  # the shared VAE, as a real run reuses it
+    cfg = dataclasses.replace(smoke_profile.model_config("worldgym"), predict="change", steps=6)
+    profile = dataclasses.replace(smoke_profile, models={**smoke_profile.models, "worldgym": cfg})
+    ctx = dataclasses.replace(ctx0, profile=profile, checkpoint_dir=out)
+    cls = ADAPTERS.get("worldgym")
+    summary = cls.train(ctx, show_progress=False)
+    assert summary["change_scale"] > 0 and summary["denoiser_steps"] == 6
+    model = cls.load(ctx)
+    assert model.levers() == {"predict": "change"} and "change prediction" in model.display_name
+    assert json.loads((out / "model.json").read_text())["change_scale"] == pytest.approx(summary["change_scale"])
+    req = _requests(reader, n=1, k=1)
+    first = {v: reader.load_episode(req[0].ref, views=(v,)).frames[v][:1] for v in reader.views}
+    (_, (o,), _), = list(imagine(model, req, reader, reader.views, 4, 8, "metaworld"))
+    # the same step by hand from the session's latents: z_1 = z_0 + sample / scale, decoded as a change
+    m = model.model
+    from harness.world_model import RolloutStart
+
+    model.start(RolloutStart(session_ids=["a"], frames=first, instructions=["x"], chunk=4,
+                             context=[None]))
+    pred = model.step(req[0].chunks[:1].astype(np.float32))
+    z0, z1 = model._s["latents"][0], model._s["latents"][4]
+    before, after = m.decode_frames(z0), m.decode_frames(z1)
+    for v in reader.views:
+        change = change_coding.decoded_change(after[v], before[v])
+        gate = change_coding.pixel_gate(change, change_coding.CHANGE_THRESHOLD, GATE_MARGIN_PX)
+        assert np.array_equal(pred.frames[v], change_coding.composite(first[v], change, gate))
+        assert np.array_equal(pred.frames[v][~gate], first[v][~gate])
+        assert o.frames[v].shape == (2, reader.resolution, reader.resolution, 3)

@@ -60,6 +60,11 @@ class ChangeTokenizerConfig:
     # difference image
     pixel_gate: bool = True
     gate_weight: float = 1.0  # weight of the pixel gate's BCE
+    # with the pixel gate: the residual is also trained on the static pixels of a coded cell (towards 0), so a
+    # pixel the gate opens by mistake gets a residual near 0. Measured at quick (benchmarks/results/
+    # change_coding.md): LPIPS .018 -> .017 but ΔLPIPS .185 -> .229 and the response 55% -> 27% of the oracle's
+    # (the changes turn timid), so off
+    static_residual: bool = False
     lr: float = 1e-3
     batch_size: int = 16
     steps: int = 2000
@@ -144,11 +149,14 @@ class ChangeTokenizer(nn.Module):
         return feats  # full, /2, /4, ... /downsample
 
     def _decode(self, q: torch.Tensor, null: torch.Tensor, reference: torch.Tensor,
-                hard: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """q float (b, d, h, w) codes, null bool (b, h, w), reference float (b, 3, H, W) -> (float frames: the
-        reference plus the predicted residual inside the non-NULL cells, the reference itself elsewhere; the
-        pixel gate's logits (b, 1, H, W), or None without one). With the pixel gate the residual is written
-        where its probability is >= 0.5 (``hard``) or weighted by it (training)."""
+                moved: torch.Tensor | None = None) -> torch.Tensor:
+        """q float (b, d, h, w) codes, null bool (b, h, w), reference float (b, 3, H, W) -> float frames: the
+        reference plus the predicted residual inside the non-NULL cells, the reference itself elsewhere.
+
+        With the pixel gate the residual is written only where the gate's logit is >= 0; in training
+        (``moved``: float (b, 1, H, W), the pixels that really moved) it is written where they moved, so the
+        residual learns the values of moving pixels and the gate, by its own BCE (on ``self.gate_logit``), where
+        they are: the output a rollout sees is then what training optimised, not a soft blend of the two."""
         feats = self._reference_pyramid(reference)
         coded = (~null).to(q.dtype)[:, None]
         x = self.dec_in(torch.cat([q * coded, coded], 1)) + feats[-1]
@@ -158,16 +166,15 @@ class ChangeTokenizer(nn.Module):
         out = self.dec_out(x)
         gate = coded.repeat_interleave(self.downsample, 2).repeat_interleave(self.downsample, 3)
         if not self.cfg.pixel_gate:
-            return reference + gate * out, None
-        residual, logit = out[:, :3], out[:, 3:]
-        if hard:
-            return reference + gate * (logit >= 0).to(q.dtype) * residual, logit
-        self._hard = (reference + gate * (logit >= 0).to(q.dtype) * residual).detach()  # the unroll's next reference
-        return reference + gate * torch.sigmoid(logit) * residual, logit
+            return reference + gate * out
+        self.residual, self.gate_logit = out[:, :3], out[:, 3:]  # kept for the training loss
+        pixels = (self.gate_logit >= 0).to(q.dtype) if moved is None else moved
+        return reference + gate * pixels * self.residual
 
-    def reconstruct(self, target: torch.Tensor, reference: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    def reconstruct(self, target: torch.Tensor, reference: torch.Tensor,
+                    moved: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """One coding step on float frames in [-1, 1]: (reconstruction, null bool (b, h, w), unweighted losses
-        {"commitment", "entropy"} over the coded cells)."""
+        {"commitment", "entropy"} over the coded cells). ``moved``: as in ``_decode`` (training)."""
         null = ~changed_cells(target, reference, self.downsample)
         z = self.encoder(torch.cat([target, reference, target - reference], 1))
         q = torch.where(z > 0, 1.0, -1.0).to(z.dtype)
@@ -177,10 +184,7 @@ class ChangeTokenizer(nn.Module):
                   "entropy": self.quantizer.entropy_loss(coded_rows) if self.training and len(coded_rows) > 1
                   else zero}
         q = z + (q - z).detach()  # straight-through
-        rec, logit = self._decode(q, null, reference, hard=not self.training)
-        if logit is not None:
-            losses["gate_logit"] = logit
-        return rec, null, losses
+        return self._decode(q, null, reference, moved), null, losses
 
     def training_loss(self, frames: list[torch.Tensor]) -> tuple[torch.Tensor, dict]:
         """frames: ``unroll + 1`` float (b, 3, H, W) in [-1, 1], o_t, o_{t+Δ}, ...; the first is the first
@@ -188,17 +192,18 @@ class ChangeTokenizer(nn.Module):
         c = self.cfg
         reference, total, stats = frames[0], 0.0, {"recon": 0.0, "coded_share": 0.0}
         for target in frames[1:]:
-            rec, null, losses = self.reconstruct(target, reference)
-            gate = (~null).float().repeat_interleave(self.downsample, 1).repeat_interleave(self.downsample, 2)[:, None]
             moved = ((target - reference).abs() * 127.5 >= CHANGE_THRESHOLD - 0.5).any(1, keepdim=True).float()
+            teacher = (torch.ones_like(moved) if c.static_residual else moved) if c.pixel_gate else None
+            rec, null, losses = self.reconstruct(target, reference, teacher)
+            gate = (~null).float().repeat_interleave(self.downsample, 1).repeat_interleave(self.downsample, 2)[:, None]
             w = gate * (1 + (c.changed_pixel_weight - 1) * moved)
             err = rec - target
             recon = (w * (err.abs() + err.pow(2))).sum() / (3 * w.sum()).clamp_min(1.0)
             total = total + recon + c.commitment_weight * losses["commitment"] + c.entropy_weight * losses["entropy"]
-            if "gate_logit" in losses:  # which pixels of the coded cells move, against the truth
-                bce = F.binary_cross_entropy_with_logits(losses["gate_logit"], moved, reduction="none")
+            if c.pixel_gate:  # which pixels of the coded cells move, against the truth
+                bce = F.binary_cross_entropy_with_logits(self.gate_logit, moved, reduction="none")
                 total = total + c.gate_weight * (gate * bce).sum() / gate.sum().clamp_min(1.0)
-                rec = self._hard
+                rec = reference + gate * (self.gate_logit >= 0).float() * self.residual  # as a rollout sees it
             stats["recon"] += float(recon.detach()) / (len(frames) - 1)
             stats["coded_share"] += float((~null).float().mean()) / (len(frames) - 1)
             reference = to_uint8_grid(rec.detach())  # the next step's reference: this output as a rollout has it
@@ -247,7 +252,7 @@ class ChangeTokenizer(nn.Module):
                 null = idx == self.null_id
                 q = rearrange(self.quantizer.indices_to_codes(torch.where(null, 0, idx)), "b h w d -> b d h w")
                 ref_u8 = reference[i:i + INFER_CHUNK]
-                rec, _ = self._decode(q, null, _to_float(np.ascontiguousarray(ref_u8)).to(dev))
+                rec = self._decode(q, null, _to_float(np.ascontiguousarray(ref_u8)).to(dev))
                 rec = ((rec.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
                 gate = (~null).cpu().numpy().repeat(f, 1).repeat(f, 2)
                 out[i:i + INFER_CHUNK] = np.where(gate[..., None], rec, ref_u8)  # NULL cells: bit-exact copies

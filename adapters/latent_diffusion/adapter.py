@@ -5,7 +5,9 @@ A subclass sets ``name``, ``config_class`` (its ``LatentVideoConfig`` with its o
 far (o_0 encoded by the VAE, then the model's own predictions, never re-encoded from decoded pixels) and the
 chunk that led into each; ``step`` assembles the history frames at t − kΔ (o_0 before the start; o_t itself
 in the "w/o memory" variant, as in the windows trained with history dropout), samples the next latent frame
-and decodes every view.
+and decodes every view. A change-predicting model (``predict = "change"``) samples the latent change instead:
+the next latent is z_t plus it, and the frames are the last output frames plus the decoded change
+D(z_{t+Δ}) − D(z_t) where it reaches 3 grey levels (dilated by 2 pixels), copied exactly elsewhere.
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ class LatentVideoAdapter(WorldModel, abstract=True):
     config_class: ClassVar[type] = LatentVideoConfig
     design: ClassVar[Design]
 
-    def __init__(self, model, use_memory: bool = True, seed: int = 0) -> None:
-        self.model, self.use_memory, self.seed = model, use_memory, seed
+    def __init__(self, model, use_memory: bool = True, seed: int = 0, recipe: str = "") -> None:
+        self.model, self.use_memory, self.seed, self.recipe = model, use_memory, seed, recipe
         self.variant = None if use_memory else "no-memory"
         self._s = None
 
@@ -41,7 +43,7 @@ class LatentVideoAdapter(WorldModel, abstract=True):
     def load(cls, ctx: LoadContext) -> "LatentVideoAdapter":
         from adapters.latent_diffusion.model import LatentVideoModel
 
-        return cls(LatentVideoModel.load(ctx.checkpoint_dir, cls.config_class, cls.design))
+        return cls(LatentVideoModel.load(ctx.checkpoint_dir, cls.config_class, cls.design), recipe=ctx.profile.name)
 
     def reference_models(self) -> list[WorldModel]:
         """The vae-oracle rows: what the shared VAE alone costs, decoded as frames and as changes
@@ -56,7 +58,16 @@ class LatentVideoAdapter(WorldModel, abstract=True):
     def without_memory(self) -> "LatentVideoAdapter":
         if not self.model.cfg.history_offsets:
             return super().without_memory()
-        return type(self)(self.model, use_memory=False, seed=self.seed)
+        return type(self)(self.model, use_memory=False, seed=self.seed, recipe=self.recipe)
+
+    def levers(self) -> dict:
+        """Settings outside the original's recipe: change prediction (``predict = "change"``)."""
+        return {"predict": self.model.cfg.predict} if self.model.cfg.predict != "frame" else {}
+
+    @property
+    def display_name(self) -> str:
+        name = self.name if not self.levers() else f"{self.name} ({self.recipe or 'own'} recipe: change prediction)"
+        return name if self.use_memory else f"{name} (w/o memory)"
 
     def capabilities(self) -> Capabilities:
         cfg, has_memory = self.model.cfg, bool(self.model.cfg.history_offsets)
@@ -71,6 +82,10 @@ class LatentVideoAdapter(WorldModel, abstract=True):
         m = self.model
         z0 = m.encode_frames({v: batch.frames[v] for v in m.views})
         self._s = {"ids": list(batch.session_ids), "t": 0, "latents": {0: z0}, "incoming": {0: None},
+                   # predict "change": the last output frames and the decoding of their latents, which the next
+                   # decoded change is measured from and written onto
+                   "frames": {v: np.array(batch.frames[v], copy=True) for v in m.views},
+                   "decoded": m.decode_frames(z0) if m.cfg.predict == "change" else None,
                    "text": torch.from_numpy(np.stack([m.encode_text(s) for s in batch.instructions])),
                    "gen": torch.Generator().manual_seed(self.seed)}
 
@@ -98,6 +113,10 @@ class LatentVideoAdapter(WorldModel, abstract=True):
         arr = np.stack([m.action_array(list(c))[0] for c in chunks] + [target], axis=1)  # (b, f, k, a)
         mask = torch.from_numpy(mask)
         z = m.sample_next(context, torch.tensor(has).expand(b, -1), torch.from_numpy(arr), mask, s["text"], s["gen"])
+        frames = None
+        if m.cfg.predict == "change":  # the sample is the latent change: add it, decode the change onto the frames
+            z = s["latents"][t] + z / m.change_scale
+            frames, s["decoded"] = m.decode_changes(z, s["decoded"], s["frames"])
         s["t"] = t + d
         s["latents"][s["t"]] = z
         s["incoming"][s["t"]] = np.asarray(actions, dtype=np.float32)
@@ -105,7 +124,9 @@ class LatentVideoAdapter(WorldModel, abstract=True):
         oldest = s["t"] - max(m.cfg.history_offsets, default=0) * d
         for i in [i for i in s["latents"] if 0 < i < oldest]:
             del s["latents"][i], s["incoming"][i]
-        return Prediction(session_ids=list(s["ids"]), frames=m.decode_frames(z))
+        frames = frames if frames is not None else m.decode_frames(z)
+        s["frames"] = frames
+        return Prediction(session_ids=list(s["ids"]), frames=frames)
 
     def end(self) -> None:
         self._s = None

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from harness.errors import ConfigError
 
 ACTION_ROUTES = ("adaln", "cross-per-frame", "cross-pooled")
+PREDICT = ("frame", "change")
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,10 @@ class LatentVideoConfig:
     context_noise: float = 0.0  # level the context frames are re-noised to at inference (WorldGym)
     action_dropout: float = 0.0  # share of training windows without actions (classifier-free guidance)
     guidance_scale: float = 1.0  # 1: plain conditional sampling
+    # what the target frame's latent is (docs/change_coding.md): "frame", the latent of o_{t+Δ} (every original);
+    # "change", the latent change z_{t+Δ} − z_t (scaled to unit variance), decoded as a residual on the current
+    # frame where the decoded change reaches 3 grey levels and copied from it elsewhere
+    predict: str = "frame"
     # -- optimisation --
     lr: float = 1e-3
     weight_decay: float = 0.01
@@ -93,6 +98,7 @@ class LatentVideoConfig:
              "1 when action_dropout is 0 (guidance needs the unconditional model action dropout trains)"),
             (self.steps >= 0 and self.seconds > 0, "steps/seconds", "steps >= 0 and seconds > 0"),
             (self.batch_size >= 1 and self.patch >= 1, "batch_size/patch", ">= 1"),
+            (self.predict in PREDICT, "predict", f"one of {', '.join(map(repr, PREDICT))}"),
         ]
         for ok, key, expected in checks:
             if not ok:
@@ -115,6 +121,8 @@ class LatentVideoConfig:
         return dataclasses.asdict(self)
 
 
+# Keys added after checkpoints were first recorded, with the value a recorded config without them was trained under.
+LATER_KEYS = {"predict": "frame"}
 # Keys a resumed training may change (budgets, inference settings); any other difference is refused.
 RESUMABLE_KEYS = frozenset({"steps", "seconds", "vae_steps", "vae_seconds", "checkpoint_every", "sampling_steps",
                             "context_noise", "guidance_scale"})

@@ -63,6 +63,8 @@ class LatentVideoModel:
         self.action_mean = np.asarray(action_mean, dtype=np.float32)
         self.action_std = np.maximum(np.asarray(action_std, dtype=np.float32), 1e-3)
         self.objective = make_objective(design.objective)
+        # predict "change": 1 / std of the training latent changes, measured by training (None until then)
+        self.change_scale: float | None = None
         self.latent_shape = vae.latent_shape(self.resolution)
         with torch.random.fork_rng(devices=[]):  # the init follows cfg.seed alone
             torch.manual_seed(cfg.seed)
@@ -104,6 +106,22 @@ class LatentVideoModel:
 
     def decode_frames(self, latents: torch.Tensor) -> dict[str, np.ndarray]:
         return {v: self.vae.decode(latents[:, i]) for i, v in enumerate(self.views)}
+
+    def decode_changes(self, latents: torch.Tensor, decoded_before: dict, frames_before: dict) -> tuple[dict, dict]:
+        """(frames, their latents' decoding): ``frames_before`` {view: uint8 (b, H, W, 3)} plus the decoded change
+        from ``decoded_before`` (the decoding of the previous latents) to the decoding of ``latents`` (b, V, c,
+        h, w), where it reaches CHANGE_THRESHOLD grey levels, dilated by GATE_MARGIN_PX; exactly
+        ``frames_before`` elsewhere (``vae-oracle[residual]`` applies the same rule to the true frames)."""
+        from adapters import change_coding
+        from adapters.latent_diffusion.reference import GATE_MARGIN_PX
+
+        decoded = self.decode_frames(latents)
+        out = {}
+        for v in self.views:
+            change = change_coding.decoded_change(decoded[v], decoded_before[v])
+            gate = change_coding.pixel_gate(change, change_coding.CHANGE_THRESHOLD, GATE_MARGIN_PX)
+            out[v] = change_coding.composite(frames_before[v], change, gate)
+        return out, decoded
 
     # ---- the denoising call ----------------------------------------------------------------------------
     def predict(self, z, level, actions, steps_mask, has_action, text):
@@ -160,7 +178,8 @@ class LatentVideoModel:
     def meta(self) -> dict:
         return {"format": FORMAT, "model": self.name, "config": self.cfg.to_json(), "design": asdict(self.design),
                 "views": list(self.views), "resolution": self.resolution, "vocabulary": self.vocabulary,
-                "action_mean": self.action_mean.tolist(), "action_std": self.action_std.tolist()}
+                "action_mean": self.action_mean.tolist(), "action_std": self.action_std.tolist(),
+                **({"change_scale": self.change_scale} if self.change_scale is not None else {})}
 
     @classmethod
     def load(cls, directory: Path, config_class: type[LatentVideoConfig], design: Design) -> "LatentVideoModel":
@@ -180,6 +199,10 @@ class LatentVideoModel:
         vae = ConvVAE.load(directory / VAE_DIR)
         model = cls(meta["model"], cfg, design, meta["views"], meta["resolution"], vae, meta["vocabulary"],
                     np.array(meta["action_mean"]), np.array(meta["action_std"]))
+        model.change_scale = meta.get("change_scale")
+        if cfg.predict == "change" and model.change_scale is None:
+            raise CheckpointError(f"{path}: a change-predicting model without its change_scale (training did not "
+                                  "finish measuring it); train it again")
         load_checkpoint(directory, DENOISER, model.net)
         model.net.eval()
         return model

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from adapters.latent_diffusion.config import RESUMABLE_KEYS, Design, LatentVideoConfig
+from adapters.latent_diffusion.config import LATER_KEYS, RESUMABLE_KEYS, Design, LatentVideoConfig
 from adapters.latent_diffusion.model import DENOISER, MODEL_JSON, LatentVideoModel, words
 from adapters.latent_diffusion.shared_vae import VAE_DIR, ensure_vae, shared_vae_dir
 from adapters.latent_diffusion.vae import ConvVAE
@@ -69,6 +69,19 @@ class LatentCache:
         return self.arrays[f"{episode_id}|a"]
 
 
+def change_scale(cache: LatentCache, refs, chunk_min: int, chunk_max: int) -> float:
+    """1 / std of the latent changes z_{t+Δ} − z_t over the training episodes (every t, every Δ in range), so
+    the denoiser of a change-predicting model sees unit-variance targets, as ``latent_scale`` does for frames."""
+    sq, n = 0.0, 0
+    for r in refs:
+        lat = cache.latents(r.episode_id).astype(np.float64)
+        for d in range(chunk_min, chunk_max + 1):
+            if len(lat) > d:
+                diff = lat[d:] - lat[:-d]
+                sq, n = sq + float((diff ** 2).sum()), n + diff.size
+    return float(1.0 / max(np.sqrt(sq / max(n, 1)), 1e-6))
+
+
 def sample_windows(cfg: LatentVideoConfig, refs, rng: np.random.Generator, n: int, chunk: int | None = None,
                    history_dropout: float | None = None) -> list[tuple[str, int, int, bool]]:
     """``n`` windows (episode id, Δ, t, history kept)."""
@@ -91,7 +104,10 @@ def window_batch(model: LatentVideoModel, cache: LatentCache, texts: dict, windo
         idx = [t - k * d for k in sorted(cfg.history_offsets, reverse=True)] if keep else [t] * len(cfg.history_offsets)
         real = [i >= 0 and keep for i in idx] + [True, True]
         idx = [max(i, 0) for i in idx] + [t, t + d]
-        z.append(lat[idx])
+        frames = lat[idx].astype(np.float32)
+        if cfg.predict == "change":  # the target is its change from o_t, at unit variance
+            frames[-1] = (frames[-1] - frames[-2]) * model.change_scale
+        z.append(frames)
         chunks = [a[i - d: i] if (i >= d and r) else np.zeros((d, a.shape[1]), np.float32)
                   for i, r in zip(idx, real)]
         arr, mask = model.action_array(chunks)
@@ -178,7 +194,7 @@ def check_resumable_config(cfg: LatentVideoConfig, out: Path, resume: bool, name
     path = out / TRAIN_CONFIG
     current = json.loads(json.dumps(cfg.to_json()))
     if resume and path.exists():
-        recorded = json.loads(path.read_text())
+        recorded = {**LATER_KEYS, **json.loads(path.read_text())}
         detail = config_changes(current, recorded, RESUMABLE_KEYS)
         if detail:
             raise CheckpointError(f"{out}: this checkpoint was trained with other [models.{name}] values ({detail}); "
@@ -210,15 +226,22 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
     vocabulary = sorted({w for e in episodes.values() for w in words(e.instruction)})
     model = LatentVideoModel(name, cfg, design, reader.views, reader.resolution, vae, vocabulary,
                              train_actions.mean(0), train_actions.std(0))
+    recorded_change_scale = None
     if resume and (out / MODEL_JSON).exists():  # the recorded statistics and vocabulary win on a resume
         recorded = json.loads((out / MODEL_JSON).read_text())
         model = LatentVideoModel(name, cfg, design, reader.views, reader.resolution, vae, recorded["vocabulary"],
                                  np.array(recorded["action_mean"]), np.array(recorded["action_std"]))
+        recorded_change_scale = recorded.get("change_scale")
     write_json(out / MODEL_JSON, model.meta())
     t0 = time.time()
     cache = LatentCache(model, reader, train_refs + [r for r in val_refs if r not in train_refs],
                         shared / LATENT_CACHE, log)
     summary["encode_seconds"] = round(time.time() - t0, 1)
+    if cfg.predict == "change":  # measured once; a resume keeps the recorded one
+        model.change_scale = float(recorded_change_scale or change_scale(cache, train_refs, cfg.chunk_min,
+                                                                         cfg.chunk_max))
+        write_json(out / MODEL_JSON, model.meta())
+        summary["change_scale"] = model.change_scale
     texts = {ep: model.encode_text(e.instruction) for ep, e in episodes.items()}
     fixed = window_batch(model, cache, texts, sample_windows(cfg, val_refs, np.random.default_rng(7),
                                                              DIAGNOSTIC_WINDOWS, chunk=cfg.chunk_max,

@@ -1,0 +1,84 @@
+"""The change-coding ablation table: ``benchmarks/results/change_coding.md`` from ``results/change_coding/*.json``.
+
+    .venv/bin/python benchmarks/summarise_change_coding.py
+
+One row per representation ceiling (G0: the reference rows of a sensitivity run), per change-tokenizer variant
+(G1: its tokenized-oracle[change] row, with the tokenizer's held-out reconstruction) and per trained model (G2),
+each with the sensitivity suite's gap, response and ΔLPIPS and their 95% intervals, and the share of the oracle's
+gap and response. ``VARIANTS`` says what each run changed; a run file not listed there is left out.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+SRC = ROOT / "results" / "change_coding"
+DEST = ROOT / "results" / "change_coding.md"
+
+# (gate, run tag, result key, what it is) in table order
+VARIANTS = [
+    ("G0", "g1base", "oracle", "the simulator (the gap every other row is a share of)"),
+    ("G0", "g1base", "copy-last", "no dynamics"),
+    ("G0", "g1base", "tokenized-oracle", "frame tokenizer (shipped dworldeval), each frame decoded"),
+    ("G0", "g1base", "tokenized-oracle[residual]", "the same codes decoded as changes (changed codes, 1-cell margin)"),
+    ("G0", "g1base", "vae-oracle", "baselines' VAE (shipped), each frame decoded"),
+    ("G0", "g1base", "vae-oracle[residual]", "the same VAE decoded as changes (≥ 3 levels, 2-px margin)"),
+    ("G0", "g1base", "dworldeval", "shipped dworldeval (frame tokens, quick recipe)"),
+    ("G0", "g1base", "worldgym", "shipped worldgym"),
+    ("G1", "g1base", "tokenized-oracle[change]", "change tokenizer: 10 bits, unroll 2, changed pixels ×4, 300 s"),
+    ("G1", "g1gate", "tokenized-oracle[change]", "+ pixel gate, soft in training (σ·residual), hard at decoding"),
+    ("G1", "g1gatefix", "tokenized-oracle[change]", "pixel gate fixed: residual written where pixels moved in "
+                                                      "training, where the gate opens at decoding"),
+    ("G1", "g1unroll1", "tokenized-oracle[change]", "+ single-step windows (unroll 1): the quick recipe"),
+    ("G1", "g1static", "tokenized-oracle[change]", "gate fix + residual also trained to 0 on static pixels "
+                                                     "(unroll 2)"),
+]
+KEYS = [("gap_delta_lpips_other", "ΔLPIPS gap other − own"), ("response_other", "response own vs other"),
+        ("delta_lpips_own", "ΔLPIPS own"), ("lpips_own", "LPIPS own"),
+        ("effect_delta_lpips_own", "effect vs own no-op, ΔLPIPS own")]
+
+
+def cell(m: dict | None, digits: int = 3) -> str:
+    if not m or m.get("value") is None:
+        return "—"
+    f = f"{{:.{digits}f}}"
+    return f"{f.format(m['value'])} [{f.format(m['ci_low'])}, {f.format(m['ci_high'])}]"
+
+
+def tokenizer_cells(run: dict) -> tuple[str, str]:
+    """(corner-view LPIPS / PSNR of the change tokenizer on held-out pairs, its training seconds)."""
+    s = run.get("change_tokenizer_summary")
+    if not s:
+        return "—", "—"
+    c = s["per_view"].get("corner", {})
+    return f"{c.get('lpips', float('nan')):.4f} / {c.get('psnr_db', float('nan')):.1f} dB", f"{s['seconds']:.0f}"
+
+
+def main() -> None:
+    runs = {p.stem.split("_", 1)[1]: json.loads(p.read_text()) for p in sorted(SRC.glob("sensitivity_*.json"))}
+    lines = ["# Change coding at quick (Meta-World, sensitivity suite, 64 windows, lpips[alex])", "",
+             "Each row is one model or ceiling row of a sensitivity run (`benchmarks/change_coding.py suite`); cells "
+             "are means with 95% bootstrap intervals; shares are of the oracle's value in the same run. The change "
+             "tokenizer's own reconstruction is on 200 held-out test pairs at Δ = 4, one step from the real frame.", "",
+             "| gate | row | what | " + " | ".join(h for _, h in KEYS) + " | share of oracle's gap | share of "
+             "oracle's response | change tokenizer corner LPIPS / PSNR | tokenizer train s |",
+             "|" + "---|" * (len(KEYS) + 7)]
+    for gate, tag, key, what in VARIANTS:
+        run = runs.get(tag)
+        if run is None or key not in run["models"]:
+            continue
+        m, o = run["models"][key]["metrics"], run["models"]["oracle"]["metrics"]
+        share = m["gap_delta_lpips_other"]["value"] / o["gap_delta_lpips_other"]["value"]
+        resp = m["response_other"]["value"] / o["response_other"]["value"]
+        tok = tokenizer_cells(run) if key == "tokenized-oracle[change]" else ("—", "—")
+        lines.append(f"| {gate} | {key} | {what} | " + " | ".join(cell(m.get(k), 4 if k == "response_other" else 3)
+                                                             for k, _ in KEYS)
+                     + f" | {share:.0%} | {resp:.0%} | {tok[0]} | {tok[1]} |")
+    DEST.write_text("\n".join(lines) + "\n")
+    print(f"wrote {DEST}")
+
+
+if __name__ == "__main__":
+    main()
