@@ -9,9 +9,10 @@ hash — and says so; on a dataset of any other recipe it is not used (the messa
 trained as before.
 
 Checkpoints are matched by *recipe*, which is the same on every machine, not by content, which is what one machine
-generated (``harness.data.identity``). ``datasets/<profile>-<recipe hash>.json`` is the content record of the
-dataset the shipped checkpoints were trained on (every episode's array digests): ``content_check`` compares this
-machine's dataset with it, and every run records and says the result.
+generated (``harness.data.identity``). ``datasets/<profile>-<recipe hash>-<content hash>.json`` is the content
+record of a dataset shipped checkpoints were trained on (every episode's array digests; each provenance names
+its own): ``content_check`` compares this machine's dataset with every record of its recipe, naming the models
+trained on each, and every run records and says the result.
 """
 
 from __future__ import annotations
@@ -45,15 +46,11 @@ def is_shipped(model: str, profile: str, recipe_hash: str) -> bool:
     return (reference_dir(model, profile, recipe_hash) / PROVENANCE).exists()
 
 
-def dataset_record_path(profile: str, recipe_hash: str) -> Path:
-    return reference_root() / DATASET_RECORDS / f"{profile}-{recipe_hash}.json"
+def dataset_record_path(profile: str, recipe_hash: str, content_hash: str) -> Path:
+    return reference_root() / DATASET_RECORDS / f"{profile}-{recipe_hash}-{content_hash}.json"
 
 
-def read_dataset_record(profile: str, recipe_hash: str) -> dict | None:
-    """The content record of the dataset the shipped ``profile`` checkpoints of this recipe were trained on."""
-    path = dataset_record_path(profile, recipe_hash)
-    if not path.exists():
-        return None
+def _checked_record(path: Path, recipe_hash: str) -> dict:
     try:
         record = json.loads(path.read_text())
     except json.JSONDecodeError as e:
@@ -63,9 +60,26 @@ def read_dataset_record(profile: str, recipe_hash: str) -> dict | None:
     return record
 
 
+def read_dataset_record(profile: str, recipe_hash: str, content_hash: str) -> dict | None:
+    """The content record of a dataset of this recipe that shipped ``profile`` checkpoints were trained on."""
+    path = dataset_record_path(profile, recipe_hash, content_hash)
+    return _checked_record(path, recipe_hash) if path.exists() else None
+
+
+def dataset_records(profile: str, recipe_hash: str) -> dict[str, dict]:
+    """{content hash: record} of every dataset of this recipe that shipped ``profile`` checkpoints were trained
+    on (one when they were all trained on one machine's dataset)."""
+    d = reference_root() / DATASET_RECORDS
+    out = {}
+    for path in sorted(d.glob(f"{profile}-{recipe_hash}-*.json")) if d.is_dir() else []:
+        record = _checked_record(path, recipe_hash)
+        out[record["content_hash"]] = record
+    return out
+
+
 def write_dataset_record(reader, profile: str, about: dict | None = None) -> Path:
-    """Record the content of ``reader``'s dataset as the one this profile's shipped checkpoints were trained on."""
-    path = dataset_record_path(profile, reader.recipe_hash)
+    """Record the content of ``reader``'s dataset as one that this profile's shipped checkpoints were trained on."""
+    path = dataset_record_path(profile, reader.recipe_hash, reader.content_hash)
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {"profile": profile, "recipe_hash": reader.recipe_hash, "content_hash": reader.content_hash,
            **(about or {}), "generated_with": reader.manifest.get("versions"),
@@ -76,18 +90,36 @@ def write_dataset_record(reader, profile: str, about: dict | None = None) -> Pat
     return path
 
 
+def trained_on(profile: str, recipe_hash: str) -> dict[str, list[str]]:
+    """{dataset content hash: the shipped models of this profile and recipe trained on that content}."""
+    out: dict[str, list[str]] = {}
+    root = reference_root()
+    for prov_path in sorted(root.glob(f"*/{profile}-{recipe_hash}/{PROVENANCE}")):
+        prov = read_provenance(prov_path.parent)
+        out.setdefault(prov.get("dataset_content_hash", "?"), []).append(prov.get("model", prov_path.parent.parent.name))
+    return out
+
+
 def content_check(reader, profile: str) -> dict | None:
-    """How this machine's dataset compares with the one the shipped checkpoints of its recipe were trained on
-    (``harness.data.identity.compare_content`` plus both content hashes and a sentence), or None when nothing
-    is shipped for this recipe."""
+    """How this machine's dataset compares with each dataset of its recipe that shipped checkpoints were
+    trained on (``harness.data.identity.compare_content`` per record, the models trained on each, and one
+    sentence), or None when nothing is shipped for this recipe."""
     from harness.data.identity import compare_content, describe_comparison
 
-    record = read_dataset_record(profile, reader.recipe_hash)
-    if record is None:
+    records = dataset_records(profile, reader.recipe_hash)
+    if not records:
         return None
-    comparison = compare_content(reader.episode_digests(), record["episodes"])
-    return {"shipped_content_hash": record["content_hash"], "content_hash": reader.content_hash,
-            **comparison, "summary": describe_comparison(comparison, "the shipping machine's dataset")}
+    models = trained_on(profile, reader.recipe_hash)
+    digests = reader.episode_digests()
+    per_record, parts = {}, []
+    for content, record in records.items():
+        comparison = compare_content(digests, record["episodes"])
+        users = models.get(content, [])
+        per_record[content] = {**comparison, "models": users}
+        who = f" ({', '.join(users)})" if users else ""
+        parts.append(describe_comparison(comparison, f"the shipping machine's dataset {content}{who}"))
+    return {"shipped_content_hashes": sorted(records), "content_hash": reader.content_hash, "records": per_record,
+            "identical": any(r["identical"] for r in per_record.values()), "summary": "; ".join(parts)}
 
 
 def shipped_for(model: str, profile: str) -> list[Path]:
@@ -165,12 +197,7 @@ def ship(checkpoint: Path, model: str, profile: str, reader, about: dict) -> Pat
     dataset it was trained on (``reader``'s). Returns the new directory."""
     checkpoint = Path(checkpoint)
     recipe_hash = reader.recipe_hash
-    record = read_dataset_record(profile, recipe_hash)
-    if record is not None and record["content_hash"] != reader.content_hash:
-        raise CheckpointError(f"{dataset_record_path(profile, recipe_hash)}: the checkpoints shipped for recipe "
-                              f"{recipe_hash} were trained on content {record['content_hash']}, this dataset is "
-                              f"{reader.content_hash}; ship every model of the recipe from one dataset")
-    if record is None:
+    if read_dataset_record(profile, recipe_hash, reader.content_hash) is None:
         write_dataset_record(reader, profile)
     dest = reference_dir(model, profile, recipe_hash)
     if dest.exists():
@@ -184,7 +211,8 @@ def ship(checkpoint: Path, model: str, profile: str, reader, about: dict) -> Pat
         shutil.copyfile(f, dest / rel)
         files[str(rel)] = sha256(dest / rel)
     prov = {"model": model, "profile": profile, "recipe_hash": recipe_hash, "dataset_content_hash": reader.content_hash,
-            "dataset_record": str(dataset_record_path(profile, recipe_hash).relative_to(reference_root())),
+            "dataset_record": str(dataset_record_path(profile, recipe_hash, reader.content_hash)
+                                  .relative_to(reference_root())),
             **about, "files": files,
             "bytes": sum((dest / n).stat().st_size for n in files)}
     (dest / PROVENANCE).write_text(json.dumps(prov, indent=1) + "\n")

@@ -166,8 +166,9 @@ def dataset_identity(reader: DatasetReader, profile: Profile, say=print) -> dict
                 "test_content_hash": reader.content_hash_of("test"), "splits_generated": list(reader.splits_generated)}
     check = content_check(reader, profile.name)
     if check is not None:
-        identity.update(shipped_content_hash=check["shipped_content_hash"], content_vs_shipped=check["summary"],
-                        content_vs_shipped_differ={g: v["differ"] for g, v in check["groups"].items()})
+        identity.update(shipped_content_hashes=check["shipped_content_hashes"], content_vs_shipped=check["summary"],
+                        content_vs_shipped_differ={c: {g: v["differ"] for g, v in r["groups"].items()}
+                                                   for c, r in check["records"].items()})
         say(f"dataset recipe {reader.recipe_hash}, content {reader.content_hash}: {check['summary']}")
     return identity
 

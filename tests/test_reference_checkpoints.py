@@ -147,14 +147,18 @@ def test_every_shipped_quick_checkpoint_is_of_the_quick_recipe_with_its_dataset_
     from harness.data.identity import content_hash
 
     recipe = data_config_for(load_profile("quick")).recipe_hash()
-    record = rc.read_dataset_record("quick", recipe)
-    assert record is not None and len(record["episodes"]) == 300
-    assert content_hash(record["episodes"]) == record["content_hash"]
+    records = rc.dataset_records("quick", recipe)
+    for content, record in records.items():
+        assert len(record["episodes"]) == 300 and content_hash(record["episodes"]) == content
+    used = set()
     for model in ("dworldeval", "worldgym", "ctrlworld", "worldeval", "success-judge"):
         (shipped,) = rc.shipped_for(model, "quick")
         prov = rc.verify(shipped, recipe)
-        assert prov["dataset_content_hash"] == record["content_hash"], model
-        assert rc.reference_root() / prov["dataset_record"] == rc.dataset_record_path("quick", recipe)
+        assert prov["dataset_content_hash"] in records, model
+        assert rc.reference_root() / prov["dataset_record"] == \
+            rc.dataset_record_path("quick", recipe, prov["dataset_content_hash"])
+        used.add(prov["dataset_content_hash"])
+    assert used == set(records)  # no record that no shipped checkpoint was trained on
 
 
 def test_content_check_names_the_groups_that_differ(suite_dataset, tmp_path, monkeypatch):
@@ -168,19 +172,47 @@ def test_content_check_names_the_groups_that_differ(suite_dataset, tmp_path, mon
     path = rc.write_dataset_record(reader, "smoke")
     same = rc.content_check(reader, "smoke")
     assert same["identical"] and "identical to the shipping machine's dataset" in same["summary"]
+    assert same["shipped_content_hashes"] == [reader.content_hash]
     record = json.loads(path.read_text())
     first, second = sorted(record["episodes"])[:2]
     record["episodes"][first]["proprio"] = "0" * 16
     path.write_text(json.dumps(record))
     proprio_only = rc.content_check(reader, "smoke")
-    assert not proprio_only["identical"] and proprio_only["identical_for_metrics"]
-    assert proprio_only["groups"]["proprio"]["examples"] == [first]
+    one = proprio_only["records"][reader.content_hash]
+    assert not proprio_only["identical"] and one["identical_for_metrics"]
+    assert one["groups"]["proprio"]["examples"] == [first]
     assert f"proprio in 1/{len(record['episodes'])} episodes" in proprio_only["summary"]
     assert "what the metrics read (frames, actions, success, progress) is identical" in proprio_only["summary"]
     record["episodes"][second]["frames"] = "0" * 16
     path.write_text(json.dumps(record))
     frames = rc.content_check(reader, "smoke")
-    assert not frames["identical_for_metrics"] and "WHAT THE METRICS READ DIFFERS" in frames["summary"]
+    assert not frames["records"][reader.content_hash]["identical_for_metrics"]
+    assert "WHAT THE METRICS READ DIFFERS" in frames["summary"]
+
+
+def test_content_check_compares_with_every_record_and_names_the_models_trained_on_each(suite_dataset, tmp_path,
+                                                                                      monkeypatch):
+    """Checkpoints of one recipe shipped from two machines' datasets: one record each, every provenance naming its
+    own, and the run's sentence names which models were trained on which."""
+    from harness.data.reader import DatasetReader
+
+    monkeypatch.setattr(rc, "reference_root", lambda: tmp_path / "reference_checkpoints")
+    reader = DatasetReader(suite_dataset)
+    ours = rc.write_dataset_record(reader, "smoke")
+    other = json.loads(ours.read_text())
+    first = sorted(other["episodes"])[0]
+    other["episodes"][first]["first_frame"] = "0" * 16
+    other["content_hash"] = "f" * 16
+    rc.dataset_record_path("smoke", reader.recipe_hash, "f" * 16).write_text(json.dumps(other))
+    for model, content in (("m-here", reader.content_hash), ("m-there", "f" * 16)):
+        d = rc.reference_dir(model, "smoke", reader.recipe_hash)
+        d.mkdir(parents=True)
+        (d / rc.PROVENANCE).write_text(json.dumps({"model": model, "recipe_hash": reader.recipe_hash,
+                                                   "dataset_content_hash": content, "files": {}}))
+    check = rc.content_check(reader, "smoke")
+    assert check["shipped_content_hashes"] == sorted([reader.content_hash, "f" * 16]) and check["identical"]
+    assert check["records"]["f" * 16]["models"] == ["m-there"] and not check["records"]["f" * 16]["identical"]
+    assert f"{reader.content_hash} (m-here)" in check["summary"] and "ffffffffffffffff (m-there)" in check["summary"]
 
 
 def test_a_run_generates_only_the_test_split_when_nothing_must_be_trained(tmp_path, monkeypatch):

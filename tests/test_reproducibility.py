@@ -52,11 +52,12 @@ def _regenerate(kernel: str, episodes: list[str], tmp_path) -> dict:
 
 def test_quick_episodes_regenerate_bit_for_bit_under_two_blas_kernels(tmp_path):
     from harness.config import data_config_for, load_profile
-    from harness.reference_checkpoints import read_dataset_record
+    from harness.reference_checkpoints import dataset_records
 
     recipe = data_config_for(load_profile("quick")).recipe_hash()
-    record = read_dataset_record("quick", recipe)
-    assert record is not None, f"no shipped dataset record for the quick recipe {recipe}"
+    records = dataset_records("quick", recipe)
+    assert records, f"no shipped dataset record for the quick recipe {recipe}"
+    record = records[sorted(records)[0]]
     episodes = _chosen_episodes(record)
     assert {record["episode_policies"][e] for e in episodes} == \
         {"expert", *load_profile("quick").data.failure_policies}
@@ -67,9 +68,11 @@ def test_quick_episodes_regenerate_bit_for_bit_under_two_blas_kernels(tmp_path):
     between = [f"{eid} {group}" for eid in episodes for group in ARRAY_GROUPS
                if runs["Prescott"]["digests"][eid][group] != runs["Haswell"]["digests"][eid][group]]
     assert not between, "the two BLAS kernels generate different episodes: " + "; ".join(between)
-    differences = [f"{eid} {group}" for eid in episodes for group in ARRAY_GROUPS if group != "first_frame"
-                   and runs["Haswell"]["digests"][eid][group] != record["episodes"][eid][group]]
-    assert not differences, "regenerated episodes differ from the shipped dataset's record: " + "; ".join(differences)
+    for content, rec in records.items():  # every machine's dataset the shipped checkpoints were trained on
+        differences = [f"{eid} {group}" for eid in episodes for group in ARRAY_GROUPS if group != "first_frame"
+                       and runs["Haswell"]["digests"][eid][group] != rec["episodes"][eid][group]]
+        assert not differences, f"regenerated episodes differ from the shipped dataset record {content}: " + \
+            "; ".join(differences)
 
 
 def test_an_episode_does_not_depend_on_the_episode_before_it_in_the_process():
