@@ -1,7 +1,9 @@
 """Change coding at quick (Meta-World): code flicker and the ceilings of each representation in the suites.
 
     .venv/bin/python benchmarks/change_coding.py flicker [--change-tokenizer DIR]
+    .venv/bin/python benchmarks/change_coding.py errors --change-tokenizer DIR [--tag T]
     .venv/bin/python benchmarks/change_coding.py suite --suite sensitivity [--change-tokenizer DIR] [--tag T]
+        [--models oracle,copy-last,dworldeval,...]
 
 ``flicker``: over every chunk boundary (t, t + Δ) of the test split, both views, the share of cells that a
 representation marks changed although their pixels and those of their one-cell neighbourhood are identical
@@ -9,6 +11,9 @@ representation marks changed although their pixels and those of their one-cell n
 change of at least CHANGE_THRESHOLD grey levels, at its 4-pixel latent cell) and, with ``--change-tokenizer``, the
 change tokenizer (a non-NULL cell; NULL is decided from the pixels, so its flicker is 0 by construction). The
 frame tokenizer and VAE are the shipped quick checkpoints'. Writes ``results/change_coding/flicker.json``.
+
+``errors``: where a change tokenizer's ΔLPIPS error comes from (``error_split``), into
+``results/change_coding/error_split[_<tag>].json``.
 
 ``suite``: the suite with the oracle, copy-last, dworldeval and worldgym rows, so every ceiling row comes with them
 (tokenized-oracle and [residual], vae-oracle and [residual]); ``--change-tokenizer`` adds
@@ -83,6 +88,55 @@ def flicker(change_dir: Path | None) -> dict:
                             "change_tokenizer": str(change_dir) if change_dir else None}}
 
 
+def error_split(change_dir: Path, windows: int = 160) -> dict:
+    """Where a change tokenizer's ΔLPIPS error comes from, on moving corner windows (t, t + Δ) of the test split
+    (every 3rd episode, every 12th frame): its output; the true pixels in the cells it codes (what NULL costs);
+    its residual values under the true pixel gate; the true values where its own gate opens; the gate's
+    precision and recall against the pixels that moved by >= CHANGE_THRESHOLD levels."""
+    import torch
+
+    import metrics
+    from adapters import change_coding as cc
+    from adapters.dworldeval.change_tokenizer import ChangeTokenizer, changed_cells
+    from adapters.dworldeval.image_tokenizer import _to_float
+    from harness.config import data_config_for, load_profile
+    from harness.data.reader import DatasetReader
+    from harness.paths import default_dataset_dir
+
+    prof = load_profile("quick")
+    reader = DatasetReader(default_dataset_dir(data_config_for(prof)))
+    d, view = prof.eval.chunk, "corner"
+    tok, net = ChangeTokenizer.load(change_dir), metrics.lpips_net()
+    a, b = [], []
+    for ref in sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[::3]:
+        f = reader.load_episode(ref, views=(view,)).frames[view]
+        for t in range(0, len(f) - d, 12):
+            if metrics.motion_rms(f[[t, t + d]])[0] >= metrics.MOTION_RMS_THRESHOLD:
+                a.append(f[t])
+                b.append(f[t + d])
+    a, b = np.stack(a[:windows]), np.stack(b[:windows])
+
+    def dl(pred):
+        return float(metrics.delta_lpips_between(pred, a, b, a, net=net).mean())
+
+    moved = cc.changed_pixels(a, b)
+    coded = cc.upsample(cc.cells_of(moved, tok.downsample), tok.downsample)
+    out = {"windows": len(a), "view": view, "chunk": d, "change_tokenizer": str(change_dir),
+           "tokenizer": dl(tok.decode(tok.encode(b, a), a)), "true_pixels_in_coded_cells": dl(np.where(coded[..., None], b, a))}
+    if tok.cfg.pixel_gate:
+        with torch.inference_mode():
+            t_, r_ = _to_float(b), _to_float(a)
+            null = ~changed_cells(t_, r_, tok.downsample)
+            z = tok.encoder(torch.cat([t_, r_, t_ - r_], 1))
+            rec = tok._decode(torch.where(z > 0, 1.0, -1.0), null, r_, moved=torch.from_numpy(moved[:, None].astype(np.float32)))
+            opened = (tok.gate_logit >= 0)[:, 0].numpy() & coded
+        out["its_values_true_gate"] = dl(((rec.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).permute(0, 2, 3, 1).numpy())
+        out["true_values_its_gate"] = dl(np.where(opened[..., None], b, a))
+        out["gate_precision"] = float((opened & moved).sum() / max(int(opened.sum()), 1))
+        out["gate_recall"] = float((opened & moved).sum() / max(int(moved.sum()), 1))
+    return out
+
+
 def register_change_oracle() -> None:
     """tokenized-oracle[change] as a model of its own (it normally comes with a dworldeval trained on change
     tokens), reading the change tokenizer named by CHANGE_TOKENIZER_ENV."""
@@ -98,11 +152,11 @@ def register_change_oracle() -> None:
     ADAPTERS.register(ChangeTokenizedOracleAdapter.name, BenchChangeOracle)
 
 
-def suite(name: str, change_dir: Path | None, tag: str) -> dict:
+def suite(name: str, change_dir: Path | None, tag: str, models: list[str] | None = None) -> dict:
     from harness.results import RunResult
     from harness.runner import run_suite
 
-    models = ["oracle", "copy-last", "dworldeval", "worldgym"]
+    models = list(models or ["oracle", "copy-last", "dworldeval", "worldgym"])
     if change_dir:
         os.environ[CHANGE_TOKENIZER_ENV] = str(change_dir)
         register_change_oracle()
@@ -114,7 +168,16 @@ def suite(name: str, change_dir: Path | None, tag: str) -> dict:
     tokenizer = None
     if change_dir and (change_dir / "change_tokenizer_summary.json").is_file():
         tokenizer = json.loads((change_dir / "change_tokenizer_summary.json").read_text())
-    return {"suite": name, "change_tokenizer_summary": tokenizer, "run_dir": str(out), "seconds": round(time.time() - t0, 1),
+    from harness.paths import checkpoint_dir
+
+    trained = {}  # the training summaries of the cache's learned models this run scored
+    for model in models:
+        path = checkpoint_dir(model, "quick", res.dataset["recipe_hash"]) / "train_summary.json"
+        if model in res.models and path.is_file():
+            trained[model] = json.loads(path.read_text())
+    if tokenizer is None and "change_tokenizer" in trained.get("dworldeval", {}):
+        tokenizer = trained["dworldeval"]["change_tokenizer"]
+    return {"suite": name, "change_tokenizer_summary": tokenizer, "train_summaries": trained, "run_dir": str(out), "seconds": round(time.time() - t0, 1),
             "change_tokenizer": str(change_dir) if change_dir else None, "metric_backbone": res.metric_backbone,
             "models": {k: {"display_name": m.display_name,
                            "metrics": {e: {"value": x.value, "ci_low": x.ci_low, "ci_high": x.ci_high, "n": x.n,
@@ -124,16 +187,20 @@ def suite(name: str, change_dir: Path | None, tag: str) -> dict:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=("flicker", "suite"))
+    p.add_argument("what", choices=("flicker", "suite", "errors"))
     p.add_argument("--suite", default="sensitivity")
     p.add_argument("--change-tokenizer", type=Path)
     p.add_argument("--tag", default="")
+    p.add_argument("--models", help="comma-separated models of the suite run (default: oracle, copy-last, "
+                   "dworldeval, worldgym)")
     a = p.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     if a.what == "flicker":
         doc, dest = flicker(a.change_tokenizer), OUT / "flicker.json"
+    elif a.what == "errors":
+        doc, dest = error_split(a.change_tokenizer), OUT / f"error_split{'_' + a.tag if a.tag else ''}.json"
     else:
-        doc = suite(a.suite, a.change_tokenizer, a.tag)
+        doc = suite(a.suite, a.change_tokenizer, a.tag, a.models.split(",") if a.models else None)
         dest = OUT / f"{a.suite}{'_' + a.tag if a.tag else ''}.json"
     dest.write_text(json.dumps(doc, indent=1, default=float) + "\n")
     print(f"wrote {dest}")

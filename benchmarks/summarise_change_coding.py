@@ -34,6 +34,14 @@ VARIANTS = [
     ("G1", "g1unroll1", "tokenized-oracle[change]", "+ single-step windows (unroll 1): the quick recipe"),
     ("G1", "g1static", "tokenized-oracle[change]", "gate fix + residual also trained to 0 on static pixels "
                                                      "(unroll 2)"),
+    ("G2", "g2", "oracle", "the simulator, in the G2 run"),
+    ("G2", "g2", "tokenized-oracle[change]", "the change tokenizer of the G2 model (trained by harness train)"),
+    ("G2", "g2", "dworldeval", "dworldeval on change tokens: the quick recipe, harness train"),
+    ("G2", "g2", "worldgym", "shipped worldgym (frames)"),
+    ("G2", "g2", "ctrlworld", "shipped ctrlworld (frames)"),
+    ("G2", "g2", "worldeval", "shipped worldeval (frames)"),
+    ("baselines", "g2wg", "vae-oracle[residual]", "its ceiling (the same VAE)"),
+    ("baselines", "g2wg", "worldgym", "worldgym with change prediction, its usual 1200 s"),
 ]
 KEYS = [("gap_delta_lpips_other", "ΔLPIPS gap other − own"), ("response_other", "response own vs other"),
         ("delta_lpips_own", "ΔLPIPS own"), ("lpips_own", "LPIPS own"),

@@ -30,7 +30,7 @@ from reports.table import Cell, LabelColumn, ReferenceBlock, Row, RowGroup, Tabl
 
 # The two reference rows every table carries (docs/protocols.md#reference-rows-oracle-and-copy-last).
 BASELINE_ROLES = {"oracle": "floor: replays the simulator", "copy-last": "no-dynamics baseline",
-                  "tokenized-oracle": "the simulator through the model's image tokenizer",
+                  "tokenized-oracle": "the simulator through the model's own tokens",
                   "vae-oracle": "the simulator through the baselines' VAE"}
 METHOD = LabelColumn("method", "Method")
 

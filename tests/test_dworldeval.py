@@ -619,3 +619,15 @@ def test_change_tokenizer_nulls_exactly_the_unchanged_cells_and_copies_them():
     frames = [torch.from_numpy(x).permute(0, 3, 1, 2).float() / 127.5 - 1 for x in (ref, target, target)]
     loss, stats = tok.train().training_loss(frames)
     assert torch.isfinite(loss) and 0 < stats["coded_share"] < 1
+
+
+def test_the_paper_recipe_has_no_levers_and_quick_names_each_of_its_own():
+    from adapters.dworldeval.config import DWorldEvalConfig, lever_labels
+    from harness.config import load_profile
+
+    assert lever_labels(DWorldEvalConfig()) == {}
+    assert lever_labels(load_profile("paper").model_config("dworldeval")) == {}  # the paper profile is the paper's
+    quick = lever_labels(load_profile("quick").model_config("dworldeval"))
+    assert {"target_code", "copy_bias", "action_broadcast", "guidance_scale", "decode_steps"} <= set(quick)
+    assert quick["target_code"] == "change tokens" and quick["copy_bias"] == "NULL bias"
+    assert quick["guidance_scale"] == "guidance 2" and quick["chunk_min"] == "Δ = 4"

@@ -32,7 +32,7 @@ def test_tokenized_oracle_runs_beside_dworldeval_and_is_no_better_than_the_oracl
     assert tok.metrics["lpips_own"].value > 1e-3 and tok.metrics["lpips_own"].n == oracle.metrics["lpips_own"].n
     # a reference row: the report lists it with its role and never bolds it
     md = (out / "report" / "sensitivity_main.md").read_text()
-    assert "tokenized-oracle (dworldeval's image tokenizer) (the simulator through the model's image tokenizer)" in md
+    assert "tokenized-oracle (dworldeval's image tokenizer) (the simulator through the model's own tokens)" in md
     assert "**" not in md.split("tokenized-oracle")[1].split("\n")[0]
 
 
