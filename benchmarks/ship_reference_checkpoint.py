@@ -64,6 +64,8 @@ def main() -> None:
         stages = json.loads((Path(args.tokenizer_from) / "train_summary.json").read_text()) if args.tokenizer_from \
             else summary
         minutes = {"image_tokenizer": round(tok.get("seconds", 0.0) / 60, 2),
+                   **({"change_tokenizer": round(summary["change_tokenizer"]["seconds"] / 60, 2)}
+                      if "change_tokenizer" in summary else {}),
                    "token_cache": round(stages.get("tokenize_seconds", 0.0) / 60, 2),
                    "transformer": round(summary.get("transformer_seconds", 0.0) / 60, 2)}
         total = sum(minutes.values())
