@@ -152,7 +152,8 @@ def register_change_oracle() -> None:
     ADAPTERS.register(ChangeTokenizedOracleAdapter.name, BenchChangeOracle)
 
 
-def suite(name: str, change_dir: Path | None, tag: str, models: list[str] | None = None) -> dict:
+def suite(name: str, change_dir: Path | None, tag: str, models: list[str] | None = None,
+          checkpoints: dict[str, str] | None = None) -> dict:
     from harness.results import RunResult
     from harness.runner import run_suite
 
@@ -163,7 +164,8 @@ def suite(name: str, change_dir: Path | None, tag: str, models: list[str] | None
         models.append("tokenized-oracle")
     out = Path("runs") / "change-coding" / f"{name}{'-' + tag if tag else ''}"
     t0 = time.time()
-    run_suite(name, models=models, profile="quick", out=out, show_progress=False, report=True, overwrite=True)
+    run_suite(name, models=models, profile="quick", out=out, show_progress=False, report=True, overwrite=True,
+              checkpoints=checkpoints)
     res = RunResult.load(out)
     tokenizer = None
     if change_dir and (change_dir / "change_tokenizer_summary.json").is_file():
@@ -191,6 +193,8 @@ def main() -> None:
     p.add_argument("--suite", default="sensitivity")
     p.add_argument("--change-tokenizer", type=Path)
     p.add_argument("--tag", default="")
+    p.add_argument("--checkpoint", action="append", default=[], metavar="NAME=DIR",
+                   help="score this checkpoint for NAME (e.g. the earlier frame-token dworldeval)")
     p.add_argument("--models", help="comma-separated models of the suite run (default: oracle, copy-last, "
                    "dworldeval, worldgym)")
     a = p.parse_args()
@@ -200,7 +204,8 @@ def main() -> None:
     elif a.what == "errors":
         doc, dest = error_split(a.change_tokenizer), OUT / f"error_split{'_' + a.tag if a.tag else ''}.json"
     else:
-        doc = suite(a.suite, a.change_tokenizer, a.tag, a.models.split(",") if a.models else None)
+        doc = suite(a.suite, a.change_tokenizer, a.tag, a.models.split(",") if a.models else None,
+                    dict(c.split("=", 1) for c in a.checkpoint) or None)
         dest = OUT / f"{a.suite}{'_' + a.tag if a.tag else ''}.json"
     dest.write_text(json.dumps(doc, indent=1, default=float) + "\n")
     print(f"wrote {dest}")

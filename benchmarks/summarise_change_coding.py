@@ -84,6 +84,17 @@ def main() -> None:
         lines.append(f"| {gate} | {key} | {what} | " + " | ".join(cell(m.get(k), 4 if k == "response_other" else 3)
                                                              for k, _ in KEYS)
                      + f" | {share:.0%} | {resp:.0%} | {tok[0]} | {tok[1]} |")
+    lines += ["", "## Table 1 (controllability) of the same models", "",
+              "Open loop on ground-truth chunks, corner view; from `results/change_coding/controllability_<tag>.json` "
+              "(the rise Failure − Expert with its interval: `learned_models_quick_change_coding.md`).", "",
+              "| run | row | ΔLPIPS Expert | ΔLPIPS Failure | rise | LPIPS Expert | LPIPS Failure |", "|---|---|---|---|---|---|---|"]
+    for path in sorted(SRC.glob("controllability_*.json")):
+        run, tag = json.loads(path.read_text()), path.stem.split("_", 1)[1]
+        for key, model in run["models"].items():
+            m = model["metrics"]
+            rise = m["delta_lpips_failure"]["value"] - m["delta_lpips_expert"]["value"]
+            lines.append(f"| {tag} | {key} | {cell(m.get('delta_lpips_expert'))} | {cell(m.get('delta_lpips_failure'))} "
+                         f"| {rise:+.3f} | {cell(m.get('lpips_expert'))} | {cell(m.get('lpips_failure'))} |")
     DEST.write_text("\n".join(lines) + "\n")
     print(f"wrote {DEST}")
 
