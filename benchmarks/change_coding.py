@@ -97,7 +97,7 @@ def error_split(change_dir: Path, windows: int = 160) -> dict:
 
     import metrics
     from adapters import change_coding as cc
-    from adapters.dworldeval.change_tokenizer import ChangeTokenizer, changed_cells
+    from adapters.dworldeval.change_tokenizer import ChangeTokenizer
     from adapters.dworldeval.image_tokenizer import _to_float
     from harness.config import data_config_for, load_profile
     from harness.data.reader import DatasetReader
@@ -126,8 +126,7 @@ def error_split(change_dir: Path, windows: int = 160) -> dict:
     if tok.cfg.pixel_gate:
         with torch.inference_mode():
             t_, r_ = _to_float(b), _to_float(a)
-            null = ~changed_cells(t_, r_, tok.downsample)
-            z = tok.encoder(torch.cat([t_, r_, t_ - r_], 1))
+            z, null = tok.code(t_, r_)
             rec = tok._decode(torch.where(z > 0, 1.0, -1.0), null, r_, moved=torch.from_numpy(moved[:, None].astype(np.float32)))
             opened = (tok.gate_logit >= 0)[:, 0].numpy() & coded
         out["its_values_true_gate"] = dl(((rec.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).permute(0, 2, 3, 1).numpy())

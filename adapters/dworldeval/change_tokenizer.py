@@ -85,10 +85,15 @@ class ChangeTokenizerConfig:
         return {**dataclasses.asdict(self), "channels": list(self.channels)}
 
 
-def changed_cells(target: torch.Tensor, reference: torch.Tensor, cell: int) -> torch.Tensor:
-    """bool (b, h, w): cells of float frames in [-1, 1] (b, 3, H, W) with a pixel that moved by at least
+def moved_pixels(target: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """bool (b, 1, H, W): pixels of float frames in [-1, 1] (b, 3, H, W) that moved by at least
     ``CHANGE_THRESHOLD`` grey levels in some channel (frames on the uint8 grid: exact)."""
-    moved = ((target - reference).abs() * 127.5 >= CHANGE_THRESHOLD - 0.5).any(1)  # (b, H, W)
+    return ((target - reference).abs() * 127.5 >= CHANGE_THRESHOLD - 0.5).any(1, keepdim=True)
+
+
+def changed_cells(target: torch.Tensor, reference: torch.Tensor, cell: int) -> torch.Tensor:
+    """bool (b, h, w): cells of float frames in [-1, 1] (b, 3, H, W) with a ``moved_pixels`` pixel."""
+    moved = moved_pixels(target, reference)[:, 0]  # (b, H, W)
     b, H, W = moved.shape
     return moved.reshape(b, H // cell, cell, W // cell, cell).any(4).any(2)
 
@@ -142,6 +147,15 @@ class ChangeTokenizer(nn.Module):
         return resolution // f, resolution // f
 
     # ---- the network -------------------------------------------------------------------------------------
+    def code(self, target: torch.Tensor, reference: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(pre-quantization latents z float (b, d, h, w), null bool (b, h, w)) of float frames in [-1, 1]."""
+        null = ~changed_cells(target, reference, self.downsample)
+        return self.encoder(torch.cat([target, reference, target - reference], 1)), null
+
+    def cells_to_pixels(self, cells: torch.Tensor) -> torch.Tensor:
+        """(b, 1, h, w) per cell -> (b, 1, H, W): each cell's value on its pixels."""
+        return cells.repeat_interleave(self.downsample, 2).repeat_interleave(self.downsample, 3)
+
     def _reference_pyramid(self, reference: torch.Tensor) -> list[torch.Tensor]:
         feats = [self.ref_stem(reference)]
         for stage in self.ref_stages:
@@ -164,7 +178,7 @@ class ChangeTokenizer(nn.Module):
             x = self.dec_blocks[i](x)
             x = self.dec_up[i](F.interpolate(x, scale_factor=2, mode="nearest")) + feats[i]
         out = self.dec_out(x)
-        gate = coded.repeat_interleave(self.downsample, 2).repeat_interleave(self.downsample, 3)
+        gate = self.cells_to_pixels(coded)
         if not self.cfg.pixel_gate:
             return reference + gate * out
         self.residual, self.gate_logit = out[:, :3], out[:, 3:]  # kept for the training loss
@@ -175,8 +189,7 @@ class ChangeTokenizer(nn.Module):
                     moved: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, dict]:
         """One coding step on float frames in [-1, 1]: (reconstruction, null bool (b, h, w), unweighted losses
         {"commitment", "entropy"} over the coded cells). ``moved``: as in ``_decode`` (training)."""
-        null = ~changed_cells(target, reference, self.downsample)
-        z = self.encoder(torch.cat([target, reference, target - reference], 1))
+        z, null = self.code(target, reference)
         q = torch.where(z > 0, 1.0, -1.0).to(z.dtype)
         coded_rows = rearrange(z, "b d h w -> (b h w) d")[~rearrange(null, "b h w -> (b h w)")]
         zero = z.new_zeros(())
@@ -192,10 +205,10 @@ class ChangeTokenizer(nn.Module):
         c = self.cfg
         reference, total, stats = frames[0], 0.0, {"recon": 0.0, "coded_share": 0.0}
         for target in frames[1:]:
-            moved = ((target - reference).abs() * 127.5 >= CHANGE_THRESHOLD - 0.5).any(1, keepdim=True).float()
+            moved = moved_pixels(target, reference).float()
             teacher = (torch.ones_like(moved) if c.static_residual else moved) if c.pixel_gate else None
             rec, null, losses = self.reconstruct(target, reference, teacher)
-            gate = (~null).float().repeat_interleave(self.downsample, 1).repeat_interleave(self.downsample, 2)[:, None]
+            gate = self.cells_to_pixels((~null).float()[:, None])
             w = gate * (1 + (c.changed_pixel_weight - 1) * moved)
             err = rec - target
             recon = (w * (err.abs() + err.pow(2))).sum() / (3 * w.sum()).clamp_min(1.0)
@@ -227,8 +240,7 @@ class ChangeTokenizer(nn.Module):
             for i in range(0, len(target), INFER_CHUNK):
                 t = _to_float(np.ascontiguousarray(target[i:i + INFER_CHUNK])).to(dev)
                 r = _to_float(np.ascontiguousarray(reference[i:i + INFER_CHUNK])).to(dev)
-                null = ~changed_cells(t, r, self.downsample)
-                z = self.encoder(torch.cat([t, r, t - r], 1))
+                z, null = self.code(t, r)
                 ids = self.quantizer.codes_to_indices(rearrange(z, "b d h w -> b h w d"))
                 out[i:i + INFER_CHUNK] = torch.where(null, self.null_id, ids).cpu().numpy()
         return out
