@@ -85,3 +85,29 @@ def test_this_environment_is_the_locks():
         pytest.skip("not a venv made by scripts/setup.sh (no uv in it)")
     wrong = {n: (v, pinned[n]) for n, v in installed.items() if n in pinned and v != pinned[n]}
     assert not wrong, f"installed vs locked: {wrong}; run bash scripts/setup.sh again"
+
+
+def _run_retry(tmp_path, fail_times: int, attempts: int):
+    """scripts/retry.sh's ``retry`` around a command that fails its first ``fail_times`` calls (exit status 7)."""
+    counter = tmp_path / "calls"
+    flaky = tmp_path / "flaky.sh"
+    flaky.write_text(f'n=$(cat "{counter}" 2>/dev/null || echo 0); n=$((n+1)); echo $n > "{counter}"\n'
+                     f'[ "$n" -gt {fail_times} ] || exit 7\n')
+    script = f'set -euo pipefail; . "{ROOT / "scripts" / "retry.sh"}"; retry {attempts} "the flaky download" -- sh "{flaky}"'
+    proc = subprocess.run(["bash", "-c", script], capture_output=True, text=True,
+                          env={"PATH": "/usr/bin:/bin", "HARNESS_RETRY_WAIT_S": "0"}, timeout=30)
+    return proc, int(counter.read_text())
+
+
+def test_setup_retries_a_step_that_fails_then_succeeds(tmp_path):
+    """An interrupted download (CI once lost a 194 MB wheel at 94 MB) is run again instead of failing setup."""
+    proc, calls = _run_retry(tmp_path, fail_times=2, attempts=3)
+    assert proc.returncode == 0 and calls == 3, proc.stderr
+    assert "the flaky download failed (exit status 7), attempt 2 of 3" in proc.stderr
+
+
+def test_setup_names_the_step_that_keeps_failing(tmp_path):
+    proc, calls = _run_retry(tmp_path, fail_times=5, attempts=3)
+    assert proc.returncode == 7 and calls == 3
+    assert "setup: error: the flaky download failed 3 times (last exit status 7" in proc.stderr
+
