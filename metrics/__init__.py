@@ -8,7 +8,9 @@ Definitions: ``docs/metrics.md``.
 - ``lpips_distance``, ``lpips_many``, ``delta_lpips``, ``delta_lpips_many`` (Sec. 4.2.1), ``round_trip``
   (Sec. 4.2.2): perceptual distances on uint8 (N, H, W, 3) frames.
 - ``psnr``, ``ssim``: pixel metrics per image pair.
-- ``pearson_r``, ``mmrv``: ranking agreement ``f(real, imagined) -> float`` over policies.
+- ``pearson_r``, ``spearman_rho``, ``kendall_tau``, ``mmrv`` (and ``mmrv_sign``, its other convention):
+  ranking agreement ``f(real, imagined) -> float`` over policies; ``fisher_z_interval``, ``permutation_p`` and
+  ``leave_one_run_out``, the statistics that few policies need.
 - ``progress_exact_match``: share of imagined steps whose progress equals the simulator's label (0.1 grid).
 - ``Aggregate``, ``bootstrap_ci``, ``bootstrap_paired``: every reported number with ``n`` and a 95% interval.
 - ``derangement``, ``shuffle_chunks``, ``corrupt_chunks``: action corruption (App. B).
@@ -41,7 +43,17 @@ from metrics.perceptual import (
 )
 from metrics.pixel import PSNR_CAP_DB, psnr, ssim
 from metrics.progress import PROGRESS_GRID, progress_exact_match
-from metrics.ranking import mmrv, pearson_r
+from metrics.ranking import (
+    MMRV_CONVENTIONS,
+    fisher_z_interval,
+    kendall_tau,
+    leave_one_run_out,
+    mmrv,
+    mmrv_sign,
+    pearson_r,
+    permutation_p,
+    spearman_rho,
+)
 from metrics.shuffle import corrupt_chunks, derangement, shuffle_chunks
 
 __all__ = [
@@ -75,6 +87,13 @@ __all__ = [
     "mmrv",
     "motion_rms",
     "pearson_r",
+    "permutation_p",
+    "spearman_rho",
+    "kendall_tau",
+    "fisher_z_interval",
+    "leave_one_run_out",
+    "mmrv_sign",
+    "MMRV_CONVENTIONS",
     "progress_exact_match",
     "psnr",
     "round_trip",

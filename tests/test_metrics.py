@@ -19,12 +19,19 @@ from metrics import (
     bootstrap_paired,
     corrupt_chunks,
     derangement,
+    fisher_z_interval,
+    kendall_tau,
+    leave_one_run_out,
     mmrv,
+    mmrv_sign,
     pearson_r,
+    permutation_p,
     psnr,
     shuffle_chunks,
+    spearman_rho,
     ssim,
 )
+from metrics.ranking import EXACT_PERMUTATION_MAX, MMRV_CONVENTIONS, MMRV_METRIC
 
 skm = pytest.importorskip("skimage.metrics")
 
@@ -340,3 +347,90 @@ def test_delta_lpips_between_compares_changes_from_any_reference():
     assert np.isclose(metrics.delta_lpips_between(a[:1], a[:1], b[:1], a[:1])[0],
                       metrics.delta_lpips_many([a[:1]], [np.stack([a[0], b[0]])])[0].value)
     assert first.value < 1e-6
+
+
+# ---- ranking statistics for few policies (docs/metrics.md#ranking) ----------------------------------------------
+def test_mmrv_conventions_differ_on_ties():
+    R = [0.1, 0.5, 0.9]
+    # an imagined tie between policies 0 and 1 (real 0.1 < 0.5): tie-inclusive, policy 1's row violates (0.4);
+    # the sign convention never counts a tie
+    assert mmrv(R, [0.2, 0.2, 0.8]) == pytest.approx(0.4 / 3)
+    assert mmrv_sign(R, [0.2, 0.2, 0.8]) == 0.0
+    # a constant estimator (copy-last): perfect under the sign convention, R_i - min R per row under the other
+    assert mmrv_sign(R, [0.3, 0.3, 0.3]) == 0.0
+    assert mmrv(R, [0.3, 0.3, 0.3]) == pytest.approx((0.0 + 0.4 + 0.8) / 3)
+    # without ties the two agree (the reversed case of test_mmrv_hand_cases)
+    assert mmrv_sign(R, [0.9, 0.5, 0.1]) == pytest.approx((0.8 + 0.4 + 0.8) / 3) == mmrv(R, [0.9, 0.5, 0.1])
+    assert set(MMRV_METRIC) == set(MMRV_CONVENTIONS) and MMRV_METRIC["tie-inclusive"] == "mmrv"
+    with pytest.raises(ValueError, match="convention 'strict' is not one of"):
+        mmrv(R, R, convention="strict")
+
+
+def test_rank_correlations_hand_values():
+    # one adjacent swap among four: Σd² = 2, ρ = 1 - 6·2/(4·15) = 0.8; 5 concordant, 1 discordant: τ = 4/6
+    assert spearman_rho([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(0.8)
+    assert kendall_tau([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(4 / 6)
+    # τ-b with a tie in S: 5 concordant, 0 discordant, 1 tied pair in S: 5 / sqrt(6 · 5)
+    assert kendall_tau([1, 2, 3, 4], [1, 2, 2, 4]) == pytest.approx(5 / math.sqrt(30))
+    assert math.isnan(spearman_rho([0.1, 0.2, 0.3], [0.5, 0.5, 0.5]))
+    assert math.isnan(kendall_tau([0.1], [0.2]))
+
+
+def test_fisher_z_interval_reference_values():
+    # r = 0.5 over 10 policies: the textbook 95% interval (R's cor.test gives -0.189, 0.859)
+    lo, hi = fisher_z_interval(0.5, 10)
+    assert (lo, hi) == (pytest.approx(-0.18918, abs=1e-5), pytest.approx(0.85915, abs=1e-5))
+    lo, hi = fisher_z_interval(-0.3, 12, confidence=0.99)
+    assert (lo, hi) == (pytest.approx(-0.82367, abs=1e-5), pytest.approx(0.49984, abs=1e-5))
+    assert fisher_z_interval(1.0, 10) == (1.0, 1.0)
+    assert all(math.isnan(v) for v in fisher_z_interval(0.9, 3))
+    assert all(math.isnan(v) for v in fisher_z_interval(math.nan, 10))
+
+
+def test_permutation_p_is_exact_against_scipy():
+    rng = np.random.default_rng(3)
+    r = rng.random(7)
+    s = r + rng.normal(0, 0.2, 7)
+    for alternative in ("greater", "less"):
+        ref = stats.permutation_test((s,), lambda x: np.corrcoef(r, x)[0, 1], permutation_type="pairings",
+                                     n_resamples=np.inf, alternative=alternative).pvalue
+        p, exact = permutation_p(r, s, alternative)
+        assert exact and p == pytest.approx(ref, rel=1e-12)
+    # two-sided: |r| at least as large as observed, by brute force over all 7! pairings
+    import itertools
+    obs = abs(np.corrcoef(r, s)[0, 1])
+    brute = np.mean([abs(np.corrcoef(r, s[list(q)])[0, 1]) >= obs - 1e-12 for q in itertools.permutations(range(7))])
+    assert permutation_p(r, s, "two-sided")[0] == pytest.approx(brute)
+
+
+def test_permutation_p_smallest_values_and_ties():
+    assert permutation_p([0.1, 0.2, 0.3, 0.4], [0.0, 0.1, 0.5, 0.9]) == (pytest.approx(1 / 24), True)
+    # ties in the imagined rates: pairings equal to the observed one count as "as extreme"
+    p, _ = permutation_p([0.1, 0.2, 0.3], [0.0, 0.0, 1.0])
+    assert p == pytest.approx(2 / 6)  # the two pairings that put 1.0 on the best real policy
+    assert math.isnan(permutation_p([0.1, 0.2, 0.3], [0.4, 0.4, 0.4])[0])
+    with pytest.raises(ValueError, match="alternative must be"):
+        permutation_p([0.1, 0.2, 0.3], [0.1, 0.2, 0.3], "both")
+
+
+def test_permutation_p_beyond_exact_size_samples_and_says_so():
+    n = EXACT_PERMUTATION_MAX + 2
+    r = np.linspace(0, 1, n)
+    p, exact = permutation_p(r, r[::-1].copy(), "greater")
+    assert not exact and p == pytest.approx(1.0)
+    p, exact = permutation_p(r, r, "greater")  # only the observed pairing (and no sample) reaches r = 1
+    assert not exact and 0 < p < 1e-4
+
+
+def test_leave_one_run_out_range():
+    real = [0.1, 0.2, 0.3, 0.6, 0.7, 0.9]
+    imagined = [0.1, 0.2, 0.3, 0.6, 0.7, 0.0]  # run "c" (the best real policy) is mis-ranked
+    runs = ["a", "a", "b", "b", "c", "c"]
+    lo, hi, per_run = leave_one_run_out(pearson_r, real, imagined, runs)
+    assert list(per_run) == ["a", "b", "c"]
+    assert per_run["c"] == pytest.approx(1.0)  # without run c the ranking is perfect
+    assert per_run["a"] == pytest.approx(pearson_r(real[2:], imagined[2:]))
+    assert lo == min(per_run.values()) and hi == pytest.approx(1.0) and lo < 0.5
+    assert all(math.isnan(v) for v in leave_one_run_out(pearson_r, real, imagined, ["a"] * 6)[:2])  # one run
+    with pytest.raises(ValueError, match="runs has 2 entries, expected one per policy"):
+        leave_one_run_out(pearson_r, real, imagined, ["a", "b"])
