@@ -15,6 +15,15 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     "round_trip_gap": False,
     "pearson_r": True,
     "mmrv": False,
+    # ranking over few policies (docs/metrics.md#ranking-over-few-policies): the same r with its Fisher-z interval
+    # and with its range over leave-one-training-run-out subsets, rank correlations, MMRV's other convention, and
+    # r's permutation p-value (smaller: stronger evidence that imagined success ranks like real success)
+    "pearson_r_fisher_z": True,
+    "pearson_r_leave_one_run_out": True,
+    "spearman_rho": True,
+    "kendall_tau": True,
+    "mmrv_sign": False,
+    "permutation_p": False,
     # the sensitivity suite: a wrong chunk's error minus the own chunk's (a model that follows actions is hurt
     # by wrong ones), and the distance between own- and other-chunk predictions (0 for one that ignores them)
     "action_gap": True,

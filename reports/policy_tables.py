@@ -268,10 +268,34 @@ def arrow_of(result: RunResult, metric: str, default: bool) -> str:
 
 
 def ranking_columns(result: RunResult) -> list[Column]:
-    return [(ValueColumn("pearson_r", f"Pearson r ({arrow_of(result, 'pearson_r', True)})", "Across policies"),
-             "pearson_r", RANKING, stat_cell),
-            (ValueColumn("mmrv", f"MMRV ({arrow_of(result, 'mmrv', False)})", "Across policies"), "mmrv", RANKING,
-             stat_cell)]
+    """r with its bootstrap and Fisher-z intervals, permutation p and leave-one-run-out range; ρ, τ; MMRV under
+    both conventions (docs/metrics.md#ranking-over-few-policies)."""
+    def col(key, metric, header, make, group="Across policies"):
+        return (ValueColumn(key, header, group), metric, RANKING, make)
+
+    a = lambda metric, default: arrow_of(result, metric, default)  # noqa: E731
+    return [col("pearson_r", "pearson_r", f"Pearson r ({a('pearson_r', True)})", stat_cell),
+            col("pearson_r_fisher_z", "pearson_r_fisher_z", "r, Fisher-z interval", interval_cell),
+            col("permutation_p", "permutation_p", "r's permutation p (↓)", p_value_cell),
+            col("r_loro_min", "pearson_r_leave_one_run_out", "r, one run left out: min", range_end_cell("low")),
+            col("r_loro_max", "pearson_r_leave_one_run_out", "r, one run left out: max", range_end_cell("high")),
+            col("spearman_rho", "spearman_rho", f"Spearman ρ ({a('spearman_rho', True)})", stat_cell),
+            col("kendall_tau", "kendall_tau", f"Kendall τ ({a('kendall_tau', True)})", stat_cell),
+            col("mmrv", "mmrv", f"MMRV, ties count ({a('mmrv', False)})", stat_cell),
+            col("mmrv_sign", "mmrv_sign", f"MMRV, ties never count ({a('mmrv_sign', False)})", stat_cell)]
+
+
+def p_value_cell(m: MetricValue) -> Cell:
+    """A permutation p-value: no interval, never bolded, shown as "<0.001" below that."""
+    return Cell(value=m.value, n=m.n, higher_is_better=None, p_value=True)
+
+
+def range_end_cell(end: str) -> Callable[[MetricValue], Cell]:
+    """One end of a range stored as an entry's interval (leave-one-run-out: ``ci_low`` min, ``ci_high`` max)."""
+    def make(m: MetricValue) -> Cell:
+        return Cell(value=m.ci_low if end == "low" else m.ci_high, n=int(m.labels.get("runs", m.n)),
+                    higher_is_better=None)
+    return make
 
 
 def timing_columns() -> list[Column]:
@@ -281,15 +305,34 @@ def timing_columns() -> list[Column]:
              plain_cell)]
 
 
-RANKING_NOTE = ("Pearson r and MMRV (mean maximum rank violation, SIMPLER) compare the policies' real success rates "
-                "with their imagined ones (n = policies); their intervals are bootstrap 95% intervals over policies. "
+RANKING_NOTE = ("Pearson r, Spearman ρ, Kendall τ-b and MMRV (mean maximum rank violation, SIMPLER) compare the "
+                "policies' real success rates with their imagined ones (n = policies); their ± are bootstrap 95% "
+                "intervals over policies. Beside r: its Fisher-z 95% interval, its permutation p (the share of all "
+                "pairings of imagined with real rates whose r is at least the observed one: exact up to 10 "
+                "policies), and the smallest and largest r with the policies of one training run left out (n = "
+                "runs; snapshots of one run are not independent). MMRV, ties count: SIMPLER's code, a pair tied on "
+                "one side only is a violation; MMRV, ties never count: SIMPLER's paper equation, under which a "
+                "constant estimator scores 0 (docs/metrics.md). "
                 "Seconds per policy: mean wall-clock time to evaluate one policy on all evaluation episodes, imagined "
                 "by this model (its jobs' time, the success judge included where one decides) against the "
                 "simulator's own run of the policy.")
 
 
+def sampled_p_notes(result: RunResult, keys: list[str]) -> list[str]:
+    """Say where a permutation p was sampled, not enumerated (more policies than ``EXACT_PERMUTATION_MAX``)."""
+    from metrics.ranking import EXACT_PERMUTATION_MAX, PERMUTATION_SAMPLES
+
+    sampled = [model_label(result.models[k]) for k in keys
+               if (m := find_metric(result.models[k], "permutation_p", RANKING)) and m.labels.get("exact") is False]
+    if not sampled:
+        return []
+    return [f"Permutation p of {', '.join(sampled)}: sampled ({PERMUTATION_SAMPLES:,} random pairings and the "
+            f"observed one), since more than {EXACT_PERMUTATION_MAX} policies make enumerating them all too long."]
+
+
 def ranking_table(result: RunResult, name: str, title: str, notes: list[str]) -> Table:
     keys = ordered_keys(result)
+    notes = [*notes, *sampled_p_notes(result, keys)]
     columns = ranking_columns(result) + timing_columns()
     return make_policy_table(result, name, title, [METHOD, JUDGE], [c[0] for c in columns],
                              model_groups(result, keys, columns), [RANKING_NOTE, *notes], keys,

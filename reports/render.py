@@ -35,7 +35,11 @@ def cell_parts(cell: Cell | None) -> tuple[str, str]:
 
 
 def _value_text(cell: Cell) -> str:
-    return str(int(round(cell.value))) if cell.integer else number(cell.value)
+    if cell.integer:
+        return str(int(round(cell.value)))
+    if cell.p_value and cell.value < 10 ** -DECIMALS:
+        return f"<{10 ** -DECIMALS:.{DECIMALS}f}"
+    return number(cell.value)
 
 
 def value_header(table: Table, index: int) -> str:
@@ -94,7 +98,8 @@ _LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$",
                   "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
 _LATEX_UNICODE = {"Δ": r"$\Delta$", "↓": r"$\downarrow$", "↑": r"$\uparrow$", "²": r"$^2$", "±": r"$\pm$",
                   "—": "---", "–": "--", "×": r"$\times$", "∈": r"$\in$", "≠": r"$\neq$", "π": r"$\pi$",
-                  "ô": r"$\hat{o}$", "≤": r"$\leq$", "≥": r"$\geq$", "·": r"$\cdot$"}
+                  "ô": r"$\hat{o}$", "≤": r"$\leq$", "≥": r"$\geq$", "·": r"$\cdot$",
+                  "ρ": r"$\rho$", "τ": r"$\tau$", "<": r"$<$", ">": r"$>$"}
 
 
 def latex_text(s: str) -> str:
@@ -107,7 +112,7 @@ def _tex_cell(cell: Cell | None, bold: bool) -> str:
         return ""
     if cell.is_nan:
         return "---"
-    v = _value_text(cell)
+    v = latex_text(_value_text(cell))
     return rf"\textbf{{{v}}}" if bold else v
 
 

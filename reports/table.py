@@ -33,6 +33,7 @@ class Cell:
     excluded: int = 0
     higher_is_better: bool | None = None
     integer: bool = False  # a count (a confusion matrix cell): shown without decimals
+    p_value: bool = False  # a p-value: "<0.001" below what 3 decimals show
 
     @classmethod
     def measured(cls, m: MetricValue) -> "Cell":

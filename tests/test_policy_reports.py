@@ -21,7 +21,8 @@ from PIL import Image
 from harness.judges import PROGRESS_TOKEN_JUDGE
 from harness.policy_eval.runner import MODEL_VERDICT_JUDGE
 from harness.results import MetricValue, ModelResult, RunResult
-from harness.suites.policy_eval import ranking_metrics, replay_metrics
+from harness.suites.policy_eval import policy_sort_key, ranking_metrics, replay_metrics
+from reports.tables import find_metric
 from reports import build_report, tables_for, to_csv, to_markdown
 from reports import policy_figures as pf
 from reports import policy_tables as pt
@@ -214,12 +215,63 @@ def test_ranking_table_values_intervals_and_judges(runs):
     assert "oracle (ceiling: the simulator itself)" in csv
 
 
+RANKING_KEYS = ["pearson_r", "pearson_r_fisher_z", "permutation_p", "r_loro_min", "r_loro_max", "spearman_rho",
+                "kendall_tau", "mmrv", "mmrv_sign"]
+
+
+def test_ranking_table_shows_the_statistics_of_few_policies(runs):
+    """Every ranking column equals its metric function on the run's per-policy rates (docs/metrics.md)."""
+    import metrics
+    from harness.suites.policy_eval import policy_run
+
+    result = runs["policy-eval"][1]
+    t = table(tables_for(result), "policy_ranking")
+    assert [c.key for c in t.value_columns] == [*RANKING_KEYS, "imagined_seconds", "simulator_seconds"]
+    row = row_of(t, "dworldeval")
+    policies = sorted({m.labels["policy"] for m in result.models["dworldeval"].metrics.values()
+                       if m.metric == "real_success"}, key=policy_sort_key)
+    rate = lambda metric, p: find_metric(result.models["dworldeval"], metric, {"policy": p}).value  # noqa: E731
+    real, imagined = [rate("real_success", p) for p in policies], [rate("imagined_success", p) for p in policies]
+    r = metrics.pearson_r(real, imagined)
+    assert cell(t, row, "pearson_r").value == pytest.approx(r)
+    lo, hi = metrics.fisher_z_interval(r, len(policies))
+    fz = cell(t, row, "pearson_r_fisher_z")
+    assert (fz.value, fz.ci_low, fz.ci_high) == (pytest.approx(r), pytest.approx(lo), pytest.approx(hi))
+    assert cell(t, row, "permutation_p").value == pytest.approx(metrics.permutation_p(real, imagined)[0])
+    runs_of = [policy_run(p) for p in policies]
+    assert sorted(set(runs_of)) == ["alexnet-mlp", "bc-cnn"]  # the bc-cnn snapshots are one training run
+    lo, hi, _ = metrics.leave_one_run_out(metrics.pearson_r, real, imagined, runs_of)
+    for key, want in (("r_loro_min", lo), ("r_loro_max", hi)):
+        c = cell(t, row, key)
+        assert c.n == 2 and (c.value == pytest.approx(want) or (math.isnan(c.value) and math.isnan(want)))
+    assert cell(t, row, "spearman_rho").value == pytest.approx(metrics.spearman_rho(real, imagined))
+    assert cell(t, row, "kendall_tau").value == pytest.approx(metrics.kendall_tau(real, imagined))
+    assert cell(t, row, "mmrv").value == pytest.approx(metrics.mmrv(real, imagined))
+    assert cell(t, row, "mmrv_sign").value == pytest.approx(metrics.mmrv_sign(real, imagined))
+    # copy-last: constant imagined rates, so r, ρ, τ and p are undefined and only the sign convention calls it
+    # perfect
+    c = row_of(t, "copy-last")
+    assert all(math.isnan(cell(t, c, k).value) for k in ("pearson_r", "permutation_p", "spearman_rho", "kendall_tau"))
+    assert cell(t, c, "mmrv_sign").value == 0.0 and cell(t, c, "mmrv").value > 0
+    assert any("ties never count: SIMPLER's paper equation" in n for n in t.footnotes)
+
+
+def test_p_value_cells_render_small_values_as_a_bound():
+    from reports.render import _value_text
+    from reports.table import Cell
+
+    assert _value_text(Cell(value=0.0004, n=10, p_value=True)) == "<0.001"
+    assert _value_text(Cell(value=0.0123, n=10, p_value=True)) == "0.012"
+    assert _value_text(Cell(value=0.0004, n=10)) == "0.000"
+
+
 def test_ranking_bold_and_paper_reference(runs):
     t = table(tables_for(runs["policy-eval"][1]), "policy_ranking")
     md = to_markdown(t)
     dwe = next(ln for ln in md.splitlines() if ln.startswith("| dworldeval "))
     toy = next(ln for ln in md.splitlines() if ln.startswith("| toy "))
-    assert dwe.count("**") == 4 and "**" not in toy  # dworldeval has the better r and MMRV; seconds never bold
+    # dworldeval has the better r, ρ, τ and both MMRVs; seconds, p and the interval/range columns are never bold
+    assert dwe.count("**") == 10 and "**" not in toy
     assert "**" not in next(ln for ln in md.splitlines() if ln.startswith("| oracle"))
     refs = {r.title: r for r in t.references}
     assert len(refs) == 4 and all("not measured by this harness" in title for title in refs)
@@ -284,7 +336,7 @@ def test_replay_table_confusion_counts_and_accuracy(runs):
     t = tables[0]
     assert [c.key for c in t.value_columns] == [
         "accuracy", "real_success_imagined_success", "real_success_imagined_failure", "real_failure_imagined_success",
-        "real_failure_imagined_failure", "pearson_r", "mmrv"]
+        "real_failure_imagined_failure", *RANKING_KEYS]
     for key in MODELS["policy-replay"]:
         row = next(r for g in t.groups for r in g.rows if r.key == key)
         assert row.labels[1] == JUDGES[key]

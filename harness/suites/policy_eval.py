@@ -21,11 +21,14 @@ others. Records (episodes.jsonl, one per model, policy and episode) carry ``poli
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 import numpy as np
 
 import metrics
+from metrics import higher_is_better
+from metrics.ranking import MMRV_METRIC
 from harness.results import MetricValue
 from harness.suites.base import Suite
 from harness.suites.scoring import mean_metric
@@ -62,10 +65,12 @@ def policy_order(records: list[dict]) -> list[str]:
 
 
 def ranking_metrics(records: list[dict], resamples: int, seed: int) -> dict[str, MetricValue]:
-    """Per policy real and imagined success rates (bootstrap over episodes), then Pearson r and MMRV between
-    them across policies (bootstrap over policies)."""
+    """Per policy real and imagined success rates (bootstrap over episodes), then the agreement of the two across
+    policies (docs/metrics.md#ranking-over-few-policies): Pearson r, Spearman ρ, Kendall τ and MMRV under both
+    conventions with bootstrap intervals over policies; r's Fisher-z interval, its permutation p and its range
+    with one training run left out (``policy_run``)."""
     out: dict[str, MetricValue] = {}
-    real_rates, imagined_rates = [], []
+    real_rates, imagined_rates, runs = [], [], []
     for policy in policy_order(records):
         mine = [r for r in records if r["policy"] == policy]
         real = np.array([float(r["success"]) for r in mine])
@@ -75,11 +80,38 @@ def ranking_metrics(records: list[dict], resamples: int, seed: int) -> dict[str,
         out[f"imagined_success_{policy}"] = mean_metric("imagined_success", imagined, labels, resamples, seed)
         real_rates.append(real.mean())
         imagined_rates.append(imagined.mean())
-    for name, fn, higher in (("pearson_r", metrics.pearson_r, True), ("mmrv", metrics.mmrv, False)):
+        runs.append(policy_run(policy))
+    over = {"over": "policies"}
+    for name, fn in RANKING_STATISTICS:
         agg = metrics.bootstrap_paired(fn, real_rates, imagined_rates, n_resamples=resamples, seed=seed)
-        out[name] = MetricValue(name, agg.value, agg.ci_low, agg.ci_high, agg.n, higher,
-                                {"over": "policies"})
+        labels = {**over, "convention": conv} if (conv := MMRV_CONVENTION_OF.get(name)) else over
+        out[name] = MetricValue(name, agg.value, agg.ci_low, agg.ci_high, agg.n, higher_is_better(name), labels)
+    n = len(real_rates)
+    r = out["pearson_r"].value
+    lo, hi = metrics.fisher_z_interval(r, n)
+    out["pearson_r_fisher_z"] = MetricValue("pearson_r_fisher_z", r, lo, hi, n, True, dict(over))
+    p, exact = metrics.permutation_p(real_rates, imagined_rates, "greater", seed=seed)
+    out["permutation_p"] = MetricValue("permutation_p", p, p, p, n, False,
+                                       {**over, "alternative": "r > 0", "exact": exact})
+    lo, hi, per_run = metrics.leave_one_run_out(metrics.pearson_r, real_rates, imagined_rates, runs)
+    out["pearson_r_leave_one_run_out"] = MetricValue(
+        "pearson_r_leave_one_run_out", r, lo, hi, n, True,
+        {**over, "runs": len(set(runs)), "without": {k: (None if math.isnan(v) else v) for k, v in per_run.items()}})
     return out
+
+
+def policy_run(policy: str) -> str:
+    """The training run a policy comes from: a learned policy's family (its snapshots share one run); a
+    state-based policy (expert, noise-1.0) is a run of its own."""
+    from harness.policies.learned import is_learned_policy_id, parse_policy_id
+
+    return parse_policy_id(policy)[0] if is_learned_policy_id(policy) else policy
+
+
+#: the agreement statistics with a bootstrap interval over policies, by the metric name results.json writes
+RANKING_STATISTICS = (("pearson_r", metrics.pearson_r), ("spearman_rho", metrics.spearman_rho),
+                      ("kendall_tau", metrics.kendall_tau), ("mmrv", metrics.mmrv), ("mmrv_sign", metrics.mmrv_sign))
+MMRV_CONVENTION_OF = {metric: conv for conv, metric in MMRV_METRIC.items()}
 
 
 def replay_metrics(records: list[dict], resamples: int, seed: int) -> dict[str, MetricValue]:
