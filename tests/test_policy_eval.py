@@ -106,6 +106,22 @@ def test_closed_loop_oracle_equals_the_simulator(trained, smoke_profile, suite_d
     assert np.isnan(res.models["copy-last"].metrics["pearson_r"].value)  # constant imagined rates: undefined
     assert res.models["oracle"].progress_judge == "own success output"
     assert set(res.policies) == set(ids)
+    # every imagined rollout's actions and final frame are kept in the run directory; the oracle's equal the
+    # simulator's bitwise (the exact oracle: batch-invariant policies)
+    from harness.policy_eval.runner import (_episodes, evaluation_setting, imagined_dir, policy_identity,
+                                            read_episode_npz, real_store_dir)
+
+    episodes = _episodes(reader, reader.config["env"], smoke_profile.policies, smoke_profile.eval.chunk)
+    setting = evaluation_setting(reader, reader.config["env"], smoke_profile.eval.chunk, episodes)
+    for pid in ids:
+        store = real_store_dir(policy_identity(pid, str(root / pid)), setting)
+        for e in episodes:
+            real_arrays = read_episode_npz(store, e.key)
+            oracle_arrays = read_episode_npz(imagined_dir(run, "oracle", pid), e.key)
+            np.testing.assert_array_equal(oracle_arrays["actions"], real_arrays["actions"])
+            np.testing.assert_array_equal(oracle_arrays["final_frame"], real_arrays["final_frame"])
+            assert read_episode_npz(imagined_dir(run, "copy-last", pid), e.key)["actions"].shape == \
+                real_arrays["actions"].shape
 
 
 def test_replay_of_state_based_policies_and_resume(trained, smoke_profile, suite_dataset, tmp_path):
@@ -161,3 +177,39 @@ def test_progress_suite_runs_models_with_progress_only(trained, smoke_profile, s
     recs = [r for r in _records(run) if r["model"] == "oracle"]
     # the oracle's progress is the simulator's label after every chunk
     assert all(r["progress"] == r["real_progress"] for r in recs)
+
+
+def test_oracle_closed_loop_acts_bitwise_as_the_simulator_run(trained, smoke_profile, suite_dataset):
+    """The exact oracle: a learned policy acting for a batch of 8 imagined sessions takes, chunk for chunk, the
+    very actions it took alone in the simulator (its inference is batch-invariant), so the oracle's imagined
+    success is the real one by construction, not up to rounding."""
+    from harness.policy_eval.episodes import CLOSED_LOOP, REAL, EvalEpisode, Job
+    from harness.policy_eval.runner import _episodes
+    from harness.policy_eval.worker import EvalWorker, ModelSpec, WorkerSpec
+    from harness.runner import third_person_view
+    from harness.world_model import LoadContext
+
+    reader, root, ids, _ = trained
+    env_name, chunk = reader.config["env"], smoke_profile.eval.chunk
+    base = _episodes(reader, env_name, smoke_profile.policies, chunk)
+    episodes = tuple(EvalEpisode(e.task, e.seed + 1000 * k, e.instruction, e.n_chunks) for k in range(2) for e in base)
+    assert len(episodes) >= 8
+    policy = "bc-cnn@80"
+    spec = WorkerSpec(env=env_name, resolution=reader.resolution, views=tuple(reader.views),
+                      third_person_view=third_person_view(reader), chunk=chunk, policies={policy: str(root / policy)},
+                      models={"oracle": ModelSpec("oracle", None, LoadContext(profile=smoke_profile))}, threads=1)
+    worker = EvalWorker(spec)
+    try:
+        real = worker.run(Job(REAL, policy, episodes))
+        start = {v: np.stack([a[f"start/{v}"] for a in real.arrays]) for v in reader.views}
+        imagined = worker.run(Job(CLOSED_LOOP, policy, episodes, model="oracle", start_frames=start))
+    finally:
+        worker.close()
+    moved = 0
+    for r, i, ra, ia in zip(real.records, imagined.records, real.arrays, imagined.arrays):
+        assert r["episode"] == i["episode"]
+        np.testing.assert_array_equal(ia["actions"], ra["actions"])  # bitwise: assert_array_equal, no tolerance
+        np.testing.assert_array_equal(ia["final_frame"], ra["final_frame"])
+        assert i["progress"] == r["progress"] and i["model_success"] == r["success"]
+        moved += int(np.abs(ra["actions"]).max() > 0)
+    assert moved == len(episodes)  # the policy acted (a policy of zeros would pass trivially)

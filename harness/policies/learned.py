@@ -97,17 +97,26 @@ class LearnedPolicy(Policy):
                 raise ConfigError(f"policy {self.name}: view {v!r} frames are {frames[v].shape[1:]}, expected "
                                   f"{(self.resolution, self.resolution, 3)}")
         ids = torch.from_numpy(self.instruction_ids(instructions))
+        n = len(ids)
         with torch.inference_mode(), torch_threads(self.threads):
             x = [torch.from_numpy(np.ascontiguousarray(frames[v])) for v in self.views]
-            if self.architecture == "alexnet-mlp":
-                if self._features is None:
-                    from harness.policies.networks import AlexNetFeatures
+            # One observation at a time, never as one batch: the CPU kernels block a batch differently from a
+            # single frame, so a batched chunk differs in the last bits (measured: 1e-7) and a policy would act
+            # differently in the closed loop (a batch of sessions) than in the simulator (one), which made the
+            # oracle's imagined success differ from the real one. Batch-invariant, the oracle is exact.
+            out = [self._forward([f[i:i + 1] for f in x], ids[i:i + 1]) for i in range(n)]
+        return (torch.cat(out) if out else torch.zeros(0, self.chunk, self.action_dim)).numpy().astype(np.float32)
 
-                    self._features = AlexNetFeatures()
-                out = self.net.forward_features(torch.cat([self._features(f) for f in x], dim=1), ids)
-            else:
-                out = self.net(x, ids)
-        return out.numpy().astype(np.float32)
+    def _forward(self, x: list, ids):
+        import torch
+
+        if self.architecture == "alexnet-mlp":
+            if self._features is None:
+                from harness.policies.networks import AlexNetFeatures
+
+                self._features = AlexNetFeatures()
+            return self.net.forward_features(torch.cat([self._features(f) for f in x], dim=1), ids)
+        return self.net(x, ids)
 
     def act(self, obs: Observation, instruction: str) -> np.ndarray:
         if not obs.images:

@@ -136,21 +136,44 @@ class RealStore:
         self.log = EpisodeLog(directory / "episodes.jsonl")
         self.records = {r["episode"]: r for r in self.log.records}
 
-    def _npz(self, episode: str) -> Path:
-        return self.dir / (episode.replace("/", "__") + ".npz")
-
     def add(self, records: list[dict], arrays: list[dict]) -> None:
         records = [{**r, "model": SIMULATOR, "key": r["episode"]} for r in records]
         for rec, arr in zip(records, arrays):
-            tmp = self._npz(rec["episode"]).with_suffix(".tmp.npz")
-            np.savez_compressed(tmp, **{k.replace("/", "__"): v for k, v in arr.items()})
-            tmp.replace(self._npz(rec["episode"]))
+            write_episode_npz(self.dir, rec["episode"], arr)
         self.log.append(records)
         self.records.update({r["episode"]: r for r in records})
 
     def arrays(self, episode: str) -> dict[str, np.ndarray]:
-        with np.load(self._npz(episode)) as z:
-            return {k.replace("__", "/"): z[k] for k in z.files}
+        return read_episode_npz(self.dir, episode)
+
+
+def episode_npz(directory: Path, episode: str) -> Path:
+    """``<task>__seed-XXXX.npz`` of an episode key ``<task>/seed-XXXX`` in ``directory``."""
+    return directory / (episode.replace("/", "__") + ".npz")
+
+
+def write_episode_npz(directory: Path, episode: str, arrays: dict[str, np.ndarray]) -> None:
+    """One episode's arrays (``start/<view>`` keys are stored as ``start__<view>``), written atomically."""
+    directory.mkdir(parents=True, exist_ok=True)
+    path = episode_npz(directory, episode)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, **{k.replace("/", "__"): v for k, v in arrays.items()})
+    tmp.replace(path)
+
+
+def read_episode_npz(directory: Path, episode: str) -> dict[str, np.ndarray]:
+    with np.load(episode_npz(directory, episode)) as z:
+        return {k.replace("__", "/"): z[k] for k in z.files}
+
+
+#: a run directory's folder of imagined episodes: ``imagined/<model>/<policy>/<task>__seed-XXXX.npz`` with the
+#: actions each closed-loop (or replayed) rollout took and its final imagined third-person frame, so a rollout that
+#: diverges from the simulator's can be audited after the run
+IMAGINED = "imagined"
+
+
+def imagined_dir(run_dir: Path, model: str, policy: str) -> Path:
+    return Path(run_dir) / IMAGINED / model / policy
 
 
 def run_real(ex: Executor, spec: WorkerSpec, policy_sources: dict, identities: dict, setting: dict,
@@ -357,6 +380,10 @@ def _run_phases(ex, spec, suite, suite_obj, prof, planned, policy_sources, ident
             for result in ex.run(spec, jobs):
                 records = [r for r in _imagined_records(result, pm, real, judge, third)
                            if (pm.key, r["key"]) not in log.done]
+                arrays = {rec["episode"]: arr for rec, arr in zip(result.records, result.arrays)}
+                for r in records:  # the npz before its record line, as the real store does
+                    write_episode_npz(imagined_dir(run_dir, pm.key, result.policy), r["episode"],
+                                      arrays[r["episode"]])
                 log.append(records)
                 bar.update(len(records))
             bar.close()
