@@ -302,3 +302,35 @@ def test_noop_chunk_stands_still_with_grippers_held(env):
     noop = env.noop_chunk(4, previous)
     assert noop.shape == (4, 4) and noop.dtype == np.float32
     assert np.all(noop[:, :3] == 0) and np.all(noop[:, 3] == np.float32(0.8))
+
+
+def test_imagined_verdicts_are_compared_with_the_simulator_at_the_rollouts_last_step():
+    """An episode of 93 actions is imagined for 23 chunks of 4 (92 steps). In the quick dataset two such test
+    episodes succeed at step 92 and fail at 93 (the arm moves off): the episode is D_fail, but an imagined
+    rollout that ends in success at step 92 is right, and success accuracy must count it so."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from harness.data.reader import EpisodeRef
+    from harness.suites.base import RolloutOutput, RolloutRequest
+    from harness.suites.controllability import ControllabilitySuite, score_open_loop
+
+    flags = np.zeros(94, bool)
+    flags[80:93] = True  # success from step 80 to 92, failure at the final step 93
+    progress = np.where(flags, 1.0, 0.8).astype(np.float32)
+    ref = EpisodeRef("reach-v3/0005", "reach-v3", 5, 5, "noise-1.5", 1.5, "test", False, 93, "s.hdf5")
+    episodes = {ref.episode_id: SimpleNamespace(sim_success=flags, progress=progress)}
+    req = RolloutRequest(key="failure/reach-v3/0005", ref=ref, chunks=np.zeros((23, 4, 4), np.float32),
+                         labels={"subset": "failure"})
+    out = RolloutOutput(frames={}, progress=progress[4 * np.arange(1, 24)])
+    ev = SimpleNamespace(chunk=4, bootstrap_resamples=10, seed=0)
+    ctx = SimpleNamespace(eval=ev, third_person_view="corner")
+    (rec,) = score_open_loop(ctx, [req], [out], episodes, views=())
+    assert rec["success"] is False and rec["imagined_success"] is True  # the episode's verdict; the rollout's
+    assert rec["real_success_at_end"] is True  # the simulator at step 92, where the rollout ends
+    from harness.suites.scoring import VIDEO_METRICS
+
+    rec["values"] = {"corner": {**{m: 0.0 for m in VIDEO_METRICS}, "delta_excluded": 0}}  # no frames scored here
+    agg = ControllabilitySuite().aggregate(ctx, [rec], has_imagined_success=True)
+    assert agg["success_accuracy_failure"].value == 1.0

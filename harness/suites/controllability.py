@@ -12,7 +12,8 @@ import numpy as np
 
 import metrics
 from harness.suites.base import RolloutRequest, Suite, SuiteContext, capped, ground_truth_chunks, ground_truth_frames
-from harness.suites.scoring import VIDEO_METRICS, base_record, mean_metric, score_videos, values_of, view_metric
+from harness.suites.scoring import (VIDEO_METRICS, base_record, mean_metric, real_success_at_end, score_videos,
+                                    values_of, view_metric)
 
 SUBSETS = {"expert": "test_success", "failure": "test_failure"}  # D_succ, D_fail by the simulator's verdict
 
@@ -37,6 +38,11 @@ def score_open_loop(ctx, requests, outputs, episodes, views) -> list[dict]:
     records = [base_record(r, o) for r, o in zip(requests, outputs)]
     for rec, r, o in zip(records, requests, outputs):
         rec["values"] = {}
+        # what an imagined verdict is compared with: the simulator's flag at the rollout's last step, t = start + KΔ.
+        # An episode whose length is no multiple of Δ ends later than its last whole chunk, and its final flag
+        # can differ (two quick test episodes succeed at the last chunk boundary and fail a step later).
+        flags = episodes[r.ref.episode_id].sim_success
+        rec["real_success_at_end"] = bool(flags[min(r.start + ctx.eval.chunk * r.n_chunks, len(flags) - 1)])
         if o.progress is not None and len(o.progress):
             label = episodes[r.ref.episode_id].progress
             steps = np.minimum(r.start + ctx.eval.chunk * np.arange(1, len(o.progress) + 1), len(label) - 1)
@@ -76,7 +82,8 @@ class ControllabilitySuite(Suite):
                 out[f"progress_exact_{subset}"] = mean_metric("progress_exact", values_of(recs, ("progress_exact",)),
                                                               {"subset": subset}, ev.bootstrap_resamples, ev.seed)
             if has_imagined_success:  # by the progress token or the success judge, per subset
-                hit = np.array([float(r["imagined_success"] == r["success"]) if "imagined_success" in r else np.nan
+                hit = np.array([float(r["imagined_success"] == real_success_at_end(r)) if "imagined_success" in r
+                                else np.nan
                                 for r in recs])
                 out[f"success_accuracy_{subset}"] = mean_metric("success_accuracy", hit, {"subset": subset},
                                                                 ev.bootstrap_resamples, ev.seed)

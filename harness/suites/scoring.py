@@ -81,12 +81,13 @@ def view_metric(metric: str, records: list[dict], view: str, labels: dict, ev) -
 def ranking_metrics(records: list[dict], label: dict, resamples: int, seed: int) -> dict[str, MetricValue]:
     """Pearson r and MMRV between real and imagined success rates over policies (Sec. 4.2.3, docs/metrics.md).
 
-    Real rate of a policy: the share of its episodes the simulator judged successful; imagined: the share whose
+    Real rate of a policy: the share of its rollouts the simulator judged successful at their last imagined step
+    (``real_success_at_end``); imagined: the share whose
     ``imagined_success`` is true (predicted progress 1.0 at the final step, or the success judge's verdict).
     Intervals resample policies.
     """
     policies = sorted({r["policy"] for r in records})
-    real = np.array([np.mean([r["success"] for r in records if r["policy"] == p]) for p in policies])
+    real = np.array([np.mean([real_success_at_end(r) for r in records if r["policy"] == p]) for p in policies])
     imagined = np.array([np.mean([bool(r["imagined_success"]) for r in records if r["policy"] == p])
                          for p in policies])
     out = {}
@@ -96,6 +97,12 @@ def ranking_metrics(records: list[dict], label: dict, resamples: int, seed: int)
         out[name] = MetricValue(metric=name, value=float(value), ci_low=agg.ci_low, ci_high=agg.ci_high,
                                 n=len(policies), higher_is_better=metrics.higher_is_better(name), labels=dict(label))
     return out
+
+
+def real_success_at_end(record: dict) -> bool:
+    """The simulator's success flag at a rollout's last imagined step (``score_open_loop`` records it), which an
+    imagined verdict is compared with; the episode's own final flag for records from before it was kept."""
+    return bool(record.get("real_success_at_end", record["success"]))
 
 
 def base_record(req, output) -> dict:
