@@ -24,6 +24,12 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     "kendall_tau": True,
     "mmrv_sign": False,
     "permutation_p": False,
+    # the common success judge measured on a model's imagined frames (policy-replay: the truth of each rollout is
+    # the simulator's verdict on the same actions)
+    "judge_accuracy": True,
+    "judge_precision": True,
+    "judge_recall": True,
+    "judge_specificity": True,
     # the sensitivity suite: a wrong chunk's error minus the own chunk's (a model that follows actions is hurt
     # by wrong ones), and the distance between own- and other-chunk predictions (0 for one that ignores them)
     "action_gap": True,

@@ -20,13 +20,15 @@ from typing import Callable
 from harness.judges import PROGRESS_TOKEN_JUDGE
 from harness.policy_eval.runner import MODEL_VERDICT_JUDGE
 from harness.results import MetricValue, ModelResult, RunResult
-from harness.suites.policy_eval import policy_sort_key
+from harness.suites.policy_eval import COMMON_JUDGE, policy_sort_key
 from reports.table import Cell, LabelColumn, Row, RowGroup, Table, ValueColumn
 from reports.tables import (BASELINE_ROLES, JUDGE, METHOD, find_metric, judge_description, ordered_keys, provenance,
                             reference_blocks)
 
 POLICY = LabelColumn("policy", "Policy")
-RANKING = {"over": "policies"}
+#: the entries of the model's own estimate (no ``estimator`` label), and those of the common judge
+RANKING = {"over": "policies", "estimator": None}
+JUDGED_RANKING = {"over": "policies", "estimator": COMMON_JUDGE}
 #: the confusion entries' labels, in the order the columns show them (real, imagined)
 CONFUSION = (("success", "success"), ("success", "failure"), ("failure", "success"), ("failure", "failure"))
 
@@ -70,8 +72,18 @@ def real_rates_disagree(result: RunResult) -> list[str]:
     return out
 
 
-def imagined_rate(model: ModelResult, policy: str) -> MetricValue | None:
-    return find_metric(model, "imagined_success", {"policy": policy})
+def imagined_rate(model: ModelResult, policy: str, estimator: str | None = None) -> MetricValue | None:
+    """A policy's imagined success rate under the model's own estimate, or ``estimator=COMMON_JUDGE``'s."""
+    return find_metric(model, "imagined_success", {"policy": policy, "estimator": estimator})
+
+
+def common_judge_name(result: RunResult) -> str | None:
+    """The name of the judge that judged every model's rollouts (None when the run has no such entries)."""
+    for mr in result.models.values():
+        for m in mr.metrics.values():
+            if m.labels.get("estimator") == COMMON_JUDGE:
+                return str(m.labels.get("judge", "success judge"))
+    return None
 
 
 def progress_token_keys(result: RunResult) -> list[str]:
@@ -244,8 +256,10 @@ def make_policy_table(result: RunResult, name: str, title: str, label_columns: l
 Column = tuple[ValueColumn, str, dict, Callable[[MetricValue], Cell]]
 
 
-def model_groups(result: RunResult, keys: list[str], columns: list[Column]) -> list[RowGroup]:
-    """One row per model (Method, Judge), the baselines' group first (a \\midrule between, as Table 1)."""
+def model_groups(result: RunResult, keys: list[str], columns: list[Column],
+                 judge_label: Callable[[ModelResult], str] | None = None) -> list[RowGroup]:
+    """One row per model (Method, Judge: ``judge_label``, by default what decided the model's imagined success),
+    the baselines' group first (a \\midrule between, as Table 1)."""
     rows = []
     for k in keys:
         mr = result.models[k]
@@ -253,8 +267,8 @@ def model_groups(result: RunResult, keys: list[str], columns: list[Column]) -> l
         if all(e is None for e in entries):
             continue  # no policy-evaluation entries (e.g. a model of another suite's file)
         cells = tuple(None if e is None else make(e) for e, (_, _, _, make) in zip(entries, columns))
-        rows.append(Row((model_label(mr), judge_name(mr)), cells, contends=mr.adapter not in BASELINE_ROLES,
-                        key=k))
+        rows.append(Row((model_label(mr), (judge_label or judge_name)(mr)), cells,
+                        contends=mr.adapter not in BASELINE_ROLES, key=k))
     baselines, models = [r for r in rows if not r.contends], [r for r in rows if r.contends]
     return [RowGroup.of(rs) for rs in (baselines, models) if rs]
 
@@ -267,11 +281,12 @@ def arrow_of(result: RunResult, metric: str, default: bool) -> str:
     return "↑" if default else "↓"
 
 
-def ranking_columns(result: RunResult) -> list[Column]:
+def ranking_columns(result: RunResult, labels: dict = RANKING) -> list[Column]:
     """r with its bootstrap and Fisher-z intervals, permutation p and leave-one-run-out range; ρ, τ; MMRV under
-    both conventions (docs/metrics.md#ranking-over-few-policies)."""
+    both conventions (docs/metrics.md#ranking-over-few-policies); of the entries with ``labels`` (the model's own
+    estimate, or ``JUDGED_RANKING``)."""
     def col(key, metric, header, make, group="Across policies"):
-        return (ValueColumn(key, header, group), metric, RANKING, make)
+        return (ValueColumn(key, header, group), metric, labels, make)
 
     a = lambda metric, default: arrow_of(result, metric, default)  # noqa: E731
     return [col("pearson_r", "pearson_r", f"Pearson r ({a('pearson_r', True)})", stat_cell),
@@ -323,7 +338,9 @@ def sampled_p_notes(result: RunResult, keys: list[str]) -> list[str]:
     from metrics.ranking import EXACT_PERMUTATION_MAX, PERMUTATION_SAMPLES
 
     sampled = [model_label(result.models[k]) for k in keys
-               if (m := find_metric(result.models[k], "permutation_p", RANKING)) and m.labels.get("exact") is False]
+               for labels in (RANKING, JUDGED_RANKING)
+               if (m := find_metric(result.models[k], "permutation_p", labels)) and m.labels.get("exact") is False]
+    sampled = list(dict.fromkeys(sampled))
     if not sampled:
         return []
     return [f"Permutation p of {', '.join(sampled)}: sampled ({PERMUTATION_SAMPLES:,} random pairings and the "
@@ -336,6 +353,25 @@ def ranking_table(result: RunResult, name: str, title: str, notes: list[str]) ->
     columns = ranking_columns(result) + timing_columns()
     return make_policy_table(result, name, title, [METHOD, JUDGE], [c[0] for c in columns],
                              model_groups(result, keys, columns), [RANKING_NOTE, *notes], keys,
+                             "best Pearson r and MMRV among the world models under test")
+
+
+def common_judge_ranking_table(result: RunResult, name: str) -> Table | None:
+    """The same ranking with every model's rollouts judged by the one success judge (None without such entries)."""
+    judge = common_judge_name(result)
+    if judge is None:
+        return None
+    keys = ordered_keys(result)
+    columns = ranking_columns(result, JUDGED_RANKING)
+    notes = [RANKING_NOTE.split(" Seconds per policy")[0],
+             f"Every model's imagined rollouts judged alike: the success judge ({judge}) on the final imagined "
+             "third-person frame decides imagined success for every row, whatever the model's own estimate (its own "
+             "success output or progress token, in the table above), so the rows can be compared with each other. "
+             "The judge's accuracy on each model's imagined frames is in the policy-replay suite's table.",
+             *sampled_p_notes(result, keys)]
+    return make_policy_table(result, name, f"Policy ranking, every model judged by the one success judge ({judge})",
+                             [METHOD, JUDGE], [c[0] for c in columns],
+                             model_groups(result, keys, columns, judge_label=lambda mr: judge), notes, keys,
                              "best Pearson r and MMRV among the world models under test")
 
 
@@ -365,25 +401,38 @@ def policy_groups(result: RunResult, fill: Callable[[str], tuple[Cell | None, ..
 def success_table(result: RunResult) -> Table:
     """Real vs each model's imagined success rate per policy (bootstrap intervals over episodes)."""
     keys = [k for k in ordered_keys(result) if any(imagined_rate(result.models[k], p) for p in policy_ids(result))]
+    judge = common_judge_name(result)
+    # the common judge's rates of the models it does not already decide for
+    judged = [k for k in keys if judge is not None and judge_name(result.models[k]) != judge
+              and any(imagined_rate(result.models[k], p, COMMON_JUDGE) for p in policy_ids(result))]
     columns = [ValueColumn("real", "Real (simulator)", "Success rate")]
     columns += [ValueColumn(f"imagined_{k}", f"{result.models[k].display_name} ({judge_name(result.models[k])})",
                             "Imagined success rate") for k in keys]
+    columns += [ValueColumn(f"judged_{k}", f"{result.models[k].display_name} ({judge})",
+                            "Imagined success rate, the common judge") for k in judged]
 
     notes = ["Per policy: the share of evaluation episodes that succeed in the simulator (Real) and in each model's "
              "imagined rollouts (column header: model (judge)); intervals are bootstrap 95% intervals over episodes. "
              "Policies ordered by family, then training updates (alexnet-mlp, bc-cnn, bc-cnn-small, then any "
              "state-based policy); one block per family."]
+    if judged:
+        notes.append(f"Imagined success rate, the common judge: the same rollouts judged by the success judge "
+                     f"({judge}) instead of the model's own estimate, for the models whose own estimate is another.")
     return make_policy_table(result, "policy_success", "Real vs imagined success per policy", [POLICY], columns,
-                             policy_groups(result, real_then_imagined(result, keys)), notes, keys, None)
+                             policy_groups(result, real_then_imagined(result, keys, judged)), notes, keys, None)
 
 
-def real_then_imagined(result: RunResult, keys: list[str]) -> Callable[[str], tuple[Cell | None, ...]]:
-    """A policy's row cells: its real rate, then each model's imagined rate (None where a model has none)."""
+def real_then_imagined(result: RunResult, keys: list[str], judged: list[str] = ()
+                        ) -> Callable[[str], tuple[Cell | None, ...]]:
+    """A policy's row cells: its real rate, then each model's imagined rate (None where a model has none), then
+    the common judge's rate of each model in ``judged``."""
     real = real_rates(result)
 
     def fill(p: str) -> tuple[Cell | None, ...]:
         cells = [interval_cell(real[p]) if p in real else None]
         cells += [None if (m := imagined_rate(result.models[k], p)) is None else interval_cell(m) for k in keys]
+        cells += [None if (m := imagined_rate(result.models[k], p, COMMON_JUDGE)) is None else interval_cell(m)
+                  for k in judged]
         return tuple(cells)
 
     return fill
@@ -419,6 +468,8 @@ def policy_eval_tables(result: RunResult) -> list[Table]:
                              "model's imagined frames, chunk by chunk, from the real o_0 of every evaluation episode "
                              "up to its horizon.", FIG6_NOTE]),
               success_table(result)]
+    if (judged := common_judge_ranking_table(result, "policy_ranking_common_judge")) is not None:
+        tables.insert(1, judged)
     if progress_token_keys(result):
         tables.append(real_vs_auto_table(result))
     return tables
@@ -432,13 +483,27 @@ def policy_replay_tables(result: RunResult) -> list[Table]:
     columns += [(ValueColumn(f"real_{r}_imagined_{i}", f"{r}, {i}", "Episodes (real, imagined)"), "confusion",
                  {"real": r, "imagined": i}, count_cell) for r, i in CONFUSION]
     columns += ranking_columns(result)
+    judge = common_judge_name(result)
+    judge_labels = {"estimator": COMMON_JUDGE}
+    columns += [(ValueColumn(key, f"{header} ({arrow_of(result, metric, True)})", "The common judge on imagined frames"),
+                 metric, judge_labels, stat_cell)
+                for key, metric, header in (("judge_accuracy", "judge_accuracy", "Accuracy"),
+                                            ("judge_precision", "judge_precision", "Precision"),
+                                            ("judge_recall", "judge_recall", "Recall"),
+                                            ("judge_specificity", "judge_specificity", "Specificity"))]
     notes = ["Not in the paper: a diagnostic of this harness. The actions each policy took in the simulator are fed "
              "to the model open loop from the same o_0; its imagined success is compared with the real one episode "
              "by episode. Accuracy: share of episodes where they agree (bootstrap 95% interval over episodes). "
              "Episodes: counts of the confusion matrix over every policy's episodes (n = all episodes); "
              "(success, failure) is a false negative of the model, (failure, success) a false positive.",
              "Pearson r and MMRV compare the per-policy real and imagined rates (n = policies, bootstrap over "
-             "policies). State-based policies (expert, noise-*) can be replayed, so they are ranked here too."]
+             "policies). State-based policies (expert, noise-*) can be replayed, so they are ranked here too.",
+             f"The common judge on imagined frames: the success judge ({judge or 'none in this run'}) on each "
+             "model's final imagined frame, against the truth of each rollout (the simulator's verdict on the same "
+             "actions): accuracy over all rollouts, precision over those it calls successful, recall (sensitivity) "
+             "over the real successes, specificity over the real failures, with bootstrap 95% intervals and n = "
+             "the rollouts each averages. Its accuracy on real frames (the oracle's row) is the ceiling; a model "
+             "whose row falls far below it is ranked mostly by the judge's errors on its frames."]
     main = make_policy_table(result, "policy_replay", "Replay agreement: imagined vs real success per episode "
                              "(not in the paper)", [METHOD, JUDGE], [c[0] for c in columns],
                              model_groups(result, keys, columns), notes, keys,

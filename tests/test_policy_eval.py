@@ -94,6 +94,10 @@ def test_closed_loop_oracle_equals_the_simulator(trained, smoke_profile, suite_d
     assert any(max(r["real_progress"]) > 0 for r in oracle)
     copy_last = [r for r in recs if r["model"] == "copy-last"]
     assert {r["success_judge"] for r in copy_last} == {"classifier (corner)"}
+    # one common judge for every model: the oracle's rollouts are judged too, beside its own verdict
+    assert all(r["common_judge"] == "classifier (corner)" and isinstance(r["common_judge_success"], bool)
+               for r in recs)
+    assert all(r["common_judge_success"] == r["imagined_success"] for r in copy_last)
     # copy-last imagines the first frame whatever the policy does: one verdict per episode, the same for all
     by_episode = {}
     for r in copy_last:

@@ -55,6 +55,16 @@ def imagined(model: str, policy: str, i: int, real: int) -> bool:
     return bool(real) if policy != "alexnet-mlp@300" else not real  # toy: wrong on every alexnet-mlp episode
 
 
+def judged(model: str, policy: str, i: int, real: int) -> bool:
+    """The common judge's verdict: the models it decides for get their imagined success; on the oracle's real
+    frames it errs once (a false positive); dworldeval's imagined frames fool it into success every time."""
+    if JUDGES[model] == CLASSIFIER:
+        return imagined(model, policy, i, real)
+    if model == "oracle":
+        return bool(real) or (policy, i) == ("bc-cnn@150", 1)
+    return True
+
+
 def record(model: str, policy: str, i: int, real: int) -> dict:
     ep = EPISODES[i]
     im = imagined(model, policy, i, real)
@@ -71,6 +81,9 @@ def record(model: str, policy: str, i: int, real: int) -> dict:
             r["real_progress"] = list(real_progress)
     else:
         r.update(success_judge=CLASSIFIER, success_probability=0.9 if im else 0.1)
+    if model != "dworldeval[no-memory]":  # whose records predate the common judge
+        j = judged(model, policy, i, real)
+        r.update(common_judge=CLASSIFIER, common_judge_probability=0.9 if j else 0.1, common_judge_success=j)
     return r
 
 
@@ -164,11 +177,12 @@ def test_policy_ids_ordered_by_family_then_updates(runs):
 def test_policy_eval_tables_main_first_with_fig5b(runs):
     result = runs["policy-eval"][1]
     names = [t.name for t in tables_for(result)]
-    assert names == ["policy_ranking", "policy_success", "progress_real_vs_auto"]
+    assert names == ["policy_ranking", "policy_ranking_common_judge", "policy_success", "progress_real_vs_auto"]
     assert "Fig. 6" in tables_for(result)[0].title
     no_progress = RunResult.from_json({**result.to_json(), "models": {
         k: m.to_json() for k, m in result.models.items() if m.progress_judge != PROGRESS_TOKEN_JUDGE}})
-    assert [t.name for t in pt.policy_eval_tables(no_progress)] == ["policy_ranking", "policy_success"]
+    assert [t.name for t in pt.policy_eval_tables(no_progress)] == ["policy_ranking", "policy_ranking_common_judge",
+                                                                     "policy_success"]
 
 
 def test_ranking_table_values_intervals_and_judges(runs):
@@ -230,7 +244,8 @@ def test_ranking_table_shows_the_statistics_of_few_policies(runs):
     row = row_of(t, "dworldeval")
     policies = sorted({m.labels["policy"] for m in result.models["dworldeval"].metrics.values()
                        if m.metric == "real_success"}, key=policy_sort_key)
-    rate = lambda metric, p: find_metric(result.models["dworldeval"], metric, {"policy": p}).value  # noqa: E731
+    rate = lambda metric, p: find_metric(result.models["dworldeval"], metric,  # noqa: E731
+                                         {"policy": p, "estimator": None}).value
     real, imagined = [rate("real_success", p) for p in policies], [rate("imagined_success", p) for p in policies]
     r = metrics.pearson_r(real, imagined)
     assert cell(t, row, "pearson_r").value == pytest.approx(r)
@@ -291,7 +306,7 @@ def test_success_table_real_and_imagined_per_policy(runs):
     result = runs["policy-eval"][1]
     t = table(tables_for(result), "policy_success")
     assert [c.key for c in t.value_columns] == ["real", "imagined_oracle", "imagined_copy-last", "imagined_dworldeval",
-                                                "imagined_toy"]
+                                                "imagined_toy", "judged_oracle", "judged_dworldeval"]
     headers = [c.header for c in t.value_columns]
     assert "dworldeval (progress token)" in headers and f"toy ({CLASSIFIER})" in headers
     assert f"oracle ({MODEL_VERDICT_JUDGE})" in headers
@@ -336,7 +351,8 @@ def test_replay_table_confusion_counts_and_accuracy(runs):
     t = tables[0]
     assert [c.key for c in t.value_columns] == [
         "accuracy", "real_success_imagined_success", "real_success_imagined_failure", "real_failure_imagined_success",
-        "real_failure_imagined_failure", *RANKING_KEYS]
+        "real_failure_imagined_failure", *RANKING_KEYS, "judge_accuracy", "judge_precision", "judge_recall",
+        "judge_specificity"]
     for key in MODELS["policy-replay"]:
         row = next(r for g in t.groups for r in g.rows if r.key == key)
         assert row.labels[1] == JUDGES[key]
@@ -456,3 +472,52 @@ def test_build_report_for_each_suite(runs, suite):
         assert f"]({name})" in md and name in page
     assert md.index(tables[0].title) < md.index(tables[-1].title)  # main table first
     assert not any("nan" in ln.lower() for ln in md.splitlines() if ln.startswith("|"))
+
+
+def test_every_model_is_also_ranked_by_the_one_common_judge(runs):
+    import metrics
+
+    result = runs["policy-eval"][1]
+    t = table(tables_for(result), "policy_ranking_common_judge")
+    assert [r.key for g in t.groups for r in g.rows] == ["oracle", "copy-last", "dworldeval", "toy"]
+    assert {r.labels[1] for g in t.groups for r in g.rows} == {CLASSIFIER}  # one judge for every row
+    assert CLASSIFIER in t.title
+    # the oracle under the judge: its one false positive on real frames costs r its 1.0
+    real = [sum(REAL[p]) / 4 for p in ORDERED]
+    oracle = [sum(judged("oracle", p, i, s) for i, s in enumerate(REAL[p])) / 4 for p in ORDERED]
+    r_oracle = cell(t, row_of(t, "oracle"), "pearson_r").value
+    assert r_oracle == pytest.approx(metrics.pearson_r(real, oracle)) and r_oracle < 1.0
+    # dworldeval's frames fool the judge into success everywhere: r undefined under the judge, while its own
+    # progress token ranks the policies well (the table above)
+    assert math.isnan(cell(t, row_of(t, "dworldeval"), "pearson_r").value)
+    own = table(tables_for(result), "policy_ranking")
+    assert cell(own, row_of(own, "dworldeval"), "pearson_r").value > 0.9
+    # the models the judge already decides for have the same numbers in both tables
+    for key in ("copy-last", "toy"):
+        for col in ("pearson_r", "mmrv", "mmrv_sign"):
+            a, b = cell(own, row_of(own, key), col).value, cell(t, row_of(t, key), col).value
+            assert a == b or (math.isnan(a) and math.isnan(b))
+    s = table(tables_for(result), "policy_success")
+    assert [c.key for c in s.value_columns if c.key.startswith("judged_")] == ["judged_oracle", "judged_dworldeval"]
+    row = next(r for g in s.groups for r in g.rows if r.labels[0] == "bc-cnn@150")
+    assert cell(s, row, "judged_dworldeval").value == 1.0 and cell(s, row, "judged_oracle").value == 0.25
+
+
+def test_replay_table_measures_the_common_judge_on_imagined_frames(runs):
+    result = runs["policy-replay"][1]
+    t = table(tables_for(result), "policy_replay")
+    pairs = {m: [(bool(s), judged(m, p, i, s)) for p, ss in REPLAY_REAL.items() for i, s in enumerate(ss)]
+             for m in MODELS["policy-replay"]}
+    for key, got in pairs.items():
+        row = row_of(t, key)
+        tp = sum(1 for real, said in got if real and said)
+        assert cell(t, row, "judge_accuracy").value == pytest.approx(sum(real == said for real, said in got) / 16)
+        said_yes, real_yes = sum(s for _, s in got), sum(r for r, _ in got)
+        prec = cell(t, row, "judge_precision")
+        assert (prec.n, cell(t, row, "judge_recall").n) == (said_yes, real_yes)
+        if said_yes:
+            assert prec.value == pytest.approx(tp / said_yes)
+        assert cell(t, row, "judge_recall").value == pytest.approx(tp / real_yes)
+        assert cell(t, row, "judge_specificity").value == pytest.approx(
+            sum(1 for real, said in got if not real and not said) / (16 - real_yes))
+    assert cell(t, row_of(t, "oracle"), "judge_accuracy").value == pytest.approx(15 / 16)

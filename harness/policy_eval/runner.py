@@ -10,8 +10,10 @@ Two phases, both cut into jobs (``harness.policy_eval.episodes``) that an execut
 
 Run directory: ``run.json`` (what the run is: a resumed run must match), ``episodes.jsonl`` (one record per model,
 policy and episode, appended as each job's result arrives: a killed run recomputes no finished job),
-``results.json``, ``report/``. Imagined success of a model: its own success output, else its progress token at
-the final step, else the success judge on the final imagined third-person frame (the records and tables name it).
+``imagined/`` (each imagined rollout's actions and final frame), ``results.json``, ``report/``. Imagined success
+of a model: its own success output, else its progress token at the final step, else the success judge on the final
+imagined third-person frame (the records and tables name it). The same judge also judges every model's rollouts
+(``common_judge_success``), so that the rankings of all models can be compared under one estimator.
 """
 
 from __future__ import annotations
@@ -270,9 +272,11 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     needed = tuple(dict.fromkeys([*policy_views, third]))
     planned, skipped = base._load_models(models, suite_obj, prof, reader, needed, show_progress, say, checkpoints)
     planned = [pm for pm in planned if pm.context is not None]  # reference rows that ride along are not ranked
-    judged = {pm.key for pm in planned if not pm.model.capabilities().success and not pm.model.capabilities().progress}
+    # One common judge for every model (docs/protocols.md#one-common-judge): it decides for the models without a
+    # success or progress output, and judges every other model's imagined rollouts too, beside their own estimate,
+    # so that r and MMRV compare across rows.
     judge = None
-    if judged:
+    if planned:
         from harness.judges.classifier import ensure_success_judge
 
         judge = ensure_success_judge(prof, reader, third, show_progress=show_progress, say=say)
@@ -438,16 +442,19 @@ def _imagined_records(result, pm, real: dict, judge, third: str) -> list[dict]:
             # Sec. 4.2.3: the rollout succeeds when the progress predicted at the final step is 1.0
             r["imagined_success"], r["success_judge"] = bool(np.isclose(rec["progress"][-1], 1.0)), PROGRESS_TOKEN_JUDGE
         records.append(r)
-    todo = [i for i, r in enumerate(records) if "imagined_success" not in r]
-    if todo:
+    if records:
         t0 = time.perf_counter()
-        frames = {third: np.stack([result.arrays[i]["final_frame"] for i in todo])}
-        instructions = [result.records[i]["instruction"] for i in todo]
-        p = judge.success_probability(frames, instructions)
-        share = (time.perf_counter() - t0) / len(todo)  # the judge's time is part of the imagined evaluation's
-        for i, prob in zip(todo, p):
-            records[i].update(success_probability=float(prob), imagined_success=bool(prob >= SUCCESS_THRESHOLD),
-                              success_judge=judge.name, seconds=round(records[i]["seconds"] + share, 4))
+        frames = {third: np.stack([arr["final_frame"] for arr in result.arrays])}
+        p = judge.success_probability(frames, [rec["instruction"] for rec in result.records])
+        share = (time.perf_counter() - t0) / len(records)
+        for r, prob in zip(records, p):
+            # the common judge's verdict on every rollout; where it is the model's estimator too, its time is part
+            # of the imagined evaluation's
+            r.update(common_judge=judge.name, common_judge_probability=float(prob),
+                     common_judge_success=bool(prob >= SUCCESS_THRESHOLD))
+            if "imagined_success" not in r:
+                r.update(success_probability=float(prob), imagined_success=r["common_judge_success"],
+                         success_judge=judge.name, seconds=round(r["seconds"] + share, 4))
     return records
 
 

@@ -64,37 +64,57 @@ def policy_order(records: list[dict]) -> list[str]:
     return sorted({r["policy"] for r in records}, key=policy_sort_key)
 
 
+#: the ``estimator`` label of the entries computed from the common judge's verdicts (the model's own estimate's
+#: entries carry no such label)
+COMMON_JUDGE = "common-judge"
+
+
 def ranking_metrics(records: list[dict], resamples: int, seed: int) -> dict[str, MetricValue]:
     """Per policy real and imagined success rates (bootstrap over episodes), then the agreement of the two across
     policies (docs/metrics.md#ranking-over-few-policies): Pearson r, Spearman ρ, Kendall τ and MMRV under both
     conventions with bootstrap intervals over policies; r's Fisher-z interval, its permutation p and its range
-    with one training run left out (``policy_run``)."""
+    with one training run left out (``policy_run``). Once from the model's own estimate (``imagined_success``),
+    and, where the records have it, once more from the common judge's verdicts (``common_judge_success``):
+    the same keys with ``@common-judge`` appended and labels ``{"estimator": "common-judge"}``."""
+    out = _ranking(records, "imagined_success", {}, "", resamples, seed)
+    if records and all("common_judge_success" in r for r in records):
+        judge = {"estimator": COMMON_JUDGE, "judge": records[0].get("common_judge", "success judge")}
+        out.update(_ranking(records, "common_judge_success", judge, f"@{COMMON_JUDGE}", resamples, seed,
+                            with_real=False))
+    return out
+
+
+def _ranking(records: list[dict], field: str, extra: dict, suffix: str, resamples: int, seed: int,
+             with_real: bool = True) -> dict[str, MetricValue]:
     out: dict[str, MetricValue] = {}
     real_rates, imagined_rates, runs = [], [], []
     for policy in policy_order(records):
         mine = [r for r in records if r["policy"] == policy]
         real = np.array([float(r["success"]) for r in mine])
-        imagined = np.array([float(r["imagined_success"]) for r in mine])
+        imagined = np.array([float(r[field]) for r in mine])
         labels = {"policy": policy}
-        out[f"real_success_{policy}"] = mean_metric("real_success", real, labels, resamples, seed)
-        out[f"imagined_success_{policy}"] = mean_metric("imagined_success", imagined, labels, resamples, seed)
+        if with_real:
+            out[f"real_success_{policy}"] = mean_metric("real_success", real, labels, resamples, seed)
+        out[f"imagined_success_{policy}{suffix}"] = mean_metric("imagined_success", imagined, {**labels, **extra},
+                                                                resamples, seed)
         real_rates.append(real.mean())
         imagined_rates.append(imagined.mean())
         runs.append(policy_run(policy))
-    over = {"over": "policies"}
+    over = {"over": "policies", **extra}
     for name, fn in RANKING_STATISTICS:
         agg = metrics.bootstrap_paired(fn, real_rates, imagined_rates, n_resamples=resamples, seed=seed)
-        labels = {**over, "convention": conv} if (conv := MMRV_CONVENTION_OF.get(name)) else over
-        out[name] = MetricValue(name, agg.value, agg.ci_low, agg.ci_high, agg.n, higher_is_better(name), labels)
+        labels = {**over, "convention": conv} if (conv := MMRV_CONVENTION_OF.get(name)) else dict(over)
+        out[name + suffix] = MetricValue(name, agg.value, agg.ci_low, agg.ci_high, agg.n, higher_is_better(name),
+                                         labels)
     n = len(real_rates)
-    r = out["pearson_r"].value
+    r = out["pearson_r" + suffix].value
     lo, hi = metrics.fisher_z_interval(r, n)
-    out["pearson_r_fisher_z"] = MetricValue("pearson_r_fisher_z", r, lo, hi, n, True, dict(over))
+    out["pearson_r_fisher_z" + suffix] = MetricValue("pearson_r_fisher_z", r, lo, hi, n, True, dict(over))
     p, exact = metrics.permutation_p(real_rates, imagined_rates, "greater", seed=seed)
-    out["permutation_p"] = MetricValue("permutation_p", p, p, p, n, False,
-                                       {**over, "alternative": "r > 0", "exact": exact})
+    out["permutation_p" + suffix] = MetricValue("permutation_p", p, p, p, n, False,
+                                                {**over, "alternative": "r > 0", "exact": exact})
     lo, hi, per_run = metrics.leave_one_run_out(metrics.pearson_r, real_rates, imagined_rates, runs)
-    out["pearson_r_leave_one_run_out"] = MetricValue(
+    out["pearson_r_leave_one_run_out" + suffix] = MetricValue(
         "pearson_r_leave_one_run_out", r, lo, hi, n, True,
         {**over, "runs": len(set(runs)), "without": {k: (None if math.isnan(v) else v) for k, v in per_run.items()}})
     return out
@@ -128,7 +148,24 @@ def replay_metrics(records: list[dict], resamples: int, seed: int) -> dict[str, 
             out[key] = MetricValue("confusion", float(n), float(n), float(n), int(len(records)), True,
                                    {"real": "success" if rs else "failure",
                                     "imagined": "success" if im else "failure"})
+    if records and all("common_judge_success" in r for r in records):
+        out.update(judge_on_imagined_frames(records, resamples, seed))
     return out
+
+
+def judge_on_imagined_frames(records: list[dict], resamples: int, seed: int) -> dict[str, MetricValue]:
+    """The common judge measured on this model's imagined final frames against the truth of each rollout (in
+    replay the rollout took the simulator run's actions, so its truth is the real verdict): accuracy, precision
+    (real success among the rollouts it calls successful), recall or sensitivity (called successful among the real
+    successes) and specificity (called failed among the real failures), each with a bootstrap interval over the
+    rollouts it averages. The judge's .90 on real frames says nothing about imagined ones; these numbers do."""
+    real = np.array([bool(r["success"]) for r in records])
+    said = np.array([bool(r["common_judge_success"]) for r in records])
+    labels = {"estimator": COMMON_JUDGE, "judge": records[0].get("common_judge", "success judge")}
+    parts = {"judge_accuracy": (real == said, np.ones_like(real)),
+             "judge_precision": (real, said), "judge_recall": (said, real), "judge_specificity": (~said, ~real)}
+    return {name: mean_metric(name, hit[among].astype(float), labels, resamples, seed)
+            for name, (hit, among) in parts.items()}
 
 
 class PolicyEvalSuite(ClosedLoopSuite):
