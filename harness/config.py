@@ -197,6 +197,12 @@ class PolicyConfig:
     extra_demonstrations_per_task: int = 0
     demonstration_seed: int = 100000
     mlp_snapshots: tuple[int, ...] = (300, 3000)
+    # independent training runs beyond the three families above, for rankings over independent units: bc-cnn and
+    # alexnet-mlp trained again from these seeds (families ``bc-cnn-seed<s>``, ``alexnet-mlp-seed<s>``), each saved
+    # at ``seed_snapshots`` updates (a family of alexnet-mlp at the last of them)
+    cnn_seeds: tuple[int, ...] = ()
+    mlp_seeds: tuple[int, ...] = ()
+    seed_snapshots: tuple[int, ...] = (300, 1200)
     seconds: float = 600.0  # wall-clock cap of each training (the last snapshot is saved when it binds)
     seed: int = 0
     threads: int = 1  # torch CPU threads while a policy trains or acts (0: torch's default)
@@ -225,6 +231,12 @@ class PolicyConfig:
             (0.0 <= self.small_data_fraction < 1.0, "small_data_fraction", "in [0, 1) (0: no bc-cnn-small)"),
             (list(self.mlp_snapshots) == sorted(set(self.mlp_snapshots)) and all(s >= 1 for s in self.mlp_snapshots),
              "mlp_snapshots", "an increasing list of update counts >= 1 (empty: no alexnet-mlp)"),
+            (all(isinstance(x, int) and x >= 0 and x != self.seed for x in (*self.cnn_seeds, *self.mlp_seeds))
+             and len(set(self.cnn_seeds)) == len(self.cnn_seeds) and len(set(self.mlp_seeds)) == len(self.mlp_seeds),
+             "cnn_seeds/mlp_seeds", f"distinct seeds >= 0, other than the family seed {self.seed}"),
+            (len(self.seed_snapshots) >= 1 and all(s >= 1 for s in self.seed_snapshots)
+             and list(self.seed_snapshots) == sorted(set(self.seed_snapshots)), "seed_snapshots",
+             "a non-empty increasing list of update counts >= 1"),
             (self.seconds > 0, "seconds", "> 0"),
             (self.extra_demonstrations_per_task >= 0, "extra_demonstrations_per_task", ">= 0"),
             (self.demonstration_seed >= 0, "demonstration_seed", ">= 0"),

@@ -31,7 +31,13 @@ def test_family_is_trained_saved_and_acts_deterministically(trained, smoke_profi
     from harness.policies.learned import load_policy
 
     reader, root, ids, summary = trained
-    assert ids == ["alexnet-mlp@40", "bc-cnn@20", "bc-cnn@80", "bc-cnn-small@80"]
+    assert ids == ["alexnet-mlp@40", "bc-cnn@20", "bc-cnn@80", "bc-cnn-seed1@40", "bc-cnn-small@80"]
+    # an independent run: its own seed, recorded in its policy.json
+    from harness.policies.learned import read_policy_meta
+    from harness.suites.policy_eval import policy_run
+
+    assert read_policy_meta(root / "bc-cnn-seed1@40")["seed"] == 1 and read_policy_meta(root / "bc-cnn@20")["seed"] == 0
+    assert len({policy_run(p) for p in ids}) == 4  # bc-cnn's two snapshots are one run
     # (the smoke split has one expert train episode a task, so half of them is still one a task)
     assert summary["bc-cnn-small"]["demonstrations"] <= summary["bc-cnn"]["demonstrations"]
     ep = reader.load_episode(reader.episodes(split="test")[0], views=("corner",))
@@ -60,7 +66,7 @@ def test_finished_training_is_reused_and_other_settings_refused(trained, smoke_p
     reader, root, ids, _ = trained
     said = []
     train_policies(smoke_profile, reader, show_progress=False, say=said.append)
-    assert all("already trained" in s for s in said) and len(said) == 3
+    assert all("already trained" in s for s in said) and len(said) == 4
     other = dataclasses.replace(smoke_profile, policies=dataclasses.replace(smoke_profile.policies, hidden=32))
     with pytest.raises(CheckpointError, match="hidden"):
         train_policies(other, reader, show_progress=False, say=lambda *_: None)

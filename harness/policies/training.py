@@ -8,9 +8,13 @@ demonstrations); the frozen-feature MLP trains on features computed once, withou
 
 Families (``PolicyConfig``), each its own training, saved as policies at the listed update counts:
 
-    bc-cnn         all demonstrations               snapshots cnn_snapshots      (spread by training length)
-    bc-cnn-small   small_data_fraction of each task  snapshot max(cnn_snapshots)  (spread by data size)
-    alexnet-mlp    all demonstrations               snapshots mlp_snapshots      (another architecture)
+    bc-cnn             all demonstrations               snapshots cnn_snapshots        (spread by training length)
+    bc-cnn-small       small_data_fraction of each task  snapshot max(cnn_snapshots)    (spread by data size)
+    alexnet-mlp        all demonstrations               snapshots mlp_snapshots        (another architecture)
+    bc-cnn-seed<s>     all demonstrations, seed s        snapshots seed_snapshots       (independent runs)
+    alexnet-mlp-seed<s> all demonstrations, seed s       snapshot max(seed_snapshots)
+
+Each family is one training run: the statistics over policies group its snapshots (``policy_run``).
 
 Budget: a family stops at its last snapshot or after ``seconds``; when the clock binds, the last state is saved
 as a policy under the update count it reached (its id says so) and the summary records ``stopped_by``. A family
@@ -42,20 +46,29 @@ COMPLETE = "complete.json"
 SUMMARY = "summary.json"
 
 
+#: [policies] keys that only add families: a family already trained stays valid when they change
+FAMILY_LIST_KEYS = frozenset({"cnn_seeds", "mlp_seeds", "seed_snapshots"})
+
+
 @dataclass(frozen=True)
 class Family:
+    """One training run, saved as a policy at each of its ``snapshots``."""
+
     name: str
     architecture: str
     data_fraction: float
     snapshots: tuple[int, ...]
+    seed: int = 0  # torch's initial weights and the batches drawn
 
 
 def families(cfg: PolicyConfig) -> list[Family]:
-    out = [Family("bc-cnn", "bc-cnn", 1.0, tuple(cfg.cnn_snapshots))]
+    out = [Family("bc-cnn", "bc-cnn", 1.0, tuple(cfg.cnn_snapshots), cfg.seed)]
     if cfg.small_data_fraction > 0:
-        out.append(Family("bc-cnn-small", "bc-cnn", cfg.small_data_fraction, (max(cfg.cnn_snapshots),)))
+        out.append(Family("bc-cnn-small", "bc-cnn", cfg.small_data_fraction, (max(cfg.cnn_snapshots),), cfg.seed))
     if cfg.mlp_snapshots:
-        out.append(Family("alexnet-mlp", "alexnet-mlp", 1.0, tuple(cfg.mlp_snapshots)))
+        out.append(Family("alexnet-mlp", "alexnet-mlp", 1.0, tuple(cfg.mlp_snapshots), cfg.seed))
+    out += [Family(f"bc-cnn-seed{s}", "bc-cnn", 1.0, tuple(cfg.seed_snapshots), s) for s in cfg.cnn_seeds]
+    out += [Family(f"alexnet-mlp-seed{s}", "alexnet-mlp", 1.0, (max(cfg.seed_snapshots),), s) for s in cfg.mlp_seeds]
     return out
 
 
@@ -217,7 +230,7 @@ def _check_recorded(cfg: PolicyConfig, state_dir: Path) -> None:
     if not path.is_file():
         return
     detail = config_changes(json.loads(json.dumps(cfg.to_json())), json.loads(path.read_text()),
-                            EVALUATION_KEYS | {"seconds", "threads"})
+                            EVALUATION_KEYS | FAMILY_LIST_KEYS | {"seconds", "threads"})
     if detail:
         raise CheckpointError(f"{state_dir}: these policies were trained under other [policies] values ({detail}); "
                               "train them again with `harness policies train --restart`")
@@ -240,7 +253,7 @@ def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demos: 
     else:
         write_json(state_dir / "train_config.json", cfg.to_json())
     action_dim = demos.chunks.shape[-1]
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(fam.seed)
     net = build_network(fam.architecture, cfg, len(cfg.views), len(vocabulary), chunk, action_dim)
     features, backbone = None, None
     if fam.architecture == "alexnet-mlp":  # the frozen trunk's features of every frame, once
@@ -262,14 +275,14 @@ def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demos: 
         losses = list(recorded.get("losses", []))
         say(f"policies: {fam.name}: resuming at update {step}")
     total = max(fam.snapshots)
-    rng = np.random.default_rng([cfg.seed, len(fam.name)])
+    rng = np.random.default_rng([fam.seed, len(fam.name)])
     if resuming and recorded.get("rng_state"):  # the batches a resumed training draws are those it would have drawn
         rng.bit_generator.state = recorded["rng_state"]
     t0, stopped_by = time.time(), "snapshots"
     saved = sorted(d.name for d in root.glob(f"{fam.name}@*") if (d / f"{WEIGHTS}.json").is_file())
 
     def meta(policy_id: str | None = None) -> dict:
-        return {"policy_id": policy_id, "family": fam.name, "architecture": fam.architecture,
+        return {"policy_id": policy_id, "family": fam.name, "seed": fam.seed, "architecture": fam.architecture,
                 "vocabulary": vocabulary, "views": list(cfg.views), "resolution": reader.resolution, "chunk": chunk,
                 "action_dim": int(action_dim), "config": cfg.to_json(), "recipe_hash": reader.recipe_hash,
                 "data_fraction": fam.data_fraction, "demonstrations": demos.episodes,

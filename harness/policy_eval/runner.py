@@ -30,6 +30,7 @@ from harness.config import Profile, load_profile
 from harness.data.reader import DatasetReader
 from harness.errors import ConfigError
 from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD
+from harness.suites.policy_eval import policy_run
 from harness.paths import default_cache, default_run_dir
 from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, EvalEpisode, Job, cut_jobs, evaluation_episodes
 from harness.policy_eval.executors import Executor, make_executor
@@ -332,7 +333,9 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
                                             variant=pm.model.variant, levers=pm.model.levers(),
                                             capabilities=caps.to_json(),
                                             progress_judge=how, metrics=metrics_)
-    result.policies = {p: {**identities[p], "real_store": str(stores[p].dir)} for p in policy_sources}
+    # each policy's training run (its family: the unit the ranking statistics leave out one at a time)
+    result.policies = {p: {**identities[p], "training_run": policy_run(p), "real_store": str(stores[p].dir)}
+                       for p in policy_sources}
     result.save(run_dir / base.RESULTS)
     say(f"results: {run_dir / base.RESULTS}")
     if report:
