@@ -135,7 +135,8 @@ def permutation_p(real, imagined, alternative: str = "greater", seed: int = 0) -
     ``alternative``: ``"greater"`` (default: the hypothesis is that imagined success ranks like real success, r
     > 0), ``"less"`` or ``"two-sided"`` (|r|). Exact (every one of the P! pairings, the observed one included)
     for P ≤ :data:`EXACT_PERMUTATION_MAX`, else ``PERMUTATION_SAMPLES`` random pairings plus the observed one
-    (``exact`` False). NaN when r is undefined (P < 3 or either input constant). The smallest exact p is 1/P!.
+    (``exact`` False). NaN when r is undefined (P < 3 or either input constant). Without ties the smallest exact
+    p is 1/P!; ties in ``imagined`` make pairings equal to the observed one, and raise it.
     """
     if alternative not in ("greater", "less", "two-sided"):
         raise ValueError(f"permutation_p: alternative must be 'greater', 'less' or 'two-sided', got {alternative!r}")

@@ -6,8 +6,10 @@
     progress       progress_real_vs_auto (Fig. 5b), progress_ranking (r and MMRV of the progress models)
 
 Entries are selected by ``metric`` and ``labels`` (``find_metric``): ``real_success`` / ``imagined_success`` with
-``{"policy": id}``, ``pearson_r`` / ``mmrv`` with ``{"over": "policies"}``, the per-policy timings, and in replay
-runs ``replay_accuracy`` and the ``confusion`` counts (``{"real": ..., "imagined": ...}``). Every row names what
+``{"policy": id}``, the ranking statistics with ``{"over": "policies"}``, each with ``"estimator": None`` (the
+model's own estimate: no such label) or ``"estimator": "common-judge"`` (the one success judge's verdicts), the
+per-policy timings, and in replay runs ``replay_accuracy``, the ``confusion`` counts (``{"real": ...,
+"imagined": ...}``) and the common judge's ``judge_*`` entries. Every row names what
 decided its model's imagined success (``ModelResult.progress_judge``). The paper shows Figs. 5 and 6 as plots; the
 few numbers its text states are the reference blocks of ``policy_ranking`` (paper_reference.toml).
 """
@@ -152,10 +154,11 @@ def judge_name(model: ModelResult) -> str:
     return model.progress_judge or "—"
 
 
-def undefined_r_reason(result: RunResult, model: ModelResult) -> str:
+def undefined_r_reason(result: RunResult, model: ModelResult, estimator: str | None = None) -> str:
     """Why a model's Pearson r is NaN: which of its per-policy rates is constant."""
     real = real_rates(result)
-    pairs = [(real[p].value, im.value) for p in policy_ids(result) if p in real and (im := imagined_rate(model, p))]
+    pairs = [(real[p].value, im.value) for p in policy_ids(result)
+             if p in real and (im := imagined_rate(model, p, estimator))]
     if len(pairs) < 2:
         return f"fewer than two policies have real and imagined rates ({len(pairs)})"
     reals, imagined = {round(r, 9) for r, _ in pairs}, {round(s, 9) for _, s in pairs}
@@ -167,14 +170,15 @@ def undefined_r_reason(result: RunResult, model: ModelResult) -> str:
     return "the rates leave the correlation undefined"
 
 
-def undefined_r_notes(result: RunResult, keys: list[str]) -> list[str]:
+def undefined_r_notes(result: RunResult, keys: list[str], estimator: str | None = None) -> list[str]:
     out = []
     for k in keys:
-        m = find_metric(result.models[k], "pearson_r", RANKING)
+        m = find_metric(result.models[k], "pearson_r", {"over": "policies", "estimator": estimator})
         if m is not None and math.isnan(m.value):
             mr = result.models[k]
-            out.append(f"Pearson r of {model_label(mr)}: undefined (constant): {undefined_r_reason(result, mr)} "
-                       "(— in the table, NaN in the CSV; its MMRV is still defined).")
+            out.append(f"Pearson r of {model_label(mr)}: undefined (constant): "
+                       f"{undefined_r_reason(result, mr, estimator)} (— in the table, NaN in the CSV; its MMRV is "
+                       "still defined).")
     return out
 
 
@@ -186,17 +190,18 @@ BASELINE_NOTES = {
 }
 
 
-def policy_notes(result: RunResult, keys: list[str], bold: str | None) -> list[str]:
-    """The notes every policy table carries: bold, judges, the reference rows, undefined r, skipped models."""
+def policy_notes(result: RunResult, keys: list[str], bold: str | None, estimator: str | None = None) -> list[str]:
+    """The notes every policy table carries: bold, judges, the reference rows, undefined r, skipped models
+    (``estimator``: the table's rates are the common judge's, not each model's own)."""
     notes = [f"Bold: {bold}; baseline and paper rows are never bolded." if bold else
              "No bold: the rows are policies, not world models competing with each other."]
-    if (j := judge_note(result, keys)) is not None:
+    if estimator is None and (j := judge_note(result, keys)) is not None:
         notes.append(j)
     adapters = {result.models[k].adapter for k in keys}
     for adapter, text in BASELINE_NOTES.items():
         notes.append(f"{adapter}: {text}." if adapter in adapters else
                      f"No {adapter} row: this run did not include the {adapter} adapter, which {text}.")
-    notes += undefined_r_notes(result, keys)
+    notes += undefined_r_notes(result, keys, estimator)
     if bad := real_rates_disagree(result):
         notes.append("Real success differs between the models' entries for " + ", ".join(bad) + "; the first "
                      "model's (baselines first) is shown (the real rates should come from one simulator store).")
@@ -238,9 +243,9 @@ def policy_warnings(result: RunResult) -> list[str]:
 
 def make_policy_table(result: RunResult, name: str, title: str, label_columns: list[LabelColumn],
                       value_columns: list[ValueColumn], groups: list[RowGroup], notes: list[str],
-                      keys: list[str], bold: str | None) -> Table:
+                      keys: list[str], bold: str | None, estimator: str | None = None) -> Table:
     references = reference_blocks(name, label_columns, value_columns)
-    footnotes = list(notes) + policy_notes(result, keys, bold)
+    footnotes = list(notes) + policy_notes(result, keys, bold, estimator)
     cells = [c for g in groups for r in g.rows for c in r.cells]
     cells += [c for ref in references for g in ref.groups for r in g.rows for c in r.cells]
     if any(c is None for c in cells):
@@ -372,7 +377,7 @@ def common_judge_ranking_table(result: RunResult, name: str) -> Table | None:
     return make_policy_table(result, name, f"Policy ranking, every model judged by the one success judge ({judge})",
                              [METHOD, JUDGE], [c[0] for c in columns],
                              model_groups(result, keys, columns, judge_label=lambda mr: judge), notes, keys,
-                             "best Pearson r and MMRV among the world models under test")
+                             "best Pearson r and MMRV among the world models under test", estimator=COMMON_JUDGE)
 
 
 FIG6_NOTE = ("Paper Fig. 6 is a set of scatter plots (real vs imagined success per policy): its values are not "
@@ -496,14 +501,15 @@ def policy_replay_tables(result: RunResult) -> list[Table]:
              "by episode. Accuracy: share of episodes where they agree (bootstrap 95% interval over episodes). "
              "Episodes: counts of the confusion matrix over every policy's episodes (n = all episodes); "
              "(success, failure) is a false negative of the model, (failure, success) a false positive.",
-             "Pearson r and MMRV compare the per-policy real and imagined rates (n = policies, bootstrap over "
-             "policies). State-based policies (expert, noise-*) can be replayed, so they are ranked here too.",
+             RANKING_NOTE.split(" Seconds per policy")[0] + " State-based policies (expert, noise-*) can be "
+             "replayed, so they are ranked here too (a run of their own each).",
              f"The common judge on imagined frames: the success judge ({judge or 'none in this run'}) on each "
              "model's final imagined frame, against the truth of each rollout (the simulator's verdict on the same "
              "actions): accuracy over all rollouts, precision over those it calls successful, recall (sensitivity) "
              "over the real successes, specificity over the real failures, with bootstrap 95% intervals and n = "
              "the rollouts each averages. Its accuracy on real frames (the oracle's row) is the ceiling; a model "
              "whose row falls far below it is ranked mostly by the judge's errors on its frames."]
+    notes += sampled_p_notes(result, keys)
     main = make_policy_table(result, "policy_replay", "Replay agreement: imagined vs real success per episode "
                              "(not in the paper)", [METHOD, JUDGE], [c[0] for c in columns],
                              model_groups(result, keys, columns), notes, keys,

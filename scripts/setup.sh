@@ -66,9 +66,10 @@ stamp="$venv/.harness-setup-$( (cat pyproject.toml "$lock"; echo "$extras") | sh
 if [ ! -f "$stamp" ]; then
   # The venv takes about 9 GB (torch 2.14.1 is a CUDA build). Refuse up front on a fuller disk: pip out of space
   # mid-install fails in ways that read like a network error ("Connection interrupted", an incomplete download).
+  # (only for a venv without torch yet: adding an extra to a set-up venv needs little)
   need_gb=10
   free_gb=$(( $(df -Pk "$venv" | awk 'NR==2 {print $4}') / 1048576 ))
-  [ "$free_gb" -ge "$need_gb" ] || {
+  compgen -G "$venv/lib/python*/site-packages/torch" >/dev/null || [ "$free_gb" -ge "$need_gb" ] || {
     echo "setup: error: $free_gb GB free on the disk of $venv; installing needs about $need_gb GB (free some, or set HARNESS_VENV to a venv path on a disk with room)" >&2
     exit 1; }
   echo "setup: installing the project$extras into $venv from $lock (torch 2.14.1; the first time takes minutes)" >&2

@@ -490,6 +490,9 @@ def test_every_model_is_also_ranked_by_the_one_common_judge(runs):
     # dworldeval's frames fool the judge into success everywhere: r undefined under the judge, while its own
     # progress token ranks the policies well (the table above)
     assert math.isnan(cell(t, row_of(t, "dworldeval"), "pearson_r").value)
+    assert any(n.startswith("Pearson r of dworldeval: undefined") and "1.000 for every policy" in n
+               for n in t.footnotes)
+    assert not any(n.startswith("Judge:") for n in t.footnotes)  # one judge: the table's own note names it
     own = table(tables_for(result), "policy_ranking")
     assert cell(own, row_of(own, "dworldeval"), "pearson_r").value > 0.9
     # the models the judge already decides for have the same numbers in both tables

@@ -8,9 +8,10 @@ family (``harness.policies.training``); each saved snapshot is a policy with an 
 ``policy.json`` (architecture, config, vocabulary, views, chunk, the update it was saved at, the dataset it was
 trained on). ``load_policy(directory)`` reads one back; nothing there is ever unpickled.
 
-``LearnedPolicy.act_batch`` acts for a batch of sessions at once (the closed loop steps many imagined rollouts
-together); ``act`` is the one-observation ``Policy`` interface on top of it. Acting is deterministic: the same
-frames give the same chunk (no sampling, eval mode).
+``LearnedPolicy.act_batch`` acts for a batch of sessions (the closed loop steps many imagined rollouts together),
+computing each observation's chunk on its own; ``act`` is the one-observation ``Policy`` interface on top of it.
+Acting is deterministic and batch-invariant: the same frame gives the same chunk bit for bit, alone or in any
+batch (no sampling, eval mode), so a policy acts alike in the simulator and in imagination.
 """
 
 from __future__ import annotations

@@ -46,7 +46,8 @@ COMPLETE = "complete.json"
 SUMMARY = "summary.json"
 
 
-#: [policies] keys that only add families: a family already trained stays valid when they change
+#: [policies] keys that only add families: a family already trained stays valid when they change (but a seed family
+#: checks ``seed_snapshots``, its own snapshots: ``_check_recorded``)
 FAMILY_LIST_KEYS = frozenset({"cnn_seeds", "mlp_seeds", "seed_snapshots"})
 
 
@@ -202,7 +203,7 @@ def train_policies(profile: Profile, reader: DatasetReader, chunk: int | None = 
             for d in root.glob(f"{fam.name}@*"):
                 shutil.rmtree(d)
         if (state_dir / COMPLETE).is_file():
-            _check_recorded(cfg, state_dir)
+            _check_recorded(cfg, state_dir, fam)
             out[fam.name] = json.loads((state_dir / SUMMARY).read_text())
             say(f"policies: {fam.name} already trained ({', '.join(out[fam.name]['policies'])})")
             continue
@@ -223,14 +224,16 @@ def _instructions(reader: DatasetReader) -> list[str]:
     return list(seen.values())
 
 
-def _check_recorded(cfg: PolicyConfig, state_dir: Path) -> None:
+def _check_recorded(cfg: PolicyConfig, state_dir: Path, fam: Family) -> None:
     from harness.training import config_changes
 
     path = state_dir / "train_config.json"
     if not path.is_file():
         return
-    detail = config_changes(json.loads(json.dumps(cfg.to_json())), json.loads(path.read_text()),
-                            EVALUATION_KEYS | FAMILY_LIST_KEYS | {"seconds", "threads"})
+    ignored = EVALUATION_KEYS | FAMILY_LIST_KEYS | {"seconds", "threads"}
+    if fam.seed != cfg.seed:  # a seed family's snapshots are seed_snapshots (the others' predate the key)
+        ignored -= {"seed_snapshots"}
+    detail = config_changes(json.loads(json.dumps(cfg.to_json())), json.loads(path.read_text()), ignored)
     if detail:
         raise CheckpointError(f"{state_dir}: these policies were trained under other [policies] values ({detail}); "
                               "train them again with `harness policies train --restart`")
@@ -249,7 +252,7 @@ def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demos: 
     state_dir.mkdir(parents=True, exist_ok=True)
     resuming = exists(state_dir, WEIGHTS)
     if resuming:
-        _check_recorded(cfg, state_dir)
+        _check_recorded(cfg, state_dir, fam)
     else:
         write_json(state_dir / "train_config.json", cfg.to_json())
     action_dim = demos.chunks.shape[-1]

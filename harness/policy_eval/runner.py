@@ -169,6 +169,10 @@ def read_episode_npz(directory: Path, episode: str) -> dict[str, np.ndarray]:
         return {k.replace("__", "/"): z[k] for k in z.files}
 
 
+#: what a record of a policy suite holds; a run directory of an older version is refused on resume (its records
+#: lack the common judge's verdict, and its closed-loop policies acted in batches)
+RECORDS_VERSION = 2
+
 #: a run directory's folder of imagined episodes: ``imagined/<model>/<policy>/<task>__seed-XXXX.npz`` with the
 #: actions each closed-loop (or replayed) rollout took and its final imagined third-person frame, so a rollout that
 #: diverges from the simulator's can be audited after the run
@@ -290,6 +294,8 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     run_dir = Path(out) if out is not None else default_run_dir(suite, env or env_name, prof.name)
     # what changes the numbers: the episodes, the policies' weights, each model's checkpoint, how jobs are cut
     fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "setting": setting,
+                                         # 2: records carry the common judge's verdict, policies act batch-invariant
+                                         "records_version": RECORDS_VERSION,
                                          "policies": identities, "bootstrap": prof.eval.bootstrap_resamples,
                                          "seed": prof.eval.seed, "sessions_per_job": cfg.sessions_per_job,
                                          "models": {pm.key: model_identity(pm) for pm in planned}}))
