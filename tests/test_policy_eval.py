@@ -70,6 +70,11 @@ def test_finished_training_is_reused_and_other_settings_refused(trained, smoke_p
     other = dataclasses.replace(smoke_profile, policies=dataclasses.replace(smoke_profile.policies, hidden=32))
     with pytest.raises(CheckpointError, match="hidden"):
         train_policies(other, reader, show_progress=False, say=lambda *_: None)
+    # a seed family's own snapshots are checked too (the seed-0 families are not concerned by them)
+    other = dataclasses.replace(smoke_profile, policies=dataclasses.replace(smoke_profile.policies,
+                                                                            seed_snapshots=(60,)))
+    with pytest.raises(CheckpointError, match=r"bc-cnn-seed1.*seed_snapshots: \[40\] -> \[60\]"):
+        train_policies(other, reader, show_progress=False, say=lambda *_: None)
 
 
 def _run(suite, tmp_path, profile, dataset, **kw):
