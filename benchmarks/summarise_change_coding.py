@@ -42,6 +42,10 @@ VARIANTS = [
     ("G2", "g2", "worldeval", "shipped worldeval (frames)"),
     ("baselines", "g2wg", "vae-oracle[residual]", "its ceiling (the same VAE)"),
     ("baselines", "g2wg", "worldgym", "worldgym with change prediction, its usual 1200 s"),
+    ("baselines", "g2bl", "ctrlworld", "ctrlworld with change prediction, its usual 1200 s (3680 updates: the "
+                                       "machine was shared; its frame model had 6308)"),
+    ("baselines", "g2bl", "worldeval", "worldeval with change prediction, its usual 1200 s (9953 updates; its frame "
+                                       "model had 5794)"),
 ]
 KEYS = [("gap_delta_lpips_other", "ΔLPIPS gap other − own"), ("response_other", "response own vs other"),
         ("delta_lpips_own", "ΔLPIPS own"), ("lpips_own", "LPIPS own"),

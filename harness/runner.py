@@ -146,6 +146,8 @@ def splits_to_generate(suite: Suite, models: list[str] | None, profile: Profile,
     it has none, and so has the success judge when the suite needs one); else all (None)."""
     from harness.judges.classifier import JUDGE_MODEL
 
+    if suite.reads_train_split:
+        return None
     recipe = data_config_for(profile, env=env).recipe_hash()
 
     def available(model: str) -> bool:
@@ -306,7 +308,7 @@ def _judged_keys(suite: Suite, planned: list[PlannedModel]) -> set[str]:
     success, then those without a progress output (the others judge themselves by their progress token)."""
     if not suite.uses_imagined_success:
         return set()
-    return {pm.key for pm in planned if not pm.model.capabilities().progress}
+    return {pm.key for pm in planned if suite.judges_every_model or not pm.model.capabilities().progress}
 
 
 def _save_strip(run_dir: Path, key: str, req, output, gt: np.ndarray, view: str, chunk: int) -> None:

@@ -30,6 +30,9 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     "judge_precision": True,
     "judge_recall": True,
     "judge_specificity": True,
+    # a success rate by some estimate (the judge-imagined suite: the simulator's, the judge's, corrected): higher is
+    # not better, but the column's arrow has to say something; the tables compare each with the simulator's
+    "success_rate": True,
     # the sensitivity suite: a wrong chunk's error minus the own chunk's (a model that follows actions is hurt
     # by wrong ones), and the distance between own- and other-chunk predictions (0 for one that ignores them)
     "action_gap": True,

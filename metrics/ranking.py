@@ -2,7 +2,7 @@
 
 A ranking is judged over few units (10 or so policies, from fewer training runs), where a bootstrap over
 policies alone is a poor interval, so each statistic here is one a reviewer can check at that size
-(docs/metrics.md#ranking):
+(docs/metrics.md#ranking-over-few-policies):
 
 - ``pearson_r`` with :func:`fisher_z_interval`; ``spearman_rho`` and ``kendall_tau`` (rank agreement);
 - :func:`permutation_p`: the exact permutation p-value of r (all P! pairings up to ``EXACT_PERMUTATION_MAX``);

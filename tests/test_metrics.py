@@ -349,7 +349,7 @@ def test_delta_lpips_between_compares_changes_from_any_reference():
     assert first.value < 1e-6
 
 
-# ---- ranking statistics for few policies (docs/metrics.md#ranking) ----------------------------------------------
+# ---- ranking statistics for few policies (docs/metrics.md#ranking-over-few-policies) ---------------------------
 def test_mmrv_conventions_differ_on_ties():
     R = [0.1, 0.5, 0.9]
     # an imagined tie between policies 0 and 1 (real 0.1 < 0.5): tie-inclusive, policy 1's row violates (0.4);

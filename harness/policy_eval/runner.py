@@ -277,7 +277,7 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     needed = tuple(dict.fromkeys([*policy_views, third]))
     planned, skipped = base._load_models(models, suite_obj, prof, reader, needed, show_progress, say, checkpoints)
     planned = [pm for pm in planned if pm.context is not None]  # reference rows that ride along are not ranked
-    # One common judge for every model (docs/protocols.md#one-common-judge): it decides for the models without a
+    # One common judge for every model (docs/protocols.md#policy-evaluation): it decides for the models without a
     # success or progress output, and judges every other model's imagined rollouts too, beside their own estimate,
     # so that r and MMRV compare across rows.
     judge = None

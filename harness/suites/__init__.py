@@ -10,6 +10,7 @@
 | ``policy-eval`` | Fig. 6 | learned policies in closed loop on imagined frames: real vs imagined success, r, MMRV |
 | ``policy-replay`` | (not in the paper) | policies' simulator actions replayed open loop: confusion matrix, accuracy |
 | ``progress`` | Fig. 5 | Real vs Auto success per policy checkpoint, predicted progress curves |
+| ``judge-imagined`` | (not in the paper) | the success judge on each model's imagined frames: accuracy, calibration |
 
 This registry is the one list of suites: ``harness run --suite``, ``results.json`` and the reports read it (each
 ``Suite`` names its own report tables), so a suite of another package registers through the entry-point group
@@ -32,6 +33,7 @@ SUITES: Registry[Suite] = Registry(
         "policy-eval": "harness.suites.policy_eval:PolicyEvalSuite",
         "policy-replay": "harness.suites.policy_eval:PolicyReplaySuite",
         "progress": "harness.suites.policy_eval:ProgressSuite",
+        "judge-imagined": "harness.suites.judge_imagined:JudgeImaginedSuite",
     },
 )
 

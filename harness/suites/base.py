@@ -115,6 +115,11 @@ class Suite(abc.ABC):
     #: third-person view, and sets ``imagined_success``, ``success_probability`` and ``success_judge`` on their
     #: records after ``score`` (training the judge first when it has no checkpoint). Other suites never need one.
     uses_imagined_success: ClassVar[bool] = False
+    #: with ``uses_imagined_success``: the judge decides for every model, those with a progress output too (a suite
+    #: that measures the judge itself)
+    judges_every_model: ClassVar[bool] = False
+    #: it reads the train split too (the runner then generates every split, not only the test split)
+    reads_train_split: ClassVar[bool] = False
 
     def __init_subclass__(cls, abstract: bool = False, **kwargs):
         # as WorldModel: a suite that forgot its registry key or its tables is refused where it is defined
