@@ -236,10 +236,12 @@ def test_only_suites_that_score_imagined_success_use_the_judge():
         return types.SimpleNamespace(key=key, model=types.SimpleNamespace(capabilities=lambda: caps))
 
     models = [planned("oracle", True), planned("copy-last", False)]
-    # the open-loop suites: controllability only; the policy-evaluation suites judge in their own runner
-    assert {n for n in SUITES.names() if SUITES.get(n).uses_imagined_success} == {"controllability", "policy-eval",
-                                                                                   "policy-replay", "progress"}
+    # the open-loop suites: controllability, and judge-imagined (which measures the judge itself); the
+    # policy-evaluation suites judge in their own runner
+    assert {n for n in SUITES.names() if SUITES.get(n).uses_imagined_success} == {
+        "controllability", "judge-imagined", "policy-eval", "policy-replay", "progress"}
     assert _judged_keys(SUITES.get("controllability")(), models) == {"copy-last"}
+    assert _judged_keys(SUITES.get("judge-imagined")(), models) == {"oracle", "copy-last"}  # every model
     for name in ("consistency", "shuffle", "fidelity", "sensitivity"):
         assert _judged_keys(SUITES.get(name)(), models) == set(), name
     assert PROGRESS_TOKEN_JUDGE == "progress token"
