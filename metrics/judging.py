@@ -27,20 +27,28 @@ def _binary(name: str, a) -> np.ndarray:
     return v.astype(bool)
 
 
-def confusion_rates(real, said) -> dict[str, float]:
-    """Verdicts ``said`` against the truth ``real`` (1-D booleans of one length). Each rate is NaN where its
-    denominator is empty (precision with no positive verdict, recall with no real success, ...)."""
+#: the four rates of a judge's verdicts, in the order tables show them
+RATES = ("accuracy", "precision", "recall", "specificity")
+
+
+def confusion_masks(real, said) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """``{rate: (hit, among)}``: each rate of :data:`RATES` is the mean of ``hit`` over the items in ``among``
+    (accuracy over all, precision over the positive verdicts, recall over the real successes, specificity over
+    the real failures), so that a caller can put an interval on it by resampling those items."""
     r, s = _binary("real", real), _binary("said", said)
     if r.shape != s.shape:
         raise ValueError(f"real and said: expected equal lengths, got {r.size} and {s.size}")
+    return {"accuracy": (r == s, np.ones_like(r)), "precision": (r, s), "recall": (s, r), "specificity": (~s, ~r)}
 
-    def share(hit, among) -> float:
-        return float(hit[among].mean()) if among.any() else math.nan
 
-    everything = np.ones_like(r)
-    return {"accuracy": share(r == s, everything), "precision": share(r, s), "recall": share(s, r),
-            "specificity": share(~s, ~r), "prevalence": share(r, everything), "positive_rate": share(s, everything),
-            "n": int(r.size)}
+def confusion_rates(real, said) -> dict[str, float]:
+    """Verdicts ``said`` against the truth ``real`` (1-D booleans of one length): the :data:`RATES`, the prevalence
+    and the positive rate. Each is NaN where its denominator is empty (precision with no positive verdict, ...)."""
+    masks = confusion_masks(real, said)
+    out = {name: float(hit[among].mean()) if among.any() else math.nan for name, (hit, among) in masks.items()}
+    r, s = masks["precision"][0], masks["recall"][0]
+    return {**out, "prevalence": float(r.mean()) if r.size else math.nan,
+            "positive_rate": float(s.mean()) if s.size else math.nan, "n": int(r.size)}
 
 
 def _logit(p: np.ndarray) -> np.ndarray:

@@ -6,9 +6,10 @@ from __future__ import annotations
 
 from harness.results import RunResult
 from reports.table import Table, ValueColumn
+from metrics.judging import RATES
 from reports.tables import METHOD, Filler, arrow, make_table, method_groups
 
-HEADERS = {"accuracy": "Accuracy", "precision": "Precision", "recall": "Recall", "specificity": "Specificity"}
+HEADERS = {name: name.capitalize() for name in RATES}
 ESTIMATES = (("simulator", "Simulator (truth)"), ("judge", "Judge"), ("judge, calibrated", "Judge, calibrated"),
              ("judge, Rogan-Gladen", "Judge, Rogan–Gladen"))
 

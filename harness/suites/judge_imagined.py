@@ -28,10 +28,9 @@ from harness.results import MetricValue
 from harness.suites.base import RolloutRequest, Suite, capped, ground_truth_chunks
 from harness.suites.controllability import score_open_loop
 from harness.suites.scoring import mean_metric, real_success_at_end
-from metrics.judging import apply_platt, confusion_rates, fit_platt, rogan_gladen
+from metrics.judging import apply_platt, confusion_masks, confusion_rates, fit_platt, rogan_gladen
 
 SPLITS = ("train", "test")
-CONFUSION = ("accuracy", "precision", "recall", "specificity")
 
 
 class JudgeImaginedSuite(Suite):
@@ -67,9 +66,7 @@ def judge_on_imagined(records: list[dict], resamples: int, seed: int) -> dict[st
     raw = {s: prob[s] >= 0.5 for s in SPLITS}
 
     def confusion_entries(split: str, said: np.ndarray, labels: dict) -> None:
-        real = truth[split]
-        for name, (hit, among) in {"accuracy": (real == said, np.ones_like(real)), "precision": (real, said),
-                                   "recall": (said, real), "specificity": (~said, ~real)}.items():
+        for name, (hit, among) in confusion_masks(truth[split], said).items():
             out[f"judge_{name}_{split}_{labels['calibration']}"] = mean_metric(
                 f"judge_{name}", hit[among].astype(float), {"split": split, **labels}, resamples, seed)
 

@@ -159,13 +159,13 @@ def judge_on_imagined_frames(records: list[dict], resamples: int, seed: int) -> 
     (real success among the rollouts it calls successful), recall or sensitivity (called successful among the real
     successes) and specificity (called failed among the real failures), each with a bootstrap interval over the
     rollouts it averages. The judge's .90 on real frames says nothing about imagined ones; these numbers do."""
-    real = np.array([bool(r["success"]) for r in records])
-    said = np.array([bool(r["common_judge_success"]) for r in records])
+    from metrics.judging import confusion_masks
+
+    real = [bool(r["success"]) for r in records]
+    said = [bool(r["common_judge_success"]) for r in records]
     labels = {"estimator": COMMON_JUDGE, "judge": records[0].get("common_judge", "success judge")}
-    parts = {"judge_accuracy": (real == said, np.ones_like(real)),
-             "judge_precision": (real, said), "judge_recall": (said, real), "judge_specificity": (~said, ~real)}
-    return {name: mean_metric(name, hit[among].astype(float), labels, resamples, seed)
-            for name, (hit, among) in parts.items()}
+    return {f"judge_{name}": mean_metric(f"judge_{name}", hit[among].astype(float), labels, resamples, seed)
+            for name, (hit, among) in confusion_masks(real, said).items()}
 
 
 class PolicyEvalSuite(ClosedLoopSuite):
