@@ -325,6 +325,7 @@ def timing_columns() -> list[Column]:
              plain_cell)]
 
 
+#: what the ranking columns are (every table that has them), and the timing columns (the ranking tables)
 RANKING_NOTE = ("Pearson r, Spearman ρ, Kendall τ-b and MMRV (mean maximum rank violation, SIMPLER) compare the "
                 "policies' real success rates with their imagined ones (n = policies); their ± are bootstrap 95% "
                 "intervals over policies. Beside r: its Fisher-z 95% interval, its permutation p (the share of all "
@@ -332,10 +333,10 @@ RANKING_NOTE = ("Pearson r, Spearman ρ, Kendall τ-b and MMRV (mean maximum ran
                 "policies), and the smallest and largest r with the policies of one training run left out (n = "
                 "runs; snapshots of one run are not independent). MMRV, ties count: SIMPLER's code, a pair tied on "
                 "one side only is a violation; MMRV, ties never count: SIMPLER's paper equation, under which a "
-                "constant estimator scores 0 (docs/metrics.md). "
-                "Seconds per policy: mean wall-clock time to evaluate one policy on all evaluation episodes, imagined "
-                "by this model (its jobs' time, the success judge included where one decides) against the "
-                "simulator's own run of the policy.")
+                "constant estimator scores 0 (docs/metrics.md).")
+TIMING_NOTE = ("Seconds per policy: mean wall-clock time to evaluate one policy on all evaluation episodes, imagined "
+               "by this model (its jobs' time, the success judge included where one decides) against the "
+               "simulator's own run of the policy.")
 
 
 def sampled_p_notes(result: RunResult, keys: list[str]) -> list[str]:
@@ -357,7 +358,7 @@ def ranking_table(result: RunResult, name: str, title: str, notes: list[str]) ->
     notes = [*notes, *sampled_p_notes(result, keys)]
     columns = ranking_columns(result) + timing_columns()
     return make_policy_table(result, name, title, [METHOD, JUDGE], [c[0] for c in columns],
-                             model_groups(result, keys, columns), [RANKING_NOTE, *notes], keys,
+                             model_groups(result, keys, columns), [f"{RANKING_NOTE} {TIMING_NOTE}", *notes], keys,
                              "best Pearson r and MMRV among the world models under test")
 
 
@@ -368,7 +369,7 @@ def common_judge_ranking_table(result: RunResult, name: str) -> Table | None:
         return None
     keys = ordered_keys(result)
     columns = ranking_columns(result, JUDGED_RANKING)
-    notes = [RANKING_NOTE.split(" Seconds per policy")[0],
+    notes = [RANKING_NOTE,
              f"Every model's imagined rollouts judged alike: the success judge ({judge}) on the final imagined "
              "third-person frame decides imagined success for every row, whatever the model's own estimate (its own "
              "success output or progress token, in the table above), so the rows can be compared with each other. "
@@ -501,7 +502,7 @@ def policy_replay_tables(result: RunResult) -> list[Table]:
              "by episode. Accuracy: share of episodes where they agree (bootstrap 95% interval over episodes). "
              "Episodes: counts of the confusion matrix over every policy's episodes (n = all episodes); "
              "(success, failure) is a false negative of the model, (failure, success) a false positive.",
-             RANKING_NOTE.split(" Seconds per policy")[0] + " State-based policies (expert, noise-*) can be "
+             RANKING_NOTE + " State-based policies (expert, noise-*) can be "
              "replayed, so they are ranked here too (a run of their own each).",
              f"The common judge on imagined frames: the success judge ({judge or 'none in this run'}) on each "
              "model's final imagined frame, against the truth of each rollout (the simulator's verdict on the same "

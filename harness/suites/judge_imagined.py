@@ -24,6 +24,7 @@ import math
 
 import numpy as np
 
+from harness.judges import SUCCESS_THRESHOLD
 from harness.results import MetricValue
 from harness.suites.base import RolloutRequest, Suite, capped, ground_truth_chunks
 from harness.suites.controllability import score_open_loop
@@ -63,7 +64,7 @@ def judge_on_imagined(records: list[dict], resamples: int, seed: int) -> dict[st
     by_split = {s: [r for r in records if r.get("split") == s and "success_probability" in r] for s in SPLITS}
     truth = {s: np.array([real_success_at_end(r) for r in rs], bool) for s, rs in by_split.items()}
     prob = {s: np.array([r["success_probability"] for r in rs], float) for s, rs in by_split.items()}
-    raw = {s: prob[s] >= 0.5 for s in SPLITS}
+    raw = {s: prob[s] >= SUCCESS_THRESHOLD for s in SPLITS}
 
     def confusion_entries(split: str, said: np.ndarray, labels: dict) -> None:
         for name, (hit, among) in confusion_masks(truth[split], said).items():
@@ -77,7 +78,7 @@ def judge_on_imagined(records: list[dict], resamples: int, seed: int) -> dict[st
         a, b = fit_platt(prob["train"], truth["train"])
     except ValueError:
         a = b = math.nan
-    calibrated = apply_platt(prob["test"], a, b) >= 0.5 if math.isfinite(a) else None
+    calibrated = apply_platt(prob["test"], a, b) >= SUCCESS_THRESHOLD if math.isfinite(a) else None
     fit = {"calibration": "platt", "a": _json(a), "b": _json(b), "fitted_on": "train",
            "n_fit": int(truth["train"].size)}
     if calibrated is not None:

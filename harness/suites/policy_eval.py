@@ -77,11 +77,18 @@ def ranking_metrics(records: list[dict], resamples: int, seed: int) -> dict[str,
     and, where the records have it, once more from the common judge's verdicts (``common_judge_success``):
     the same keys with ``@common-judge`` appended and labels ``{"estimator": "common-judge"}``."""
     out = _ranking(records, "imagined_success", {}, "", resamples, seed)
-    if records and all("common_judge_success" in r for r in records):
-        judge = {"estimator": COMMON_JUDGE, "judge": records[0].get("common_judge", "success judge")}
+    if (judge := common_judge_labels(records)) is not None:
         out.update(_ranking(records, "common_judge_success", judge, f"@{COMMON_JUDGE}", resamples, seed,
                             with_real=False))
     return out
+
+
+def common_judge_labels(records: list[dict]) -> dict | None:
+    """The labels of the entries computed from the common judge's verdicts, or None when some record has no such
+    verdict (a model's records from before the common judge)."""
+    if not records or not all("common_judge_success" in r for r in records):
+        return None
+    return {"estimator": COMMON_JUDGE, "judge": records[0].get("common_judge", "success judge")}
 
 
 def _ranking(records: list[dict], field: str, extra: dict, suffix: str, resamples: int, seed: int,
@@ -109,13 +116,14 @@ def _ranking(records: list[dict], field: str, extra: dict, suffix: str, resample
     n = len(real_rates)
     r = out["pearson_r" + suffix].value
     lo, hi = metrics.fisher_z_interval(r, n)
-    out["pearson_r_fisher_z" + suffix] = MetricValue("pearson_r_fisher_z", r, lo, hi, n, True, dict(over))
+    out["pearson_r_fisher_z" + suffix] = MetricValue("pearson_r_fisher_z", r, lo, hi, n,
+                                                     higher_is_better("pearson_r_fisher_z"), dict(over))
     p, exact = metrics.permutation_p(real_rates, imagined_rates, "greater", seed=seed)
-    out["permutation_p" + suffix] = MetricValue("permutation_p", p, p, p, n, False,
+    out["permutation_p" + suffix] = MetricValue("permutation_p", p, p, p, n, higher_is_better("permutation_p"),
                                                 {**over, "alternative": "r > 0", "exact": exact})
     lo, hi, per_run = metrics.leave_one_run_out(metrics.pearson_r, real_rates, imagined_rates, runs)
     out["pearson_r_leave_one_run_out" + suffix] = MetricValue(
-        "pearson_r_leave_one_run_out", r, lo, hi, n, True,
+        "pearson_r_leave_one_run_out", r, lo, hi, n, higher_is_better("pearson_r_leave_one_run_out"),
         {**over, "runs": len(set(runs)), "without": {k: (None if math.isnan(v) else v) for k, v in per_run.items()}})
     return out
 
@@ -148,12 +156,13 @@ def replay_metrics(records: list[dict], resamples: int, seed: int) -> dict[str, 
             out[key] = MetricValue("confusion", float(n), float(n), float(n), int(len(records)), True,
                                    {"real": "success" if rs else "failure",
                                     "imagined": "success" if im else "failure"})
-    if records and all("common_judge_success" in r for r in records):
-        out.update(judge_on_imagined_frames(records, resamples, seed))
+    if (judge := common_judge_labels(records)) is not None:
+        out.update(judge_on_imagined_frames(records, judge, resamples, seed))
     return out
 
 
-def judge_on_imagined_frames(records: list[dict], resamples: int, seed: int) -> dict[str, MetricValue]:
+def judge_on_imagined_frames(records: list[dict], labels: dict, resamples: int, seed: int
+                             ) -> dict[str, MetricValue]:
     """The common judge measured on this model's imagined final frames against the truth of each rollout (in
     replay the rollout took the simulator run's actions, so its truth is the real verdict): accuracy, precision
     (real success among the rollouts it calls successful), recall or sensitivity (called successful among the real
@@ -163,7 +172,6 @@ def judge_on_imagined_frames(records: list[dict], resamples: int, seed: int) -> 
 
     real = [bool(r["success"]) for r in records]
     said = [bool(r["common_judge_success"]) for r in records]
-    labels = {"estimator": COMMON_JUDGE, "judge": records[0].get("common_judge", "success judge")}
     return {f"judge_{name}": mean_metric(f"judge_{name}", hit[among].astype(float), labels, resamples, seed)
             for name, (hit, among) in confusion_masks(real, said).items()}
 
