@@ -11,7 +11,10 @@ exactly elsewhere; in a one-chunk probe from real frames the previous frame is t
 
 Every imagined frame depends only on the oracle's frames, so the row is a function of the oracle's rollout: when
 the oracle runs in the same suite the runner derives it from the oracle's rollouts (``derive``) instead of
-simulating again.
+simulating again. In a closed loop (policy evaluation) it is not: the policy acts on the coded frames, so the row
+runs on its own, with exact dynamics and the simulator's success flag; its gap to the oracle is what the
+representation alone costs the policy's actions (the observation shift), and its gap to the model is the
+model's dynamics.
 """
 
 from __future__ import annotations
@@ -56,7 +59,8 @@ class CodedOracle(WorldModel, abstract=True):
         return f"{self.name} ({self.code_name}{how})"
 
     def capabilities(self) -> Capabilities:
-        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True,
+        # success: the simulator's flag, as the oracle's; in a closed loop only what the policy sees differs
+        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True, success=True,
                             resolutions=(self.resolution,))
 
     def start(self, batch: RolloutStart) -> None:
@@ -66,7 +70,7 @@ class CodedOracle(WorldModel, abstract=True):
     def step(self, actions: np.ndarray) -> Prediction:
         pred = self.oracle.step(actions)
         frames = {v: self.after(self._s[v], f) for v, f in pred.frames.items()}
-        return Prediction(session_ids=pred.session_ids, frames=frames, progress=pred.progress)
+        return Prediction(session_ids=pred.session_ids, frames=frames, progress=pred.progress, success=pred.success)
 
     def derive(self, outputs: list[RolloutOutput]) -> list[RolloutOutput]:
         """The oracle's rollouts with every imagined frame (not the real o_0 at index 0) as sessions would have

@@ -213,6 +213,10 @@ class PolicyConfig:
     # imagined rollouts a job runs as one batch of sessions (a world model's throughput grows with the batch; the
     # jobs are what an executor spreads over its workers)
     sessions_per_job: int = 15
+    # the rows that explain a closed-loop failure, beside each model (policy-eval only): its reference rows run in
+    # the closed loop (tokenized-oracle, vae-oracle: exact dynamics, the policy sees the simulator through the
+    # model's code) and its no-memory variant (Fig. 6's w/o history); each costs about one more model's rollouts
+    explaining_rows: bool = True
 
     def __post_init__(self) -> None:
         checks = [
@@ -244,6 +248,7 @@ class PolicyConfig:
             (self.episodes_per_task >= 1, "episodes_per_task", ">= 1"),
             (self.max_steps >= 1, "max_steps", ">= 1"),
             (self.sessions_per_job >= 1, "sessions_per_job", ">= 1"),
+            (isinstance(self.explaining_rows, bool), "explaining_rows", "true or false"),
         ]
         for ok, key, expected in checks:
             if not ok:

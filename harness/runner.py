@@ -109,6 +109,9 @@ class PlannedModel:
     #: what the model was loaded from (None for the reference rows another model brings along): a worker in
     #: another process builds it again from this (``harness.policy_eval``)
     context: LoadContext | None = None
+    #: the row whose model brings this reference row along (``WorldModel.reference_models``); a worker rebuilds
+    #: that model and takes the reference from it
+    brought_by: "PlannedModel | None" = None
 
 
 def ensure_dataset(profile: Profile, env: str | None, dataset: str | Path | None, show_progress: bool,
@@ -226,13 +229,14 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
         if why:
             skipped[name] = "; ".join(why)
             continue
-        planned.append(PlannedModel(model, model.result_key, ctx))
+        own = PlannedModel(model, model.result_key, ctx)
+        planned.append(own)
         for reference in model.reference_models():  # e.g. tokenized-oracle beside dworldeval
             if any(pm.key == reference.result_key for pm in planned):
                 continue  # one row per reference: the baselines of one dataset share their VAE and its vae-oracle
             if not reference.capabilities().problems(views, ev.chunk, reader.resolution,
                                                      need_progress=suite.need_progress):
-                planned.append(PlannedModel(reference, reference.result_key))
+                planned.append(PlannedModel(reference, reference.result_key, brought_by=own))
         if suite.runs_no_memory_variant and caps.no_memory_variant:
             ablation = model.without_memory()
             planned.append(PlannedModel(ablation, ablation.result_key, ctx))
@@ -244,6 +248,8 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
 #: run.json's record of the success judge: written when a model first needs it (a run of models with a progress
 #: output trains no judge), then every later call that judges must use the same one
 JUDGE_KEY = "success_judge"
+#: run.json's models (policy suites: registry key -> adapter, variant, checkpoint): a later call may add models
+MODELS_KEY = "models"
 
 
 def _check_run_dir(run_dir: Path, fingerprint: dict, overwrite: bool, judge: dict | None = None) -> None:
@@ -261,11 +267,21 @@ def _check_run_dir(run_dir: Path, fingerprint: dict, overwrite: bool, judge: dic
     if path.exists():
         old = json.loads(path.read_text())
         diff = sorted(k for k in set(old) | set(fingerprint)
-                      if k != JUDGE_KEY and old.get(k) != fingerprint.get(k))
+                      if k not in (JUDGE_KEY, MODELS_KEY) and old.get(k) != fingerprint.get(k))
+        was, now = [old.get(k) for k in diff], [fingerprint.get(k) for k in diff]
+        # a run may gain models: the ones it already has must be the same (checkpoint, variant)
+        old_models, new_models = old.get(MODELS_KEY, {}), fingerprint.get(MODELS_KEY, {})
+        changed = sorted(m for m in set(old_models) & set(new_models) if old_models[m] != new_models[m])
+        if changed:
+            diff.append(f"models ({', '.join(changed)})")
+            was.append({m: old_models[m] for m in changed})
+            now.append({m: new_models[m] for m in changed})
         if diff:
             raise ConfigError(f"{run_dir} holds a run with different {', '.join(diff)} "
-                              f"(was {[old.get(k) for k in diff]}, now {[fingerprint.get(k) for k in diff]}); "
-                              "use another --out, or --overwrite to discard it")
+                              f"(was {was}, now {now}); use another --out, or --overwrite to discard it")
+        if set(new_models) - set(old_models):
+            old = {**old, MODELS_KEY: {**old_models, **new_models}}
+            path.write_text(json.dumps(old, indent=1) + "\n")
         if judge is not None and JUDGE_KEY in old and old[JUDGE_KEY] != judge:
             raise ConfigError(f"{run_dir} holds imagined successes judged by {old[JUDGE_KEY]}, not by this call's "
                               f"judge {judge} (retrained?); use another --out, or --overwrite to discard the run")

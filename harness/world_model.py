@@ -141,6 +141,10 @@ class LoadContext:
     device: str = "cpu"
 
 
+#: the variant of a model without its memory (``WorldModel.without_memory``: the Table 2 and Fig. 6 ablation)
+NO_MEMORY = "no-memory"
+
+
 class WorldModel(abc.ABC):
     """Base class of every adapter. Set ``name`` (= registry key); implement the three abstract methods."""
 
@@ -224,7 +228,7 @@ class WorldModel(abc.ABC):
     def display_name(self) -> str:
         if self.variant is None:
             return self.name
-        return f"{self.name} (w/o memory)" if self.variant == "no-memory" else f"{self.name} ({self.variant})"
+        return f"{self.name} (w/o memory)" if self.variant == NO_MEMORY else f"{self.name} ({self.variant})"
 
     @property
     def result_key(self) -> str:

@@ -142,7 +142,9 @@ def judge_note(result: RunResult, keys: list[str]) -> str | None:
 
 
 #: the reference rows' roles in a ranking (the video tables' "floor" oracle is the ceiling here)
-POLICY_ROLES = {"oracle": "ceiling: the simulator itself", "copy-last": "no-dynamics baseline"}
+POLICY_ROLES = {"oracle": "ceiling: the simulator itself", "copy-last": "no-dynamics baseline",
+                "tokenized-oracle": "exact dynamics, seen through the model's tokens",
+                "vae-oracle": "exact dynamics, seen through the baselines' VAE"}
 
 
 def model_label(model: ModelResult) -> str:
@@ -190,6 +192,17 @@ BASELINE_NOTES = {
 }
 
 
+#: the closed-loop reference rows (``[policies] explaining_rows``): what each one is
+EXPLAINING_NOTES = {
+    "tokenized-oracle": "the simulator executes the policy's actions, and the policy sees its frames encoded and "
+                        "decoded by dworldeval's own tokenizer; the simulator's flag decides",
+    "vae-oracle": "the same through the baselines' shared VAE",
+}
+EXPLAINING = ("Their gap to the oracle is what the model's representation alone does to the policy (observation "
+              "shift, dynamics exact); the model's gap to them is its dynamics. A \"w/o memory\" row is the model "
+              "without its history frames (Fig. 6 b-d).")
+
+
 def policy_notes(result: RunResult, keys: list[str], bold: str | None, estimator: str | None = None) -> list[str]:
     """The notes every policy table carries: bold, judges, the reference rows, undefined r, skipped models
     (``estimator``: the table's rates are the common judge's, not each model's own)."""
@@ -201,6 +214,8 @@ def policy_notes(result: RunResult, keys: list[str], bold: str | None, estimator
     for adapter, text in BASELINE_NOTES.items():
         notes.append(f"{adapter}: {text}." if adapter in adapters else
                      f"No {adapter} row: this run did not include the {adapter} adapter, which {text}.")
+    if coded := sorted(adapters & set(EXPLAINING_NOTES)):
+        notes.append(" ".join(f"{adapter}: {EXPLAINING_NOTES[adapter]}." for adapter in coded) + " " + EXPLAINING)
     notes += undefined_r_notes(result, keys, estimator)
     if bad := real_rates_disagree(result):
         notes.append("Real success differs between the models' entries for " + ", ".join(bad) + "; the first "

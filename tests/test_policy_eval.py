@@ -228,3 +228,79 @@ def test_oracle_closed_loop_acts_bitwise_as_the_simulator_run(trained, smoke_pro
         assert i["progress"] == r["progress"] and i["model_success"] == r["success"]
         moved += int(np.abs(ra["actions"]).max() > 0)
     assert moved == len(episodes)  # the policy acted (a policy of zeros would pass trivially)
+
+
+def test_explaining_rows_join_a_finished_run_with_exact_dynamics(trained, smoke_profile, suite_dataset, tmp_path,
+                                                                 dworldeval_smoke):
+    """The rows that explain a closed-loop failure: with ``[policies] explaining_rows`` a run gains dworldeval's
+    tokenized-oracle rows (the simulator executes the policy's actions, the policy sees the simulator's frames
+    through dworldeval's tokenizer) and dworldeval without memory, while the rows it already has are read back,
+    not imagined again."""
+    import dataclasses
+
+    from harness.envs import make_env
+    from harness.policy_eval.runner import _episodes, imagined_dir, read_episode_npz
+    from harness.results import RunResult
+
+    reader, root, ids, _ = trained
+    ctx, _ = dworldeval_smoke
+    kw = dict(models=["oracle", "dworldeval"], policies=ids[:2], checkpoints={"dworldeval": ctx.checkpoint_dir})
+    first = _run("policy-eval", tmp_path, smoke_profile, suite_dataset, **kw)
+    assert not smoke_profile.policies.explaining_rows
+    assert set(RunResult.load(first).models) == {"oracle", "dworldeval"}
+    before = _records(first)
+
+    explaining = dataclasses.replace(smoke_profile, policies=dataclasses.replace(smoke_profile.policies,
+                                                                                  explaining_rows=True))
+    run = _run("policy-eval", tmp_path, explaining, suite_dataset, **kw)
+    assert run == first
+    res = RunResult.load(run)
+    rows = {"tokenized-oracle", "tokenized-oracle[residual]", "dworldeval[no-memory]"}
+    assert set(res.models) == {"oracle", "dworldeval"} | rows
+    recs = _records(run)
+    assert recs[:len(before)] == before  # the finished rows were not imagined again
+    assert {(r["model"]) for r in recs[len(before):]} == rows
+    assert res.models["dworldeval[no-memory]"].display_name.endswith("(w/o memory)")
+    assert {res.models[k].progress_judge for k in ("tokenized-oracle", "tokenized-oracle[residual]")} == \
+        {"own success output"}
+    from reports.policy_tables import policy_eval_tables
+    from reports.render import to_markdown
+
+    ranking = to_markdown(policy_eval_tables(res)[0])
+    assert "exact dynamics, seen through the model's tokens" in ranking and "(observation shift" in ranking
+
+    # exact dynamics: the simulator, replaying the actions the policy took on the coded frames, ends where the
+    # row says (its success flag); the policy saw other pixels than the oracle's, so it acted otherwise somewhere
+    episodes = {e.key: e for e in _episodes(reader, reader.config["env"], smoke_profile.policies,
+                                            smoke_profile.eval.chunk)}
+    env = make_env(reader.config["env"], resolution=reader.resolution, views=reader.views)
+    differs = 0
+    try:
+        for r in (r for r in recs if r["model"] == "tokenized-oracle"):
+            actions = read_episode_npz(imagined_dir(run, "tokenized-oracle", r["policy"]), r["episode"])["actions"]
+            oracle = read_episode_npz(imagined_dir(run, "oracle", r["policy"]), r["episode"])["actions"]
+            differs += int(not np.array_equal(actions, oracle))
+            e = episodes[r["episode"]]
+            env.reset(e.task, e.seed)
+            for a in actions.reshape(-1, actions.shape[-1]):
+                res_ = env.step(a)
+            assert bool(res_.success) == r["imagined_success"]
+    finally:
+        env.close()
+    assert differs > 0
+
+
+def test_a_run_directory_gains_models_but_keeps_the_ones_it_has(tmp_path):
+    from harness.runner import RUN_CONFIG, _check_run_dir
+
+    fp = {"suite": "policy-eval", "models": {"oracle": {"adapter": "oracle", "variant": None}}}
+    _check_run_dir(tmp_path, fp, overwrite=False)
+    more = {**fp, "models": {**fp["models"], "copy-last": {"adapter": "copy-last", "variant": None}}}
+    _check_run_dir(tmp_path, more, overwrite=False)
+    assert set(json.loads((tmp_path / RUN_CONFIG).read_text())["models"]) == {"oracle", "copy-last"}
+    _check_run_dir(tmp_path, fp, overwrite=False)  # a later call with fewer models resumes too
+    retrained = {**fp, "models": {"oracle": {"adapter": "oracle", "variant": None, "trained": "other"}}}
+    with pytest.raises(ConfigError, match=r"different models \(oracle\)"):
+        _check_run_dir(tmp_path, retrained, overwrite=False)
+    with pytest.raises(ConfigError, match="different suite"):
+        _check_run_dir(tmp_path, {**fp, "suite": "policy-replay"}, overwrite=False)

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from adapters.dworldeval.config import DWorldEvalConfig, lever_labels
-from harness.world_model import Capabilities, LoadContext, Prediction, RolloutStart, WorldModel
+from harness.world_model import NO_MEMORY, Capabilities, LoadContext, Prediction, RolloutStart, WorldModel
 
 if TYPE_CHECKING:
     from adapters.dworldeval.model import DWorldEvalModel
@@ -30,7 +30,7 @@ class DWorldEvalAdapter(WorldModel):
 
     def __init__(self, model: DWorldEvalModel, use_memory: bool = True, seed: int = 0, recipe: str = "") -> None:
         self.model, self.use_memory, self.seed, self.recipe = model, use_memory, seed, recipe
-        self.variant = None if use_memory else "no-memory"
+        self.variant = None if use_memory else NO_MEMORY
         self._s = None
 
     # ---- training / loading ----------------------------------------------------------------------------

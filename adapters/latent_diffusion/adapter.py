@@ -17,7 +17,7 @@ from typing import ClassVar
 import numpy as np
 
 from adapters.latent_diffusion.config import Design, LatentVideoConfig
-from harness.world_model import Capabilities, LoadContext, Prediction, RolloutStart, WorldModel
+from harness.world_model import NO_MEMORY, Capabilities, LoadContext, Prediction, RolloutStart, WorldModel
 
 
 class LatentVideoAdapter(WorldModel, abstract=True):
@@ -27,7 +27,7 @@ class LatentVideoAdapter(WorldModel, abstract=True):
 
     def __init__(self, model, use_memory: bool = True, seed: int = 0, recipe: str = "") -> None:
         self.model, self.use_memory, self.seed, self.recipe = model, use_memory, seed, recipe
-        self.variant = None if use_memory else "no-memory"
+        self.variant = None if use_memory else NO_MEMORY
         self._s = None
 
     # ---- training / loading ----------------------------------------------------------------------------

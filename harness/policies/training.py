@@ -40,7 +40,7 @@ from harness.policies.learned import WEIGHTS, build_network, policy_root
 
 RESUME_EVERY = 200
 #: [policies] keys of how policies are evaluated, not trained: trained policies stay valid when they change
-EVALUATION_KEYS = frozenset({"episodes_per_task", "max_steps", "sessions_per_job"})
+EVALUATION_KEYS = frozenset({"episodes_per_task", "max_steps", "sessions_per_job", "explaining_rows"})
 TRAIN_DIR = ".train"
 COMPLETE = "complete.json"
 SUMMARY = "summary.json"

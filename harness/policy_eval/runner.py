@@ -36,7 +36,7 @@ from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, EvalEpisode,
 from harness.policy_eval.executors import Executor, make_executor
 from harness.policy_eval.worker import ModelSpec, WorkerSpec
 from harness.results import ModelResult, RunResult
-from harness.world_model import AdapterOutputError
+from harness.world_model import NO_MEMORY, AdapterOutputError
 
 #: what decided the oracle's (any model with a success output's) imagined success
 MODEL_VERDICT_JUDGE = "own success output"
@@ -96,10 +96,29 @@ def policy_identity(policy_id: str, source: str) -> dict:
             "weights_sha256": sha256_file(Path(source) / "policy.safetensors")}
 
 
+def closed_loop_rows(planned: list, suite_obj, cfg) -> list:
+    """The rows a closed-loop suite runs of what ``harness.runner._load_models`` planned: every model, and the
+    rows that explain its closed-loop failure when the suite runs them and ``[policies] explaining_rows`` is on:
+    its reference rows (exact dynamics, observations through its code) and its no-memory variant. Otherwise
+    neither: a reference row in a replay is the simulator again."""
+    explain = suite_obj.runs_reference_rows and cfg.explaining_rows
+    return [pm for pm in planned
+            if explain or (pm.brought_by is None and pm.model.variant != NO_MEMORY)]
+
+
+def model_spec(pm) -> ModelSpec:
+    """How a worker builds the row: a reference row from the model that brings it."""
+    if pm.brought_by is not None:
+        owner = pm.brought_by
+        return ModelSpec(owner.model.name, owner.model.variant, owner.context, reference=pm.key)
+    return ModelSpec(pm.model.name, pm.model.variant, pm.context)
+
+
 def model_identity(pm) -> dict:
     """A world model's identity in a run's fingerprint: its adapter, variant and checkpoint (the directory and the
-    digest of its finished-training record, which changes when it is retrained)."""
-    ctx = pm.context
+    digest of its finished-training record, which changes when it is retrained); a reference row's checkpoint is
+    that of the model that brings it (its code)."""
+    ctx = pm.context if pm.brought_by is None else pm.brought_by.context
     out = {"adapter": pm.model.name, "variant": pm.model.variant}
     if ctx is not None and ctx.checkpoint_dir is not None:
         from harness.training import COMPLETE
@@ -276,7 +295,7 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     policy_views = _policy_views(policy_sources)
     needed = tuple(dict.fromkeys([*policy_views, third]))
     planned, skipped = base._load_models(models, suite_obj, prof, reader, needed, show_progress, say, checkpoints)
-    planned = [pm for pm in planned if pm.context is not None]  # reference rows that ride along are not ranked
+    planned = closed_loop_rows(planned, suite_obj, cfg)
     # One common judge for every model (docs/protocols.md#policy-evaluation): it decides for the models without a
     # success or progress output, and judges every other model's imagined rollouts too, beside their own estimate,
     # so that r and MMRV compare across rows.
@@ -298,12 +317,12 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
                                          "records_version": RECORDS_VERSION,
                                          "policies": identities, "bootstrap": prof.eval.bootstrap_resamples,
                                          "seed": prof.eval.seed, "sessions_per_job": cfg.sessions_per_job,
-                                         "models": {pm.key: model_identity(pm) for pm in planned}}))
+                                         base.MODELS_KEY: {pm.key: model_identity(pm) for pm in planned}}))
     base._check_run_dir(run_dir, fingerprint, overwrite, judge.identity() if judge is not None else None)
     log = base.EpisodeLog(run_dir / base.EPISODES)
     spec = WorkerSpec(env=env_name, resolution=reader.resolution, views=tuple(reader.views),
                       third_person_view=third, chunk=chunk, policies=policy_sources,
-                      models={pm.key: ModelSpec(pm.model.name, pm.model.variant, pm.context) for pm in planned},
+                      models={pm.key: model_spec(pm) for pm in planned},
                       threads=cfg.threads)
     ex = make_executor(executor, address, workers) if isinstance(executor, str) else executor
     try:

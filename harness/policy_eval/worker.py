@@ -27,17 +27,21 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from harness.errors import ConfigError
 from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, Job
-from harness.world_model import EpisodeContext, LoadContext, RolloutStart, validate_prediction
+from harness.world_model import NO_MEMORY, EpisodeContext, LoadContext, RolloutStart, validate_prediction
 
 
 @dataclass
 class ModelSpec:
-    """How a worker builds one world model: its adapter's registry name, the variant, and the load context."""
+    """How a worker builds one world model: its adapter's registry name, the variant, and the load context; for a
+    reference row (``reference``: its result key) those of the model that brings it, which the worker loads and
+    takes the row from (``WorldModel.reference_models``)."""
 
     adapter: str
     variant: str | None
     context: LoadContext
+    reference: str | None = None
 
 
 @dataclass
@@ -70,6 +74,7 @@ class EvalWorker:
         self._envs: dict[str, object] = {}
         self._models: dict[str, object] = {}
         self._policies: dict[str, object] = {}
+        self._parents: list = []  # the models that brought reference rows along
 
     # ---- what a worker keeps ---------------------------------------------------------------------------------
     def env(self):
@@ -95,14 +100,22 @@ class EvalWorker:
 
             ms = self.spec.models[key]
             model = ADAPTERS.get(ms.adapter).load(ms.context)
-            if ms.variant == "no-memory":
+            if ms.variant == NO_MEMORY:
                 model = model.without_memory()
+            if ms.reference is not None:
+                rows = {r.result_key: r for r in model.reference_models()}
+                if ms.reference not in rows:
+                    raise ConfigError(f"{ms.adapter} ({ms.context.checkpoint_dir}) brings no reference row "
+                                      f"{ms.reference!r}; it brings {', '.join(rows) or 'none'}")
+                self._parents.append(model)  # it holds the code the row's frames pass through
+                model = rows[ms.reference]
             self._models[key] = model
         return self._models[key]
 
     def close(self) -> None:
-        for m in self._models.values():
+        for m in (*self._models.values(), *self._parents):
             m.close()
+        self._parents.clear()
         for e in self._envs.values():
             e.close()
         self._models.clear()

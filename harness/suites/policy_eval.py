@@ -41,6 +41,9 @@ class ClosedLoopSuite(Suite, abstract=True):
     mode: ClassVar[str] = "closed-loop"
     #: policies that act on images only (closed loop) or any policy (replay)
     learned_policies_only: ClassVar[bool] = True
+    #: whether the rows that explain a closed-loop failure run too (``[policies] explaining_rows``): each model's
+    #: reference rows in the closed loop and its no-memory variant (``harness.policy_eval.runner.closed_loop_rows``)
+    runs_reference_rows: ClassVar[bool] = False
     uses_imagined_success = True
 
     def requests(self, ctx):
@@ -178,6 +181,8 @@ def judge_on_imagined_frames(records: list[dict], labels: dict, resamples: int, 
 
 class PolicyEvalSuite(ClosedLoopSuite):
     name = "policy-eval"
+    runs_reference_rows = True
+    runs_no_memory_variant = True  # Fig. 6's w/o history, when [policies] explaining_rows is on
     paper_tables = ("Fig. 6",)
     report_tables = "reports.policy_tables:policy_eval_tables"
     report_figures = (("reports.policy_figures:ranking_scatter", "Real vs imagined success per policy (Fig. 6)"),
