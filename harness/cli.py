@@ -99,7 +99,7 @@ def cmd_run(args) -> int:
     envs = list(_csv(args.env) or ())
     common = dict(models=list(_csv(args.models)) if args.models else None, profile=_profile(args), out=args.out,
                   require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
-                  show_progress=not args.quiet, report=not args.no_report, say=_say)
+                  show_progress=not args.quiet, report=not args.no_report, say=_say, device=args.device)
     checkpoints = {}
     for item in args.checkpoint:
         name, sep, path = item.partition("=")
@@ -146,6 +146,9 @@ def cmd_run(args) -> int:
     return 0
 
 
+DEVICE_HELP = "where models train and imagine: auto (a CUDA GPU when torch sees one, else the CPU), cpu, cuda, cuda:N"
+
+
 def _profile(args):
     from harness.config import load_profile
 
@@ -175,7 +178,7 @@ def cmd_train(args) -> int:
         raise HarnessError(f"world model {args.model!r} is not trainable (nothing to train)")
     prof = _profile(args)
     reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
-    ctx = load_context(prof, reader, checkpoint_dir(args.model, prof.name, reader.recipe_hash))
+    ctx = load_context(prof, reader, checkpoint_dir(args.model, prof.name, reader.recipe_hash), device=args.device)
     train_model(cls, ctx, resume=not args.restart, show_progress=not args.quiet, say=_say)
     return 0
 
@@ -231,7 +234,8 @@ def cmd_reproduce(args) -> int:
                          models=list(_csv(args.models)) if args.models else None,
                          policies=list(_csv(args.policies)) if args.policies else None, executor=args.executor,
                          address=args.address, workers=args.workers,
-                         require_pretrained=args.require_pretrained_lpips, show_progress=not args.quiet, say=_say)
+                         require_pretrained=args.require_pretrained_lpips, show_progress=not args.quiet, say=_say,
+                         device=args.device)
     print(html)
     return 0 if ok else 1
 
@@ -416,6 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
     how.add_argument("--checkpoint", action="append", default=[], metavar="MODEL=DIR",
                      help="score this checkpoint directory of a trainable model instead of the profile's own "
                      "(repeatable; it is loaded as it is, never trained)")
+    how.add_argument("--device", default="auto", metavar="DEV", help=DEVICE_HELP)
     how.add_argument("--require-pretrained-lpips", action="store_true",
                      help="fail instead of falling back to a random AlexNet backbone (lpips[alex-random])")
     how.add_argument("--overwrite", action="store_true", help="discard an existing run directory")
@@ -431,6 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--model", required=True, metavar="NAME")
     _add_data_args(t)
     t.add_argument("--restart", action="store_true", help="ignore an unfinished checkpoint")
+    t.add_argument("--device", default="auto", metavar="DEV", help=DEVICE_HELP)
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.set_defaults(func=cmd_train)
 
@@ -451,6 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--executor", default="local", choices=("local", "ray"), help="for the policy-evaluation steps")
     rp.add_argument("--address", metavar="ADDR", help="with --executor ray: a running Ray cluster")
     rp.add_argument("--workers", type=int, metavar="N", help="with --executor ray: the number of actors")
+    rp.add_argument("--device", default="auto", metavar="DEV", help=DEVICE_HELP)
     rp.add_argument("--require-pretrained-lpips", action="store_true",
                     help="fail instead of falling back to a random AlexNet backbone (lpips[alex-random])")
     rp.add_argument("--quiet", action="store_true", help="no progress bars")

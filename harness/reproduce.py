@@ -52,7 +52,8 @@ LOG = "reproduce.json"
 def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, out: str | Path | None = None,
               steps: list[str] | None = None, models: list[str] | None = None, policies: list[str] | None = None,
               executor: str = "local", address: str | None = None, workers: int | None = None,
-              require_pretrained: bool = False, show_progress: bool = True, say=print) -> tuple[Path, bool]:
+              require_pretrained: bool = False, show_progress: bool = True, say=print,
+              device: str = "auto") -> tuple[Path, bool]:
     """Run the steps (all by default) into ``out`` and build the combined report; returns (report.html, all
     steps succeeded). ``models``: the world models of every step (default: every registered model that can run
     it, as ``harness run``); ``policies``: those the policy steps rank (default: the profile's learned ones)."""
@@ -87,7 +88,7 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
         t0 = time.time()
         try:
             common = dict(profile=prof, out=run_dir, show_progress=show_progress, say=say, models=models,
-                          require_pretrained=require_pretrained)
+                          require_pretrained=require_pretrained, device=device)
             if step.over_platforms:
                 run_over_platforms(step.suite, list(envs), **common)
                 entry["platforms"] = list(envs)

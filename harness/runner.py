@@ -178,16 +178,20 @@ def dataset_identity(reader: DatasetReader, profile: Profile, say=print) -> dict
     return identity
 
 
-def load_context(profile: Profile, reader: DatasetReader, checkpoint: Path | None = None) -> LoadContext:
-    """What a model is built from for this profile and dataset."""
+def load_context(profile: Profile, reader: DatasetReader, checkpoint: Path | None = None,
+                 device: str = "auto") -> LoadContext:
+    """What a model is built from for this profile and dataset, on ``device`` (``harness.compute.resolve_device``:
+    every adapter trains and imagines there)."""
+    from harness.compute import resolve_device
+
     return LoadContext(profile=profile, dataset_dir=reader.root, recipe_hash=reader.recipe_hash,
                        resolution=reader.resolution, views=reader.views,
                        action_dim=int(reader.load_episode(reader.episodes()[0], views=()).actions.shape[1]),
-                       checkpoint_dir=checkpoint)
+                       checkpoint_dir=checkpoint, device=resolve_device(device))
 
 
 def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader: DatasetReader, views,
-                 show_progress: bool, say, checkpoints: dict[str, Path] | None = None
+                 show_progress: bool, say, checkpoints: dict[str, Path] | None = None, device: str = "auto"
                  ) -> tuple[list[PlannedModel], dict[str, str]]:
     explicit = names is not None
     checkpoints = dict(checkpoints or {})
@@ -199,7 +203,7 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
         if not ADAPTERS.get(name).trainable:
             raise ConfigError(f"--checkpoint {name}=...: {name!r} is not a trainable model; it has no checkpoint")
     ev, planned, skipped, problems = profile.eval, [], {}, []
-    base = load_context(profile, reader)
+    base = load_context(profile, reader, device=device)
     for name in names:
         cls = ADAPTERS.get(name)
         if name in checkpoints:  # a checkpoint the user names is scored as it is, never trained here
@@ -341,7 +345,7 @@ def _save_strip(run_dir: Path, key: str, req, output, gt: np.ndarray, view: str,
 def run_suite(suite: str, models: list[str] | None = None, profile: str | Profile = "quick", env: str | None = None,
               out: str | Path | None = None, dataset: str | Path | None = None, require_pretrained: bool = False,
               overwrite: bool = False, show_progress: bool = True, report: bool = True, say=print,
-              checkpoints: dict[str, str | Path] | None = None) -> Path:
+              checkpoints: dict[str, str | Path] | None = None, device: str = "auto") -> Path:
     """Run ``suite`` for ``models`` (default: every registered adapter that can run it); return the run dir.
 
     ``checkpoints``: model name -> checkpoint directory to score instead of the profile's own (``harness run
@@ -363,9 +367,12 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     label = env or env_name  # the platform, or the profile's dataset of that name on it (Table 4's row group)
     third = third_person_view(reader)
     views = suite_obj.views(reader.views, third)
-    net = metrics.lpips_net(require_pretrained=require_pretrained)
+    from harness.compute import resolve_device
+
+    net = metrics.lpips_net(require_pretrained=require_pretrained, device=resolve_device(device))
     identity = dataset_identity(reader, prof, say)
-    planned, skipped = _load_models(models, suite_obj, prof, reader, views, show_progress, say, checkpoints)
+    planned, skipped = _load_models(models, suite_obj, prof, reader, views, show_progress, say, checkpoints,
+                                    device)
     judged = _judged_keys(suite_obj, planned)
     judge = None
     if judged:  # models without a progress output: the success judge decides their imagined success

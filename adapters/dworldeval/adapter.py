@@ -44,13 +44,14 @@ class DWorldEvalAdapter(WorldModel):
         history_view = env_backend_class(env).third_person_view or ctx.views[0]
         return train(ctx.profile.model_config(cls.name), ctx.dataset_dir, ctx.checkpoint_dir, history_view,
                      resume=resume, show_progress=show_progress,
-                     log=lambda m: print(f"harness: {m}", flush=True), eval_chunk=ctx.profile.eval.chunk)
+                     log=lambda m: print(f"harness: {m}", flush=True), eval_chunk=ctx.profile.eval.chunk,
+                     device=ctx.device)
 
     @classmethod
     def load(cls, ctx: LoadContext) -> "DWorldEvalAdapter":
         from adapters.dworldeval.model import DWorldEvalModel
 
-        return cls(DWorldEvalModel.load(ctx.checkpoint_dir), recipe=ctx.profile.name)
+        return cls(DWorldEvalModel.load(ctx.checkpoint_dir, device=ctx.device), recipe=ctx.profile.name)
 
     def reference_models(self) -> list[WorldModel]:
         """The tokenized-oracle rows: what this checkpoint's tokens alone cost (``reference.py``). Image-code
@@ -87,9 +88,8 @@ class DWorldEvalAdapter(WorldModel):
 
     # ---- sessions --------------------------------------------------------------------------------------
     def start(self, batch: RolloutStart) -> None:
-        import torch
-
         from adapters.dworldeval.image_tokenizer import downsample_frames
+        from harness.compute import device_generator
 
         m = self.model
         b = batch.batch_size
@@ -103,7 +103,7 @@ class DWorldEvalAdapter(WorldModel):
             "frames": {v: np.array(batch.frames[v], copy=True) for v in m.views} if m.change is not None else None,
             # memory: (frame index, history codes) of every frame so far; the window picks t - kΔ from it
             "memory": [{0: hist0[i]} for i in range(b)],
-            "gen": torch.Generator().manual_seed(self.seed),
+            "gen": device_generator(m.device, self.seed),  # sampling draws where the model is
         }
 
     def step(self, actions: np.ndarray) -> Prediction:

@@ -347,9 +347,9 @@ def evaluate(model: ChangeTokenizer, reader, views, chunk: int, split: str = "te
 
 def train_change_tokenizer(reader, cfg: ChangeTokenizerConfig, out_dir, views, chunks: tuple[int, int],
                            eval_chunk: int, resume: bool = True, show_progress: bool = True,
-                           time_budget_s: float | None = None, log=print) -> dict:
-    """Train on windows of the training split (Δ drawn from ``chunks``, every view), resuming from ``out_dir``;
-    evaluate on the test split at ``eval_chunk``. Returns the summary, also in SUMMARY_FILE."""
+                           time_budget_s: float | None = None, log=print, device: str = "cpu") -> dict:
+    """Train on windows of the training split (Δ drawn from ``chunks``, every view) on ``device``, resuming from
+    ``out_dir``; evaluate on the test split at ``eval_chunk``. Returns the summary, also in SUMMARY_FILE."""
     from tqdm import tqdm
 
     out_dir, t_start = Path(out_dir), time.time()
@@ -357,6 +357,7 @@ def train_change_tokenizer(reader, cfg: ChangeTokenizerConfig, out_dir, views, c
         torch.manual_seed(cfg.seed)
         model = ChangeTokenizer(cfg)
     model.tokens_shape(reader.resolution)
+    model.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.99), weight_decay=1e-4)
     step, seconds, rng = 0, 0.0, np.random.default_rng(cfg.seed)
     if resume and (out_dir / f"{CHECKPOINT}.json").is_file():
@@ -384,7 +385,8 @@ def train_change_tokenizer(reader, cfg: ChangeTokenizerConfig, out_dir, views, c
         if time_budget_s is not None and seconds + elapsed >= time_budget_s:
             stopped = "time_budget"
             break
-        frames = [_to_float(x) for x in _windows(seqs, rng, cfg.batch_size, chunks, cfg.unroll)]
+        frames = [_to_float(torch.from_numpy(x).to(device)) for x in _windows(seqs, rng, cfg.batch_size, chunks,
+                                                                                cfg.unroll)]
         frac = budget_fraction(step, cfg.steps, seconds + elapsed,
                                None if time_budget_s is None else time_budget_s)
         for g in opt.param_groups:

@@ -15,6 +15,7 @@ from harness.errors import ConfigError
 
 
 TARGET_CODES = ("frame", "change")
+ACTION_SLOTS = ("fitted", "bound")  # DWorldEvalConfig.action_slots
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,10 @@ class DWorldEvalConfig:
     # merged tokens too rare for a small model to learn what they do)
     fast_vocab_size: int = 512
     fast_scale: float = 10.0
+    # the action segment's length: "fitted", the longest encoding among the training chunks (the shortest
+    # sequence; an unseen chunk that needs more tokens loses its tail, counted in the training summary), or
+    # "bound", chunk_max x action_dim, the longest any chunk of up to chunk_max steps can need (nothing truncated)
+    action_slots: str = "fitted"
     # -- sequence --
     history_frames: int = 4  # K (Sec. 3.2.2, App. A); 0 disables memory
     history_resolution: int = 32  # reduced resolution of history keyframes (Sec. 3.2.2)
@@ -115,6 +120,7 @@ class DWorldEvalConfig:
             (self.steps >= 0 and self.tokenizer_steps >= 0, "steps", ">= 0"),
             (self.precision in ("auto", "bf16", "fp32"), "precision", 'one of "auto", "bf16", "fp32"'),
             (self.fast_vocab_size >= 0, "fast_vocab_size", ">= 0 (0: the alphabet size, no BPE merges)"),
+            (self.action_slots in ACTION_SLOTS, "action_slots", f"one of {', '.join(map(repr, ACTION_SLOTS))}"),
             (0.0 <= self.full_mask_share <= 1.0, "full_mask_share", "in [0, 1]"),
             (self.changed_cell_weight > 0.0, "changed_cell_weight", "> 0 (1: the paper's uniform weight)"),
             (0.0 <= self.action_dropout <= 1.0, "action_dropout", "in [0, 1]"),

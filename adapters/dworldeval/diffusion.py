@@ -108,8 +108,15 @@ def mdd_loss(model, tokens: torch.Tensor, w_visual: float, w_progress: float, mi
         vis_acc = ((vis_logits.argmax(-1) == vis_y) & masked[:, :-1]).sum() / masked[:, :-1].sum().clamp(min=1)
         prog_mask = masked[:, -1]
         prog_acc = ((prog_logits.argmax(-1) == prog_y) & prog_mask).sum() / prog_mask.sum().clamp(min=1)
-    return loss, {"loss": float(loss.detach()), "visual_acc": float(vis_acc), "progress_acc": float(prog_acc),
-                  "mask_rate": float(masked.float().mean())}
+    # tensors on the model's device: the caller reads them (``stat_floats``) when it logs, so that the step itself
+    # never waits on the device (and runs on ``meta`` in the tests that catch a tensor left on the host)
+    return loss, {"loss": loss.detach(), "visual_acc": vis_acc, "progress_acc": prog_acc,
+                  "mask_rate": masked.float().mean()}
+
+
+def stat_floats(stats: dict) -> dict[str, float]:
+    """``mdd_loss``'s stats as Python floats (one wait on the device)."""
+    return {k: float(v) for k, v in stats.items()}
 
 
 def masked_after_step(total: int, steps: int) -> list[int]:
@@ -149,9 +156,20 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
     """Iterative parallel decoding of the target segment of ``tokens`` int64 (b, n) (target = ``[MASK]``).
 
     Returns (future-view tokens int64 (b, t-1): image codes or change tokens, progress class int64 (b,), progress probabilities float (b, 11)).
-    ``temperature`` 0 picks the most likely token at each position; > 0 samples from the tempered softmax.
+    ``temperature`` 0 picks the most likely token at each position; > 0 samples from the tempered softmax with
+    ``generator``, which must draw on the model's device (``harness.compute.device_generator``).
     ``guidance_scale`` != 1 decodes from the guided logits (``guided_logits``; twice the batch per forward).
+    The results are on the host (``decode_on_device`` keeps them on the model's device).
     """
+    vis, prog, probs = decode_on_device(model, tokens, steps, temperature, generator, guidance_scale)
+    return vis.cpu(), prog.cpu(), probs.cpu()
+
+
+@torch.inference_mode()
+def decode_on_device(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
+                     generator: torch.Generator | None = None,
+                     guidance_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``decode`` with its results left on the model's device: no step waits on the host."""
     layout, vocab = model.layout, model.vocab
     device = next(model.parameters()).device
     x = tokens.to(device).clone()
@@ -168,10 +186,9 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
         probs_p = torch.softmax(prog_logits.float() / max(temperature, 1e-6), -1) if temperature > 0 \
             else torch.softmax(prog_logits.float(), -1)
         prog_probs = torch.softmax(prog_logits.float(), -1)
-        if temperature > 0:  # sampled on the CPU with the session's seeded generator
-            pick_v = torch.multinomial(probs_v.reshape(-1, probs_v.shape[-1]).cpu(), 1,
-                                       generator=generator).reshape(b, -1).to(device)
-            pick_p = torch.multinomial(probs_p.cpu(), 1, generator=generator)[:, 0].to(device)
+        if temperature > 0:  # sampled where the model is, with the session's seeded generator
+            pick_v = torch.multinomial(probs_v.reshape(-1, probs_v.shape[-1]), 1, generator=generator).reshape(b, -1)
+            pick_p = torch.multinomial(probs_p, 1, generator=generator)[:, 0]
         else:
             pick_v, pick_p = probs_v.argmax(-1), probs_p.argmax(-1)
         conf = torch.cat([probs_v.gather(-1, pick_v[..., None])[..., 0], probs_p.gather(-1, pick_p[:, None])], 1)
@@ -183,10 +200,8 @@ def decode(model, tokens: torch.Tensor, steps: int, temperature: float = 0.0,
         if keep_masked:
             still.scatter_(1, order[:, :keep_masked], True)
         newly = masked & ~still
-        cur = x[:, ts:]
-        cur[newly] = ids[newly]
-        cur[still] = MASK
-        x[:, ts:] = cur
+        # by where, not boolean indexing: no data-dependent shapes, so no step waits on the device
+        x[:, ts:] = torch.where(still, MASK, torch.where(newly, ids, x[:, ts:]))
         masked = still
-    target = x[:, ts:].cpu()
-    return target[:, :-1] - vocab.target0, target[:, -1] - vocab.progress0, prog_probs.cpu()
+    target = x[:, ts:]
+    return target[:, :-1] - vocab.target0, target[:, -1] - vocab.progress0, prog_probs

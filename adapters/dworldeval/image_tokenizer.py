@@ -110,6 +110,11 @@ class LookupFreeQuantizer(nn.Module):
         if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= self.codebook_size):
             raise ValueError(f"indices: expected values in [0, {self.codebook_size}), "
                              f"got [{int(indices.min())}, {int(indices.max())}]")
+        return self._codes(indices)
+
+    def _codes(self, indices: torch.Tensor) -> torch.Tensor:
+        """``indices_to_codes`` unchecked: for indices that are valid by construction (the check waits on the
+        device)."""
         return ((indices.unsqueeze(-1) & self.powers.to(indices.device)) > 0).float() * 2 - 1
 
     def codes_to_indices(self, z: torch.Tensor) -> torch.Tensor:
@@ -127,7 +132,7 @@ class LookupFreeQuantizer(nn.Module):
         per_bit = torch.stack([p_bit, 1 - p_bit], -1)  # (m, d, 2)
         per_sample = _entropy(per_bit).sum(-1).mean()  # exact: entropy of a product = sum of entropies
         if self.bits <= EXACT_ENTROPY_MAX_BITS:
-            codes = self.indices_to_codes(torch.arange(self.codebook_size, device=z.device)).to(z.dtype)  # (n, d)
+            codes = self._codes(torch.arange(self.codebook_size, device=z.device)).to(z.dtype)  # (n, d)
             logits = 2 * z @ codes.T / ENTROPY_TEMPERATURE  # (m, n); -||z||² - d is constant over codes
             codebook = _entropy(logits.softmax(-1).mean(0))
         else:  # product of marginals: H(mean p) <= sum_k H(mean p_k)
@@ -355,7 +360,7 @@ def _evaluate(model, frames: dict[str, np.ndarray], views, history_view, history
 
 def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, history_view=None,
                           history_resolution=None, resume: bool = True, show_progress: bool = True,
-                          time_budget_s: float | None = None, log=print) -> dict:
+                          time_budget_s: float | None = None, log=print, device: str = "cpu") -> dict:
     """Train on random training-split frames of ``views`` at full resolution plus, every HISTORY_EVERY-th
     batch, ``history_view`` frames area-downsampled to ``history_resolution`` (Sec. 3.2.2); then evaluate on
     up to EVAL_FRAMES_PER_VIEW evenly spaced test-split frames per view.
@@ -363,7 +368,7 @@ def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, his
     Args: ``reader``: ``harness.data.reader.DatasetReader``; ``out_dir``: checkpoint directory, resumed from
     when ``resume`` and a checkpoint is there (only ``cfg.steps`` may differ from the saved config);
     ``time_budget_s``: wall-clock limit on this call's optimiser steps (data loading and evaluation are not
-    counted). Returns the summary (steps, stopped, seconds, params, test metrics), also in SUMMARY_FILE.
+    counted); ``device``: where it trains (the frames stay on the host, a batch moves at a time). Returns the summary (steps, stopped, seconds, params, test metrics), also in SUMMARY_FILE.
     """
     from tqdm import tqdm
 
@@ -379,6 +384,7 @@ def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, his
         model = ImageTokenizer(cfg)
     for res in (reader.resolution,) + ((history_resolution,) if history_view else ()):
         model.tokens_shape(res)
+    model.to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.99), weight_decay=1e-4)
     step, seconds, rng = 0, 0.0, np.random.default_rng(cfg.seed)
     if resume and (out_dir / CONFIG_FILE).is_file():
@@ -394,7 +400,7 @@ def train_image_tokenizer(reader, cfg: ImageTokenizerConfig, out_dir, views, his
             stopped = "time_budget"
             break
         pool = train["history"] if "history" in train and step % HISTORY_EVERY == HISTORY_EVERY - 1 else train["full"]
-        x = _to_float(pool[rng.integers(0, len(pool), cfg.batch_size)])
+        x = _to_float(torch.from_numpy(pool[rng.integers(0, len(pool), cfg.batch_size)]).to(device))
         frac = budget_fraction(step, cfg.steps, elapsed, time_budget_s)
         for g in opt.param_groups:
             g["lr"] = warmup_cosine(cfg.lr, step, warmup, frac)

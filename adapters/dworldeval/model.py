@@ -142,8 +142,20 @@ class DWorldEvalModel:
                 "history_view": self.history_view, "resolution": self.resolution, "action_len": self.layout.action_len,
                 "layout": asdict(self.layout), "vocab": asdict(self.vocab)}
 
+    @property
+    def device(self) -> torch.device:
+        return next(self.net.parameters()).device
+
+    def to(self, device: str | torch.device) -> "DWorldEvalModel":
+        """Every network of the model (transformer, image and change tokenizer) on ``device``."""
+        for net in (self.net, self.image, self.change):
+            if net is not None:
+                net.to(device)
+        return self
+
     @classmethod
-    def load(cls, directory: Path, with_weights: bool = True) -> "DWorldEvalModel":
+    def load(cls, directory: Path, with_weights: bool = True, device: str | torch.device = "cpu") -> "DWorldEvalModel":
+        """A saved model on ``device`` (its tokenizers too: a rollout encodes and decodes every frame there)."""
         directory = Path(directory)
         meta = read_model_meta(directory)
         cfg = config_from_table(DWorldEvalConfig, meta["config"], f"{directory / MODEL_JSON} config")
@@ -153,8 +165,7 @@ class DWorldEvalModel:
                     ChangeTokenizer.load(directory / CHANGE_DIR) if cfg.target_code == "change" else None)
         if with_weights:
             load_checkpoint(directory, TRANSFORMER, model.net)
-        if torch.cuda.is_available():  # inference on a GPU when one is present (decode moves tokens to it)
-            model.net.to("cuda")
+        model.to(device)
         model.net.eval()
         model.image.eval()
         if model.change is not None:

@@ -23,7 +23,7 @@ from adapters.dworldeval.action_tokenizer import FastActionTokenizer, unmerged_v
 from harness.checkpoints import exists, load_checkpoint, save_checkpoint
 from adapters.dworldeval.config import DWorldEvalConfig
 from adapters.dworldeval.diagnostic import ActionDiagnostic, Window, fixed_windows
-from adapters.dworldeval.diffusion import drop_actions, mdd_loss
+from adapters.dworldeval.diffusion import drop_actions, mdd_loss, stat_floats
 from adapters.dworldeval.image_tokenizer import (ImageTokenizer, ImageTokenizerConfig, downsample_frames,
                                                  train_image_tokenizer)
 from adapters.dworldeval.change_tokenizer import SUMMARY_FILE as CHANGE_SUMMARY
@@ -98,7 +98,7 @@ RESUMABLE_KEYS = frozenset({"steps", "seconds", "tokenizer_steps", "tokenizer_se
 LATER_KEYS = frozenset({"copy_bias", "full_mask_share", "changed_cell_weight", "action_dropout", "guidance_scale",
                         "ordinal_action_init", "diagnostic_every", "diagnostic_windows", "action_broadcast",
                         "target_code", "change_tokenizer_steps", "change_tokenizer_seconds", "change_lfq_bits",
-                        "change_pixel_weight", "change_unroll"})
+                        "change_pixel_weight", "change_unroll", "action_slots"})
 
 
 def check_resumable_config(cfg: DWorldEvalConfig, out: Path, resume: bool) -> None:
@@ -170,12 +170,27 @@ def sample_batch(model: DWorldEvalModel, cache: TokenCache, refs, instructions: 
     return window_tokens(model, cache, instructions, windows)
 
 
+def training_step(net, opt: torch.optim.Optimizer, tokens: torch.Tensor, cfg: DWorldEvalConfig,
+                  gen: torch.Generator) -> dict:
+    """One AdamW update of Eq. 1 on a batch of clean sequences ``tokens`` (on the net's device); returns
+    ``mdd_loss``'s stats as device tensors (nothing in it waits on the device; ``stat_floats`` reads them)."""
+    loss, stats = mdd_loss(net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen,
+                           cfg.full_mask_share, cfg.changed_cell_weight)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+    opt.step()
+    return stats
+
+
 def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str, resume: bool = True,
-          show_progress: bool = True, log=print, eval_chunk: int = 4) -> dict:
-    """Train every stage into ``out`` (each resumes); returns the summary written to ``train_summary.json``.
+          show_progress: bool = True, log=print, eval_chunk: int = 4, device: str = "cpu") -> dict:
+    """Train every stage into ``out`` (each resumes) on ``device``; returns the summary written to
+    ``train_summary.json``.
 
     ``eval_chunk``: the Δ the suites roll out at (the profile's ``[eval] chunk``), clamped into
-    [chunk_min, chunk_max]; validation and the action diagnostic measure there.
+    [chunk_min, chunk_max]; validation and the action diagnostic measure there. The masks of Eq. 1 are drawn
+    on the host from the seeded generator and moved to ``device``, so a run's draws do not depend on it.
     """
     from tqdm import tqdm
 
@@ -207,9 +222,12 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     fast = FastActionTokenizer.load(out)
     summary["fast_vocab_size"] = fast.vocab_size
     lengths = [len(x) for x in fast.encode_batch(both)]
-    action_len = int(max(lengths))
+    # the action segment: the longest fitted encoding, or the longest any chunk up to chunk_max can have
+    bound = fast.max_tokens(cfg.chunk_max, guaranteed=True)
+    action_len = bound if cfg.action_slots == "bound" else int(max(lengths))
     summary["fast_seconds"] = round(time.time() - t0, 1)
-    summary["fast_max_tokens"] = action_len
+    summary.update(fast_max_tokens=int(max(lengths)), fast_bound_tokens=bound, action_slots=cfg.action_slots,
+                   action_len=action_len)
 
     # 2. text tokens: instruction words, digits for frame indices and Δ
     if not (out / "text_tokenizer.json").exists():
@@ -226,11 +244,11 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     if not (out / IMAGE_DIR / "image_tokenizer_summary.json").exists():
         summary["image_tokenizer"] = train_image_tokenizer(
             reader, tok_cfg, out / IMAGE_DIR, views, history_view, cfg.history_resolution, resume=resume,
-            show_progress=show_progress, time_budget_s=cfg.tokenizer_seconds, log=log)
+            show_progress=show_progress, time_budget_s=cfg.tokenizer_seconds, log=log, device=device)
     else:
         summary["image_tokenizer"] = json.loads((out / IMAGE_DIR / "image_tokenizer_summary.json").read_text())
     summary["image_tokenizer_seconds_this_call"] = round(time.time() - t0, 1)
-    image = ImageTokenizer.load(out / IMAGE_DIR)
+    image = ImageTokenizer.load(out / IMAGE_DIR).to(device)  # the token cache encodes every frame there
     image.eval()
 
     # 3b. with change tokens: the change tokenizer of the future views (change_tokenizer.py)
@@ -246,11 +264,11 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
         if not change_is_trained(out / CHANGE_DIR):
             summary["change_tokenizer"] = train_change_tokenizer(
                 reader, change_cfg, out / CHANGE_DIR, views, (cfg.chunk_min, cfg.chunk_max), delta, resume=resume,
-                show_progress=show_progress, time_budget_s=cfg.change_tokenizer_seconds, log=log)
+                show_progress=show_progress, time_budget_s=cfg.change_tokenizer_seconds, log=log, device=device)
         else:
             summary["change_tokenizer"] = json.loads((out / CHANGE_DIR / CHANGE_SUMMARY).read_text())
         summary["change_tokenizer_seconds_this_call"] = round(time.time() - t0, 1)
-        change = ChangeTokenizer.load(out / CHANGE_DIR)
+        change = ChangeTokenizer.load(out / CHANGE_DIR).to(device)
 
     model = DWorldEvalModel(cfg, views, history_view, reader.resolution, image, fast, text, action_len, change)
     if resume and exists(out, TRANSFORMER):
@@ -273,7 +291,6 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     # 5. the transformer (Eq. 1), AdamW
     torch.manual_seed(cfg.seed)
     net = model.net
-    device = "cuda" if torch.cuda.is_available() else "cpu"  # the paper profile on a GPU; quick on the CPU
     net.to(device)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay, betas=(0.9, 0.95))
     step, losses, seconds_before, curve, diag_seconds = 0, [], 0.0, [], 0.0
@@ -310,12 +327,7 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
         frac = budget_fraction(step, cfg.steps, seconds_before + time.time() - t0, cfg.seconds)
         for g in opt.param_groups:
             g["lr"] = warmup_cosine(cfg.lr, step, 100, frac)
-        loss, stats = mdd_loss(net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen,
-                               cfg.full_mask_share, cfg.changed_cell_weight)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
+        stats = stat_floats(training_step(net, opt, tokens, cfg, gen))
         step += 1
         losses.append(round(stats["loss"], 5))
         bar.update(1)
@@ -331,6 +343,11 @@ def train(cfg: DWorldEvalConfig, dataset_dir: Path, out: Path, history_view: str
     seconds = final["seconds"]
     save_checkpoint(out, TRANSFORMER, net, opt, final, step)
     net.eval()
+    # chunks whose encoding lost its tail in the training batches of this call (none with action_slots "bound")
+    summary["truncated_action_chunks"] = model.truncated_action_chunks
+    if model.truncated_action_chunks:
+        log(f"dworldeval: {model.truncated_action_chunks} training chunks needed more than the {action_len} action "
+            f"slots and lost their tail (action_slots = \"bound\" sizes them for every chunk)")
     summary.update(transformer_steps=step, transformer_seconds=round(seconds, 1), transformer_stopped_by=stop,
                    transformer_params=net.parameter_count(), sequence_length=model.layout.length,
                    final_train_loss=float(np.mean(losses[-50:])) if losses else None,
@@ -365,11 +382,11 @@ def validate(model: DWorldEvalModel, cache: TokenCache, refs, instructions: dict
     for _ in range(batches):
         tokens = sample_batch(model, cache, refs, instructions, rng, cfg.batch_size, 0.0, chunk=chunk).to(device)
         state = gen.get_state()
-        stats.append(mdd_loss(model.net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1])
+        stats.append(stat_floats(mdd_loss(model.net, tokens, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1]))
         gen.set_state(state)
         other = tokens.clone()
         other[:, acts] = tokens.roll(1, dims=0)[:, acts]
-        shuffled.append(mdd_loss(model.net, other, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1]["loss"])
+        shuffled.append(float(mdd_loss(model.net, other, cfg.w_visual, cfg.w_progress, cfg.min_mask_rate, gen)[1]["loss"]))
         copy.append(float(unchanged_targets(tokens, layout, model.vocab).float().mean()))
     out = {k: float(np.mean([s[k] for s in stats])) for k in stats[0]}
     out.update(shuffled_actions_loss=float(np.mean(shuffled)), copy_current_acc=float(np.mean(copy)),

@@ -21,6 +21,8 @@ Notation: b - batch, n - sequence, t - target positions, d - model width, c - co
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -32,8 +34,9 @@ ACTION_SLOT_FEATURES = 16  # features per action slot in the action_broadcast su
 
 
 def autocast_dtype(precision: str, device: str) -> torch.dtype | None:
-    """``precision`` "auto" (bf16 where it is fast), "bf16" or "fp32" -> the autocast dtype, None for fp32."""
-    if precision == "fp32" or (precision == "auto" and not bf16_matmuls_are_fast(device)):
+    """``precision`` "auto" (bf16 where it is fast), "bf16" or "fp32" -> the autocast dtype, None for fp32 (and on
+    ``meta``, which has no autocast: its tensors carry shapes only)."""
+    if device == "meta" or precision == "fp32" or (precision == "auto" and not bf16_matmuls_are_fast(device)):
         return None
     return torch.bfloat16
 
@@ -92,7 +95,7 @@ class MaskedDiffusionTransformer(nn.Module):
             raise ValueError(f"tokens: expected (b, {self.layout.length}), got {tuple(tokens.shape)}")
         # weights stay fp32; matmuls run in bf16 where that is fast; the logits come back fp32
         dtype = autocast_dtype(self.precision, tokens.device.type)
-        with torch.autocast(tokens.device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
+        with torch.autocast(tokens.device.type, dtype=dtype) if dtype is not None else contextlib.nullcontext():
             visual, progress = self._forward(tokens)
         visual = visual.float()
         if self.copy_scale is not None:  # added in fp32: a bf16 logit would round the small learned scalar

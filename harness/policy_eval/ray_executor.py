@@ -57,11 +57,16 @@ class _ActorWorker:
         import ray
         import torch
 
-        torch.set_num_threads(max(1, int(spec.threads)))
-        if ray.get_gpu_ids():  # the actor sees only its own GPU(s): "cuda:3" on the head is "cuda" here
-            models = {k: dataclasses.replace(m, context=dataclasses.replace(m.context, device="cuda"))
-                      if str(m.context.device).startswith("cuda:") else m for k, m in spec.models.items()}
-            spec = dataclasses.replace(spec, models=models)
+        # threads 0 ("torch's default") in an actor: the CPUs Ray gave it, not every core of the node (torch's own
+        # default there), so that the actors of one node do not oversubscribe it
+        cpus = ray.get_runtime_context().get_assigned_resources().get("CPU", 1.0)
+        torch.set_num_threads(int(spec.threads) if spec.threads > 0 else max(1, int(cpus)))
+        # the actor sees only its own GPU(s): the models it builds compute on it ("cuda:3" on the head is "cuda"
+        # here); an actor without a GPU computes on its CPU whatever the head resolved
+        device = "cuda" if ray.get_gpu_ids() else "cpu"
+        models = {k: dataclasses.replace(m, context=dataclasses.replace(m.context, device=device))
+                  for k, m in spec.models.items()}
+        spec = dataclasses.replace(spec, models=models)
         self.name = name
         self.worker = worker_class(spec)
 
@@ -133,7 +138,8 @@ class RayExecutor(Executor):
     def _resources(self, spec: WorkerSpec) -> dict:
         """One actor's share: a GPU each where the cluster has enough (a share of one where not), and the CPUs
         its torch threads use, never more than the cluster's CPUs divided among the actors (so all of them fit)."""
-        share = {"num_cpus": min(float(max(1, spec.threads)), self._cpus / self.workers)}
+        fair = self._cpus / self.workers
+        share = {"num_cpus": min(float(spec.threads), fair) if spec.threads > 0 else fair}  # 0: an equal share
         if self._gpus > 0:
             share["num_gpus"] = min(1.0, self._gpus / self.workers)
         return share

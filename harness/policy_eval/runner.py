@@ -268,7 +268,8 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
                      dataset: str | Path | None = None, executor: str | Executor = "local",
                      address: str | None = None, workers: int | None = None, overwrite: bool = False,
                      show_progress: bool = True, report: bool = True, say=print,
-                     checkpoints: dict | None = None, require_pretrained: bool = False) -> Path:
+                     checkpoints: dict | None = None, require_pretrained: bool = False,
+                     device: str = "auto") -> Path:
     """Run a closed-loop suite; return the run directory."""
     from harness import runner as base
     from harness.models import ADAPTERS
@@ -294,7 +295,8 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     # a model must imagine the views the policies see (and the third-person view the success judge reads)
     policy_views = _policy_views(policy_sources)
     needed = tuple(dict.fromkeys([*policy_views, third]))
-    planned, skipped = base._load_models(models, suite_obj, prof, reader, needed, show_progress, say, checkpoints)
+    planned, skipped = base._load_models(models, suite_obj, prof, reader, needed, show_progress, say, checkpoints,
+                                         device)
     planned = closed_loop_rows(planned, suite_obj, cfg)
     # One common judge for every model (docs/protocols.md#policy-evaluation): it decides for the models without a
     # success or progress output, and judges every other model's imagined rollouts too, beside their own estimate,
