@@ -96,6 +96,7 @@ def cmd_run(args) -> int:
     from reports import tables_for, tables_over_platforms, to_markdown
 
     suite = SUITES.get(args.suite)  # a typo fails here, with the registered names
+    _check_device(args)
     envs = list(_csv(args.env) or ())
     common = dict(models=list(_csv(args.models)) if args.models else None, profile=_profile(args), out=args.out,
                   require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
@@ -149,6 +150,13 @@ def cmd_run(args) -> int:
 DEVICE_HELP = "where models train and imagine: auto (a CUDA GPU when torch sees one, else the CPU), cpu, cuda, cuda:N"
 
 
+def _check_device(args) -> None:
+    """A --device this machine does not have fails before anything is generated or trained."""
+    from harness.compute import resolve_device
+
+    resolve_device(args.device)
+
+
 def _profile(args):
     from harness.config import load_profile
 
@@ -174,6 +182,7 @@ def cmd_train(args) -> int:
     from harness.training import train_model
 
     cls = ADAPTERS.get(args.model)
+    _check_device(args)
     if not cls.trainable:
         raise HarnessError(f"world model {args.model!r} is not trainable (nothing to train)")
     prof = _profile(args)
@@ -229,6 +238,7 @@ def cmd_policies(args) -> int:
 def cmd_reproduce(args) -> int:
     from harness.reproduce import reproduce
 
+    _check_device(args)
     html, ok = reproduce(_profile(args), envs=list(_csv(args.env)) if args.env else None, out=args.out,
                          steps=list(_csv(args.steps)) if args.steps else None,
                          models=list(_csv(args.models)) if args.models else None,
@@ -246,6 +256,7 @@ def cmd_judge(args) -> int:
     import time
 
     from harness.data.reader import DatasetReader
+    from harness.compute import resolve_device
     from harness.judges.classifier import CALIBRATION, ensure_success_judge
     from harness.judges.evaluation import evaluate_judge
     from harness.runner import ensure_dataset, third_person_view
@@ -255,7 +266,8 @@ def cmd_judge(args) -> int:
     reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
     view = third_person_view(reader)
     t0 = time.time()
-    judge = ensure_success_judge(prof, reader, view, show_progress=not args.quiet, say=_say, restart=args.restart)
+    judge = ensure_success_judge(prof, reader, view, show_progress=not args.quiet, say=_say, restart=args.restart,
+                                 device=resolve_device(args.device))
     seconds = time.time() - t0
     _say(f"success judge {judge.name}: evaluating on the test split of {reader.root}")
     training = {k: v for k, v in json.loads((judge.directory / COMPLETE).read_text()).items() if k != "calibration"}
@@ -480,6 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data_args(j)
     j.add_argument("--out", metavar="FILE", help="also write the JSON to FILE")
     j.add_argument("--restart", action="store_true", help="discard its checkpoint (finished or not) and train anew")
+    j.add_argument("--device", default="auto", metavar="DEV", help=DEVICE_HELP)
     j.add_argument("--quiet", action="store_true", help="no progress bars")
     j.set_defaults(func=cmd_judge)
 

@@ -378,7 +378,8 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     if judged:  # models without a progress output: the success judge decides their imagined success
         from harness.judges.classifier import ensure_success_judge
 
-        judge = ensure_success_judge(prof, reader, third, show_progress=show_progress, say=say)
+        judge = ensure_success_judge(prof, reader, third, show_progress=show_progress, say=say,
+                                     device=resolve_device(device))
         say(f"imagined success of {', '.join(sorted(judged))}: judged by {judge.name} on the final imagined frame")
 
     run_dir = Path(out) if out is not None else default_run_dir(suite, label, prof.name)

@@ -96,9 +96,9 @@ class FrameSuccessClassifier(SuccessJudge):
 
     # ---- loading ---------------------------------------------------------------------------------------------
     @classmethod
-    def load(cls, directory: str | Path) -> "FrameSuccessClassifier":
-        """The judge saved in ``directory`` (weights, vocabulary, view and temperature); ``CheckpointError``
-        naming the file when something is missing or does not fit."""
+    def load(cls, directory: str | Path, device: str = "cpu") -> "FrameSuccessClassifier":
+        """The judge saved in ``directory`` (weights, vocabulary, view and temperature), on ``device``;
+        ``CheckpointError`` naming the file when something is missing or does not fit."""
         from harness.checkpoints import load_checkpoint, read_meta
         from harness.data.shards import sha256_file
 
@@ -111,6 +111,7 @@ class FrameSuccessClassifier(SuccessJudge):
         cfg = _config(meta["config"], directory / (WEIGHTS + ".json"))
         net = build_network(cfg, len(meta["vocabulary"]))
         load_checkpoint(directory, WEIGHTS, net)
+        net.to(device)
         calibration = _read_json(directory / CALIBRATION)
         if not isinstance(calibration.get("temperature"), (int, float)) or calibration["temperature"] <= 0:
             raise CheckpointError(f"{directory / CALIBRATION}: expected a positive 'temperature', got "
@@ -238,15 +239,15 @@ def random_shift(frames: np.ndarray, pixels: int, rng: np.random.Generator) -> n
 
 
 def train_success_judge(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume: bool = True,
-                        show_progress: bool = True, say=print) -> dict:
-    """Train (or resume) the judge into ``out`` and fit its temperature; returns a summary. Does not write
-    ``complete.json`` (``ensure_success_judge`` does, once this returns)."""
+                        show_progress: bool = True, say=print, device: str = "cpu") -> dict:
+    """Train (or resume) the judge into ``out`` on ``device`` and fit its temperature; returns a summary. Does
+    not write ``complete.json`` (``ensure_success_judge`` does, once this returns)."""
     with torch_threads(cfg.threads):
-        return _train(cfg, reader, view, out, resume, show_progress, say)
+        return _train(cfg, reader, view, out, resume, show_progress, say, device)
 
 
 def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume: bool, show_progress: bool,
-           say) -> dict:
+           say, device: str = "cpu") -> dict:
     import torch
     from tqdm import tqdm
 
@@ -274,7 +275,6 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
 
     torch.manual_seed(cfg.seed)
     net = build_network(cfg, len(vocabulary))
-    device = "cuda" if torch.cuda.is_available() else "cpu"
     net.to(device)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, seconds_before, losses = 0, 0.0, []
@@ -357,7 +357,7 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
 
 
 def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, show_progress: bool = True,
-                         say=print, restart: bool = False) -> FrameSuccessClassifier:
+                         say=print, restart: bool = False, device: str = "cpu") -> FrameSuccessClassifier:
     """The success judge of (profile, dataset), on ``view``: the finished checkpoint in the cache, else the one
     shipped for this dataset, else trained now (saying so; resumed when a killed training left a checkpoint).
     ``restart`` discards an unfinished or finished checkpoint and trains from scratch."""
@@ -378,14 +378,14 @@ def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, sho
         (out / COMPLETE).unlink(missing_ok=True)
         t0 = time.time()
         summary = train_success_judge(profile.judge, reader, view, out, resume=True, show_progress=show_progress,
-                                      say=say)
+                                      say=say, device=device)
         write_json(out / COMPLETE, {"model": JUDGE_MODEL, "profile": profile.name,
                                     "recipe_hash": reader.recipe_hash,
                                     "seconds_this_call": round(time.time() - t0, 2), **summary})
         say(f"success judge: trained in {time.time() - t0:.0f} s ({summary['steps']} updates, stopped by "
             f"{summary['stopped_by']}; temperature {summary['calibration']['temperature']:.3g}): {out}")
     check_recorded_config(profile.judge, out)
-    judge = FrameSuccessClassifier.load(out)
+    judge = FrameSuccessClassifier.load(out, device)
     judge.threads = profile.judge.threads  # a runtime setting: this profile's, not the one it was trained under
     if judge.view != view:
         raise CheckpointError(f"{out}: this success judge reads view {judge.view!r}, not {view!r} (the dataset's "

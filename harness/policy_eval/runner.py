@@ -305,7 +305,10 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     if planned:
         from harness.judges.classifier import ensure_success_judge
 
-        judge = ensure_success_judge(prof, reader, third, show_progress=show_progress, say=say)
+        from harness.compute import resolve_device
+
+        judge = ensure_success_judge(prof, reader, third, show_progress=show_progress, say=say,
+                                     device=resolve_device(device))
     for pm in planned:
         pm.model.close()
 
