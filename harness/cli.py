@@ -320,7 +320,7 @@ def cmd_envs(args) -> int:
     from harness.envs import ENV_BACKENDS, make_env
     from harness.errors import PlatformUnavailable
 
-    names = [args.env] if args.env else list(ENV_BACKENDS)
+    names = [args.env] if args.env else [n for n in ENV_BACKENDS if ENV_BACKENDS.get(n).simulates]
     for name in names:
         with make_env(name) as env:
             try:

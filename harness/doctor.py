@@ -115,7 +115,8 @@ def run_checks(platforms: list[str] | None = None) -> list[Check]:
 
     checks = [Check("python", "interpreter", "info", f"Python {platform.python_version()} on {platform.platform()}; "
                     f"torch {torch.__version__}")]
-    checks += [check_platform(name) for name in (platforms or list(ENV_BACKENDS))]
+    simulators = [n for n in ENV_BACKENDS if ENV_BACKENDS.get(n).simulates]  # not recorded data's "platform"
+    checks += [check_platform(name) for name in (platforms or simulators)]
     checks += [check_lpips(), check_accelerator()]
     return checks
 

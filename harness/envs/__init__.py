@@ -15,7 +15,9 @@ ENV_BACKENDS: Registry[EnvBackend] = Registry(
     "environment", base_cls=EnvBackend, entry_point_group="harness.envs",
     builtins={"metaworld": "harness.envs.metaworld_backend:MetaWorldBackend",
               "libero": "harness.envs.libero_backend:LiberoBackend",
-              "maniskill": "harness.envs.maniskill_backend:ManiSkillBackend"},
+              "maniskill": "harness.envs.maniskill_backend:ManiSkillBackend",
+              # recorded robot data (an imported LeRobot dataset): no simulator (harness/envs/recorded.py)
+              "lerobot": "harness.envs.recorded:RecordedBackend"},
 )
 
 
@@ -34,6 +36,8 @@ def usable_platforms() -> list[str]:
 
     usable = []
     for name in ENV_BACKENDS.names():
+        if not env_backend_class(name).simulates:  # recorded data: no simulator to use
+            continue
         try:
             with make_env(name) as env:
                 env.task_names()

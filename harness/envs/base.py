@@ -92,6 +92,9 @@ class EnvBackend(abc.ABC):
     #: cannot be restored) instead of writing the state; a caller that interleaves sessions (the oracle) then
     #: keeps one simulator per session, or every restore costs a replay
     restore_replays: bool = False
+    #: whether the platform has a simulator: False for recorded data (``harness/envs/recorded.py``), where the
+    #: oracle and policy evaluation's real arm are refused by name
+    simulates: bool = True
 
     # ---- tasks and views -------------------------------------------------------------------------------
     @abc.abstractmethod
