@@ -8,6 +8,9 @@ in the "w/o memory" variant, as in the windows trained with history dropout), sa
 and decodes every view. A change-predicting model (``predict = "change"``) samples the latent change instead:
 the next latent is z_t plus it, and the frames are the last output frames plus the decoded change
 D(z_{t+Δ}) − D(z_t) where it reaches 3 grey levels (dilated by 2 pixels), copied exactly elsewhere.
+
+The model trains and imagines on ``ctx.device``: a session's latents stay there, its actions go over once a step
+and its frames come back decoded (``next_latents`` is the sampling step alone, on device tensors).
 """
 
 from __future__ import annotations
@@ -37,13 +40,14 @@ class LatentVideoAdapter(WorldModel, abstract=True):
 
         return train(cls.name, ctx.profile.model_config(cls.name), cls.design, ctx.dataset_dir, ctx.checkpoint_dir,
                      ctx.profile.name, resume=resume, show_progress=show_progress,
-                     log=lambda m: print(f"harness: {m}", flush=True))
+                     log=lambda m: print(f"harness: {m}", flush=True), device=ctx.device)
 
     @classmethod
     def load(cls, ctx: LoadContext) -> "LatentVideoAdapter":
         from adapters.latent_diffusion.model import LatentVideoModel
 
-        return cls(LatentVideoModel.load(ctx.checkpoint_dir, cls.config_class, cls.design), recipe=ctx.profile.name)
+        return cls(LatentVideoModel.load(ctx.checkpoint_dir, cls.config_class, cls.design, device=ctx.device),
+                   recipe=ctx.profile.name)
 
     def reference_models(self) -> list[WorldModel]:
         """The vae-oracle rows: what the shared VAE alone costs, decoded as frames and as changes
@@ -79,6 +83,8 @@ class LatentVideoAdapter(WorldModel, abstract=True):
     def start(self, batch: RolloutStart) -> None:
         import torch
 
+        from harness.compute import device_generator
+
         m = self.model
         z0 = m.encode_frames({v: batch.frames[v] for v in m.views})
         self._s = {"ids": list(batch.session_ids), "t": 0, "latents": {0: z0}, "incoming": {0: None},
@@ -86,15 +92,18 @@ class LatentVideoAdapter(WorldModel, abstract=True):
                    # decoded change is measured from and written onto
                    "frames": {v: np.array(batch.frames[v], copy=True) for v in m.views},
                    "decoded": m.decode_frames(z0) if m.cfg.predict == "change" else None,
-                   "text": torch.from_numpy(np.stack([m.encode_text(s) for s in batch.instructions])),
-                   "gen": torch.Generator().manual_seed(self.seed)}
+                   "text": torch.from_numpy(np.stack([m.encode_text(s) for s in batch.instructions])).to(m.device),
+                   "gen": device_generator(m.device, self.seed)}  # sampling draws where the model is
 
-    def step(self, actions: np.ndarray) -> Prediction:
+    def next_latents(self, actions: np.ndarray):
+        """The sampling step of ``step``: the target latents (b, V, c, h, w) after the session so far and
+        ``actions`` (b, Δ, A), on the model's device (before a change-predicting model adds z_t); the session
+        itself is left as it is."""
         import torch
 
         m, s = self.model, self._s
         b, d = actions.shape[0], actions.shape[1]
-        t = s["t"]
+        t, dev = s["t"], m.device
         if self.use_memory:
             idx = [t - k * d for k in sorted(m.cfg.history_offsets, reverse=True)]
             real = [i >= 0 for i in idx]
@@ -111,8 +120,13 @@ class LatentVideoAdapter(WorldModel, abstract=True):
             has.append(known)
         target, mask = m.action_array(list(actions))
         arr = np.stack([m.action_array(list(c))[0] for c in chunks] + [target], axis=1)  # (b, f, k, a)
-        mask = torch.from_numpy(mask)
-        z = m.sample_next(context, torch.tensor(has).expand(b, -1), torch.from_numpy(arr), mask, s["text"], s["gen"])
+        return m.sample_next(context, torch.tensor(has, device=dev).expand(b, -1), torch.from_numpy(arr).to(dev),
+                             torch.from_numpy(mask).to(dev), s["text"], s["gen"])
+
+    def step(self, actions: np.ndarray) -> Prediction:
+        m, s = self.model, self._s
+        d, t = actions.shape[1], s["t"]
+        z = self.next_latents(actions)
         frames = None
         if m.cfg.predict == "change":  # the sample is the latent change: add it, decode the change onto the frames
             z = s["latents"][t] + z / m.change_scale

@@ -5,6 +5,11 @@ A checkpoint directory holds (safetensors + JSON only):
     model.json              config, design, views, resolution, action statistics, vocabulary
     denoiser.{safetensors,json,optim.safetensors}   transformer + conditioner (and its AdamW state)
     vae/                    the VAE (``shared_vae.py``)
+
+The model runs on one device (``to``, ``load(..., device=...)``): the denoiser and the VAE there, every tensor of
+a denoising call there too, the noise drawn there with the caller's generator for it
+(``harness.compute.device_generator``). The weights are initialised on the CPU whatever the device, so a model
+starts from the same weights everywhere.
 """
 
 from __future__ import annotations
@@ -79,6 +84,16 @@ class LatentVideoModel:
     def action_dim(self) -> int:
         return len(self.action_mean)
 
+    @property
+    def device(self) -> torch.device:
+        return next(self.net.parameters()).device
+
+    def to(self, device: str | torch.device) -> "LatentVideoModel":
+        """The denoiser and the VAE on ``device`` (in place; the VAE may be shared with other models)."""
+        self.net.to(device)
+        self.vae.to(device)
+        return self
+
     def parameter_count(self) -> dict:
         return {"denoiser": sum(p.numel() for p in self.net.parameters()),
                 "vae": sum(p.numel() for p in self.vae.parameters())}
@@ -138,18 +153,19 @@ class LatentVideoModel:
         ``actions`` (b, f, k, a): per frame, the chunk that led into it (the last: the chunk to imagine);
         context frames are re-noised to ``cfg.context_noise`` (fresh noise, fixed through the sampling); with
         guidance, the unconditional pass drops the target's chunk (the null embedding), as action dropout did
-        in training.
+        in training. Every input on the model's device, ``gen`` a generator for it; the result stays there.
         """
         obj, cfg = self.objective, self.cfg
         steps = steps or cfg.sampling_steps
         scale = cfg.guidance_scale if guidance_scale is None else guidance_scale
         b, fc = context.shape[:2]
-        ctx_level = torch.full((b, fc), float(cfg.context_noise if cfg.context_noise else obj.clean_level))
+        dev = context.device
+        ctx_level = torch.full((b, fc), float(cfg.context_noise if cfg.context_noise else obj.clean_level), device=dev)
         if cfg.context_noise:
-            context = obj.corrupt(context, torch.randn(context.shape, generator=gen), ctx_level)
-        has = torch.cat([context_has_action, torch.ones(b, 1, dtype=torch.bool)], dim=1)
+            context = obj.corrupt(context, torch.randn(context.shape, generator=gen, device=dev), ctx_level)
+        has = torch.cat([context_has_action, torch.ones(b, 1, dtype=torch.bool, device=dev)], dim=1)
         levels = obj.levels(steps)
-        x = obj.start((b, 1, *context.shape[2:]), gen)
+        x = obj.start((b, 1, *context.shape[2:]), gen, dev)
         un = has.clone()
         un[:, -1] = False  # the unconditional pass of guidance: the target's chunk dropped
         past: dict[bool, list[torch.Tensor]] = {}
@@ -157,7 +173,7 @@ class LatentVideoModel:
         def predict_target(lv: float, conditional: bool) -> torch.Tensor:
             """The network's output for the target frame: the context frames (causal, so independent of the target)
             run once per conditioning and are reused by every sampling step (``LatentVideoDiT.forward``)."""
-            level = torch.cat([ctx_level, torch.full((b, 1), float(lv))], dim=1)
+            level = torch.cat([ctx_level, torch.full((b, 1), float(lv), device=dev)], dim=1)
             cond, ctx, pad = self.net.cond(obj.net_level(level), actions, steps_mask, has if conditional else un, text)
             if conditional not in past:
                 past[conditional] = []
@@ -182,7 +198,9 @@ class LatentVideoModel:
                 **({"change_scale": self.change_scale} if self.change_scale is not None else {})}
 
     @classmethod
-    def load(cls, directory: Path, config_class: type[LatentVideoConfig], design: Design) -> "LatentVideoModel":
+    def load(cls, directory: Path, config_class: type[LatentVideoConfig], design: Design,
+             device: str | torch.device = "cpu") -> "LatentVideoModel":
+        """A saved model, in eval mode, on ``device`` (its VAE too: a session encodes and decodes there)."""
         directory = Path(directory)
         path = directory / MODEL_JSON
         if not path.is_file():
@@ -204,5 +222,6 @@ class LatentVideoModel:
             raise CheckpointError(f"{path}: a change-predicting model without its change_scale (training did not "
                                   "finish measuring it); train it again")
         load_checkpoint(directory, DENOISER, model.net)
+        model.to(device)
         model.net.eval()
         return model

@@ -9,7 +9,9 @@ is told (``net_level``, fed to its sinusoidal embedding). A frame at ``clean_lev
 | ``EDM`` | x0 + σ ε, ln σ ~ N(0.7, 1.6²) (SVD's) | F with D = c_skip x + c_out F(c_in x) | Euler on Karras σ's, CFG | Ctrl-World |
 | ``FlowMatching`` | (1 − t) x0 + t ε, t ~ logit-N(0, 1) | velocity ε − x0 | Euler from t = 1 to 0 | WorldEval |
 
-Latents are scaled to unit variance (``vae.py``), so EDM's σ_data is 1.
+Latents are scaled to unit variance (``vae.py``), so EDM's σ_data is 1. Levels and noise are drawn on ``device``
+(the model's) with a generator for that device (``harness.compute.device_generator``): a CUDA generator cannot
+draw on the CPU, and noise drawn on the host would be copied over at every step.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ class Objective:
     name = ""
     clean_level = 0.0
 
-    def sample_level(self, shape, gen: torch.Generator) -> torch.Tensor:
+    def sample_level(self, shape, gen: torch.Generator, device: torch.device | str | None = None) -> torch.Tensor:
         raise NotImplementedError
 
     def corrupt(self, x0, noise, level) -> torch.Tensor:
@@ -42,8 +44,8 @@ class Objective:
         """The decreasing levels a sampler visits, from pure noise to ``clean_level`` (steps + 1 values)."""
         raise NotImplementedError
 
-    def start(self, shape, gen: torch.Generator) -> torch.Tensor:
-        return torch.randn(shape, generator=gen)
+    def start(self, shape, gen: torch.Generator, device: torch.device | str | None = None) -> torch.Tensor:
+        return torch.randn(shape, generator=gen, device=device)
 
     def step(self, x, pred, level: float, next_level: float) -> torch.Tensor:
         """One sampler update of x at ``level`` given the network's prediction."""
@@ -64,8 +66,8 @@ class VPrediction(Objective):
 
     name = "v-prediction (cosine schedule), DDIM"
 
-    def sample_level(self, shape, gen):
-        return torch.rand(shape, generator=gen)
+    def sample_level(self, shape, gen, device=None):
+        return torch.rand(shape, generator=gen, device=device)
 
     @staticmethod
     def _ab(level, x):
@@ -101,8 +103,8 @@ class EDM(Objective):
     sigma_min, sigma_max, rho = 0.002, 80.0, 7.0
     clean_level = 0.0
 
-    def sample_level(self, shape, gen):
-        return torch.exp(self.p_mean + self.p_std * torch.randn(shape, generator=gen))
+    def sample_level(self, shape, gen, device=None):
+        return torch.exp(self.p_mean + self.p_std * torch.randn(shape, generator=gen, device=device))
 
     def corrupt(self, x0, noise, level):
         return x0 + _view(level, x0) * noise
@@ -133,8 +135,8 @@ class EDM(Objective):
         lo, hi, r = self.sigma_min ** (1 / self.rho), self.sigma_max ** (1 / self.rho), self.rho
         return [(hi + i / (steps - 1) * (lo - hi)) ** r for i in range(steps)] + [0.0]
 
-    def start(self, shape, gen):
-        return torch.randn(shape, generator=gen) * self.sigma_max
+    def start(self, shape, gen, device=None):
+        return torch.randn(shape, generator=gen, device=device) * self.sigma_max
 
     def step(self, x, pred, level, next_level):
         d = (x - self.denoised(x, pred, level)) / level  # dx/dσ of the probability-flow ODE
@@ -146,8 +148,8 @@ class FlowMatching(Objective):
 
     name = "flow matching, Euler"
 
-    def sample_level(self, shape, gen):
-        return torch.sigmoid(torch.randn(shape, generator=gen))
+    def sample_level(self, shape, gen, device=None):
+        return torch.sigmoid(torch.randn(shape, generator=gen, device=device))
 
     def corrupt(self, x0, noise, level):
         t = _view(level, x0)

@@ -23,8 +23,10 @@ def shared_vae_dir(profile: str, recipe_hash: str, cfg: VAEConfig) -> Path:
     return default_cache() / CHECKPOINTS / "latent-vae" / f"{profile}-{recipe_hash}-{cfg.architecture_hash()}"
 
 
-def ensure_vae(reader, cfg: VAEConfig, profile: str, checkpoint: Path, show_progress: bool = True, log=print) -> dict:
-    """The baseline's ``checkpoint/vae`` (trained, or copied from the shared one); returns the VAE's summary."""
+def ensure_vae(reader, cfg: VAEConfig, profile: str, checkpoint: Path, show_progress: bool = True, log=print,
+               device: str = "cpu") -> dict:
+    """The baseline's ``checkpoint/vae`` (trained on ``device``, or copied from the shared one); returns the VAE's
+    summary."""
     import json
 
     own = Path(checkpoint) / VAE_DIR
@@ -35,7 +37,7 @@ def ensure_vae(reader, cfg: VAEConfig, profile: str, checkpoint: Path, show_prog
         log(f"latent VAE: reusing the one trained for this dataset ({shared})")
     else:
         log(f"latent VAE: training the baselines' shared VAE into {shared}")
-        train_vae(reader, cfg, shared, reader.views, show_progress=show_progress, log=log)
+        train_vae(reader, cfg, shared, reader.views, show_progress=show_progress, log=log, device=device)
     tmp = own.with_name(own.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

@@ -15,6 +15,11 @@ Every ``diagnostic_every`` updates (and at the end) the denoising loss on fixed 
 with each window's own, another window's and no actions, at fixed noise levels: ``action_gap`` (shuffled −
 own) above 0 says the target's prediction uses its actions (the same question the sensitivity suite asks of
 the decoded frames).
+
+Everything runs on ``device`` (``train(..., device=...)``): the VAE encodes the cache there, each batch of windows
+is assembled on the host and sent over once, and the noise and levels of every update are drawn there from a
+generator for it (``harness.compute.device_generator``). ``training_step`` is one update on a batch of tensors,
+without the dataset and without waiting on the device (the tests run it on ``meta``).
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ from adapters.latent_diffusion.model import DENOISER, MODEL_JSON, LatentVideoMod
 from adapters.latent_diffusion.shared_vae import VAE_DIR, ensure_vae, shared_vae_dir
 from adapters.latent_diffusion.vae import ConvVAE
 from harness.checkpoints import exists, load_checkpoint, save_checkpoint, write_json
+from harness.compute import device_generator
 from harness.data.reader import DatasetReader
 from harness.errors import CheckpointError, ConfigError
 from harness.schedule import budget_fraction, warmup_cosine
@@ -55,7 +61,7 @@ class LatentCache:
         arrays = {}
         for ref in refs:
             ep = reader.load_episode(ref, views=model.views)
-            arrays[f"{ref.episode_id}|z"] = model.encode_frames(ep.frames).numpy().astype(np.float16)
+            arrays[f"{ref.episode_id}|z"] = model.encode_frames(ep.frames).cpu().numpy().astype(np.float16)
             arrays[f"{ref.episode_id}|a"] = ep.actions.astype(np.float32)
         tmp = path.with_name(path.name + ".tmp.npz")
         np.savez(tmp, **arrays)
@@ -95,8 +101,8 @@ def sample_windows(cfg: LatentVideoConfig, refs, rng: np.random.Generator, n: in
 
 
 def window_batch(model: LatentVideoModel, cache: LatentCache, texts: dict, windows) -> dict[str, torch.Tensor]:
-    """Tensors of ``windows``: latents (b, f, V, c, h, w), actions (b, f, k, a), steps_mask (b, k),
-    has_action (b, f), text (b, l)."""
+    """Tensors of ``windows`` on the model's device: latents (b, f, V, c, h, w), actions (b, f, k, a), steps_mask
+    (b, k), has_action (b, f), text (b, l)."""
     cfg = model.cfg
     z, acts, masks, has, text = [], [], [], [], []
     for ep, d, t, keep in windows:
@@ -119,28 +125,32 @@ def window_batch(model: LatentVideoModel, cache: LatentCache, texts: dict, windo
         h[-1] = True
         has.append(h)
         text.append(texts[ep])
-    return {"z": torch.from_numpy(np.stack(z).astype(np.float32)), "actions": torch.from_numpy(np.stack(acts)),
-            "steps_mask": torch.from_numpy(np.stack(masks)), "has_action": torch.tensor(has),
-            "text": torch.from_numpy(np.stack(text))}
+    batch = {"z": torch.from_numpy(np.stack(z).astype(np.float32)), "actions": torch.from_numpy(np.stack(acts)),
+             "steps_mask": torch.from_numpy(np.stack(masks)), "has_action": torch.tensor(has),
+             "text": torch.from_numpy(np.stack(text))}
+    device = model.device
+    return {k: v.to(device) for k, v in batch.items()}
 
 
 def denoising_loss(model: LatentVideoModel, batch: dict, gen: torch.Generator, action_dropout: float = 0.0,
                    level: torch.Tensor | None = None) -> torch.Tensor:
     """Mean squared error of the objective's target: on every frame at independent levels (diffusion forcing),
-    else on the target frame with clean context. ``level``: fixed levels of the noised frames (validation)."""
+    else on the target frame with clean context. ``level``: fixed levels of the noised frames (validation). The
+    batch on the model's device, ``gen`` a generator for it."""
     obj, design = model.objective, model.design
     z = batch["z"]
     b, f = z.shape[:2]
-    noise = torch.randn(z.shape, generator=gen)
+    dev = z.device
+    noise = torch.randn(z.shape, generator=gen, device=dev)
     if design.diffusion_forcing:
-        lv = obj.sample_level((b, f), gen) if level is None else level.expand(b, f)
+        lv = obj.sample_level((b, f), gen, dev) if level is None else level.expand(b, f)
     else:
-        lv = torch.full((b, f), float(obj.clean_level))
-        lv[:, -1] = obj.sample_level((b,), gen) if level is None else level.reshape(-1).expand(b)
+        lv = torch.full((b, f), float(obj.clean_level), device=dev)
+        lv[:, -1] = obj.sample_level((b,), gen, dev) if level is None else level.reshape(-1).expand(b)
         noise[:, :-1] = 0.0
     has = batch["has_action"]
     if action_dropout:
-        drop = torch.rand(b, generator=gen) < action_dropout
+        drop = torch.rand(b, generator=gen, device=dev) < action_dropout
         has = has & ~drop[:, None]
     x = obj.corrupt(z, noise, lv)
     pred = model.predict(x, lv, batch["actions"], batch["steps_mask"], has, batch["text"])
@@ -149,17 +159,30 @@ def denoising_loss(model: LatentVideoModel, batch: dict, gen: torch.Generator, a
     return (pred - obj.target(z, noise, lv)).pow(2).mean()
 
 
+def training_step(model: LatentVideoModel, opt: torch.optim.Optimizer, batch: dict, gen: torch.Generator,
+                  action_dropout: float = 0.0) -> dict[str, torch.Tensor]:
+    """One AdamW update of the denoiser on ``batch`` (``window_batch``'s tensors, on the model's device): the
+    denoising loss, its gradients clipped to norm 1, the step. Returns the loss and the gradient norm before
+    clipping as device tensors: nothing here waits on the device (the caller reads them as floats)."""
+    loss = denoising_loss(model, batch, gen, action_dropout)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(model.net.parameters(), 1.0)
+    opt.step()
+    return {"loss": loss.detach(), "grad_norm": grad_norm}
+
+
 class ActionDiagnostic:
     """Teacher-forced target loss under own / shuffled (another window's) / no actions, fixed windows, noise
     and levels (a few mid-range levels, where the actions decide what the target looks like)."""
 
     def __init__(self, model: LatentVideoModel, batch: dict, seed: int = 1234) -> None:
         self.model, self.batch = model, batch
-        b = batch["z"].shape[0]
-        gen = torch.Generator().manual_seed(seed)
-        self.level = model.objective.sample_level((b,), gen)
+        b, dev = batch["z"].shape[0], batch["z"].device
+        gen = device_generator(dev, seed)
+        self.level = model.objective.sample_level((b,), gen, dev)
         self.seed = seed
-        self.perm = torch.roll(torch.arange(b), 1)
+        self.perm = torch.roll(torch.arange(b, device=dev), 1)
 
     @torch.no_grad()
     def __call__(self, step: int, seconds: float) -> dict:
@@ -180,10 +203,10 @@ class ActionDiagnostic:
         obj, model = self.model.objective, self.model
         z = batch["z"]
         b, f = z.shape[:2]
-        gen = torch.Generator().manual_seed(self.seed)
-        noise = torch.randn(z.shape, generator=gen)
+        gen = device_generator(z.device, self.seed)
+        noise = torch.randn(z.shape, generator=gen, device=z.device)
         noise[:, :-1] = 0.0
-        lv = torch.full((b, f), float(obj.clean_level))
+        lv = torch.full((b, f), float(obj.clean_level), device=z.device)
         lv[:, -1] = self.level
         pred = model.predict(obj.corrupt(z, noise, lv), lv, batch["actions"], batch["steps_mask"],
                              batch["has_action"], batch["text"])
@@ -205,8 +228,9 @@ def check_resumable_config(cfg: LatentVideoConfig, out: Path, resume: bool, name
 
 
 def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, out: Path, profile: str,
-          resume: bool = True, show_progress: bool = True, log=print) -> dict:
-    """Train ``name`` into ``out`` (each stage resumes); returns the summary also written to train_summary.json."""
+          resume: bool = True, show_progress: bool = True, log=print, device: str = "cpu") -> dict:
+    """Train ``name`` into ``out`` on ``device`` (each stage resumes); returns the summary also written to
+    train_summary.json."""
     from tqdm import tqdm
 
     t_all = time.time()
@@ -217,9 +241,9 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
     if not train_refs:
         raise ConfigError(f"{name}: dataset {dataset_dir} has no train episodes; generate more episodes a task")
     val_refs = reader.episodes(split="val") or reader.episodes(split="test")
-    summary: dict = {"vae": ensure_vae(reader, cfg.vae_config(), profile, out, show_progress, log)}
+    summary: dict = {"vae": ensure_vae(reader, cfg.vae_config(), profile, out, show_progress, log, device)}
     shared = shared_vae_dir(profile, reader.recipe_hash, cfg.vae_config())
-    vae = ConvVAE.load(out / VAE_DIR)
+    vae = ConvVAE.load(out / VAE_DIR, device=device)
 
     episodes = {r.episode_id: reader.load_episode(r, views=()) for r in train_refs + val_refs}
     train_actions = np.concatenate([episodes[r.episode_id].actions for r in train_refs])
@@ -232,6 +256,7 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
         model = LatentVideoModel(name, cfg, design, reader.views, reader.resolution, vae, recorded["vocabulary"],
                                  np.array(recorded["action_mean"]), np.array(recorded["action_std"]))
         recorded_change_scale = recorded.get("change_scale")
+    model.to(device)  # initialised on the CPU (the same weights on every device), trained there
     write_json(out / MODEL_JSON, model.meta())
     t0 = time.time()
     cache = LatentCache(model, reader, train_refs + [r for r in val_refs if r not in train_refs],
@@ -257,7 +282,7 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
         curve = meta.get("diagnostic_curve", [])
         log(f"{name}: resuming the denoiser at step {step}")
     rng = np.random.default_rng([cfg.seed, step])
-    gen = torch.Generator().manual_seed(cfg.seed + step)
+    gen = device_generator(device, cfg.seed + step)
     t0, stop = time.time(), "steps"
 
     def meta_now() -> dict:
@@ -273,13 +298,9 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
         batch = window_batch(model, cache, texts, sample_windows(cfg, train_refs, rng, cfg.batch_size))
         for g in opt.param_groups:
             g["lr"] = warmup_cosine(cfg.lr, step, 200, budget_fraction(step, cfg.steps, elapsed, cfg.seconds))
-        loss = denoising_loss(model, batch, gen, cfg.action_dropout)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
+        stats = training_step(model, opt, batch, gen, cfg.action_dropout)
         step += 1
-        losses.append(round(loss.item(), 5))
+        losses.append(round(float(stats["loss"]), 5))
         bar.update(1)
         bar.set_postfix(loss=f"{np.mean(losses[-50:]):.4f}")
         if step % DIAGNOSTIC_EVERY == 0:

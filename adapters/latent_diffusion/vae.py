@@ -11,6 +11,9 @@ adversarial and perceptual terms, which do not fit the CPU budget). Latents are 
 ``latent_scale`` (1 / std of training latents, measured after training) so the diffusion models see
 unit-variance inputs, as SD's 0.18215.
 
+Training, encoding and decoding run where the VAE's weights are (``ConvVAE.load(..., device=...)``,
+``train_vae(..., device=...)``): frames go over as uint8, latents stay there, decoded frames come back as uint8.
+
 Einstein notation: b batch, c channels, H W pixel grid, h w latent grid (H / 2**len(channels)).
 """
 
@@ -28,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from harness.checkpoints import exists, load_checkpoint, read_meta, save_checkpoint, write_json
+from harness.compute import device_generator
 from harness.errors import CheckpointError
 from harness.schedule import budget_fraction, warmup_cosine
 
@@ -108,9 +112,12 @@ class ConvVAE(nn.Module):
         mean, logvar = self.encoder(x).chunk(2, dim=1)
         return mean, logvar.clamp(-20.0, 10.0)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    def forward(self, x: torch.Tensor, gen: torch.Generator | None = None) -> tuple[torch.Tensor, dict]:
+        """Reconstruction and losses of x (b, 3, H, W); ``gen``: the reparametrisation noise's generator (for the
+        device of x; None: torch's global one)."""
         mean, logvar = self.posterior(x)
-        z = mean + torch.randn_like(mean) * (0.5 * logvar).exp()
+        noise = torch.empty_like(mean).normal_(generator=gen)  # randn_like's layout, from ``gen``
+        z = mean + noise * (0.5 * logvar).exp()
         rec = self.decoder(z)
         recon = (rec - x).abs().mean() + F.mse_loss(rec, x)
         kl = 0.5 * (mean.pow(2) + logvar.exp() - 1.0 - logvar).mean()
@@ -125,22 +132,31 @@ class ConvVAE(nn.Module):
         if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3:
             raise ValueError(f"VAE.encode: expected uint8 frames (b, H, W, 3), got {frames.dtype} {frames.shape}")
         dev = self.latent_scale.device
-        out = [self.posterior(to_float(frames[i: i + INFER_CHUNK]).to(dev))[0] for i in range(0, len(frames), INFER_CHUNK)]
-        return torch.cat(out).float() * self.latent_scale if out else torch.zeros((0, *self.latent_shape(frames.shape[1])))
+        if not len(frames):
+            return torch.zeros((0, *self.latent_shape(frames.shape[1])), device=dev)
+        out = [self.posterior(to_float(frames[i: i + INFER_CHUNK], dev))[0] for i in range(0, len(frames), INFER_CHUNK)]
+        return torch.cat(out).float() * self.latent_scale
 
     @torch.no_grad()
-    def decode(self, latents: torch.Tensor) -> np.ndarray:
-        """float (b, c, h, w) scaled latents -> uint8 (b, H, W, 3)."""
+    def decode_tensor(self, latents: torch.Tensor) -> torch.Tensor:
+        """float (b, c, h, w) scaled latents -> uint8 (b, H, W, 3) on the VAE's device (``decode`` brings them
+        to the host)."""
         z = latents.to(self.latent_scale.device).float() / self.latent_scale
         out = [self.decoder(z[i: i + INFER_CHUNK]) for i in range(0, len(z), INFER_CHUNK)]
-        x = torch.cat(out) if out else torch.zeros((0, 3, z.shape[-2] * self.factor, z.shape[-1] * self.factor))
-        return ((x.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
+        x = torch.cat(out) if out else torch.zeros((0, 3, z.shape[-2] * self.factor, z.shape[-1] * self.factor),
+                                                   device=z.device)
+        return ((x.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).permute(0, 2, 3, 1)
+
+    def decode(self, latents: torch.Tensor) -> np.ndarray:
+        """float (b, c, h, w) scaled latents -> uint8 (b, H, W, 3)."""
+        return self.decode_tensor(latents).cpu().numpy()
 
     def save(self, directory: Path, optimizer=None, meta: dict | None = None, step: int = 0) -> None:
         save_checkpoint(directory, CHECKPOINT, self, optimizer, {"config": self.cfg.to_json(), **(meta or {})}, step)
 
     @classmethod
-    def load(cls, directory: Path) -> "ConvVAE":
+    def load(cls, directory: Path, device: str | torch.device = "cpu") -> "ConvVAE":
+        """The saved VAE, in eval mode, on ``device``."""
         meta = read_meta(directory, CHECKPOINT)
         try:
             cfg = VAEConfig(**meta["config"])
@@ -148,12 +164,25 @@ class ConvVAE(nn.Module):
             raise CheckpointError(f"{Path(directory) / (CHECKPOINT + '.json')}: no valid VAE config ({e})") from None
         vae = cls(cfg)
         load_checkpoint(directory, CHECKPOINT, vae)
-        return vae.eval()
+        return vae.to(device).eval()
 
 
-def to_float(frames: np.ndarray) -> torch.Tensor:
-    """uint8 (b, H, W, 3) -> float32 (b, 3, H, W) in [-1, 1]."""
-    return torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float() / 127.5 - 1.0
+def to_float(frames: np.ndarray, device: str | torch.device = "cpu") -> torch.Tensor:
+    """uint8 (b, H, W, 3) -> float32 (b, 3, H, W) in [-1, 1] on ``device`` (sent as uint8: a quarter of the
+    bytes)."""
+    x = torch.from_numpy(np.ascontiguousarray(frames)).to(device)
+    return x.permute(0, 3, 1, 2).float() / 127.5 - 1.0
+
+
+def vae_training_step(vae: ConvVAE, opt: torch.optim.Optimizer, x: torch.Tensor,
+                      gen: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+    """One AdamW update on a batch of frames x float (b, 3, H, W) in [-1, 1] (on the VAE's device); returns the
+    losses as detached device tensors (nothing here waits on the device; the caller reads them when it logs)."""
+    _, losses = vae(x, gen)
+    opt.zero_grad(set_to_none=True)
+    losses["total"].backward()
+    opt.step()
+    return {k: v.detach() for k, v in losses.items()}
 
 
 def is_trained(directory: Path) -> bool:
@@ -168,10 +197,11 @@ def _frames(reader, split: str, views) -> np.ndarray:
 
 
 def train_vae(reader, cfg: VAEConfig, out: Path, views, resume: bool = True, show_progress: bool = True,
-              log=print) -> dict:
-    """Train on random training-split frames of every view; write ``vae.*`` and the summary (test PSNR,
-    LPIPS, latent scale) into ``out``. Resumes from the last checkpoint; only the budget may change between
-    calls."""
+              log=print, device: str | torch.device = "cpu") -> dict:
+    """Train on random training-split frames of every view, on ``device``; write ``vae.*`` and the summary (test
+    PSNR, LPIPS, latent scale) into ``out``. Resumes from the last checkpoint; only the budget may change between
+    calls. The init is drawn on the CPU (the same VAE whatever the device), the reparametrisation noise on
+    ``device`` from a generator seeded at ``cfg.seed + step``."""
     from tqdm import tqdm
 
     import metrics
@@ -180,6 +210,7 @@ def train_vae(reader, cfg: VAEConfig, out: Path, views, resume: bool = True, sho
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         vae = ConvVAE(cfg)
+    vae.to(device)
     opt = torch.optim.AdamW(vae.parameters(), lr=cfg.lr, betas=(0.9, 0.99), weight_decay=1e-4)
     step, seconds = 0, 0.0
     if resume and exists(out, CHECKPOINT):
@@ -194,25 +225,21 @@ def train_vae(reader, cfg: VAEConfig, out: Path, views, resume: bool = True, sho
     t0, stopped = time.time(), "steps"
     bar = tqdm(total=cfg.steps, initial=step, desc="latent VAE", disable=not show_progress, leave=False)
     vae.train()
-    with torch.random.fork_rng(devices=[]):  # the reparametrisation noise, seeded without touching the caller's
-        torch.manual_seed(cfg.seed + step)
-        while step < cfg.steps:
-            elapsed = seconds + time.time() - t0
-            if elapsed >= cfg.seconds:
-                stopped = "seconds"
-                break
-            x = to_float(train[rng.integers(0, len(train), cfg.batch_size)])
-            for g in opt.param_groups:
-                g["lr"] = warmup_cosine(cfg.lr, step, 100, budget_fraction(step, cfg.steps, elapsed, cfg.seconds))
-            _, losses = vae(x)
-            opt.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            opt.step()
-            step += 1
-            bar.update(1)
-            bar.set_postfix(recon=f"{losses['recon'].item():.4f}", kl=f"{losses['kl'].item():.2f}")
-            if step % 250 == 0:
-                vae.save(out, opt, {"seconds": seconds + time.time() - t0}, step)
+    gen = device_generator(device, cfg.seed + step)  # the reparametrisation noise, apart from the caller's RNG
+    while step < cfg.steps:
+        elapsed = seconds + time.time() - t0
+        if elapsed >= cfg.seconds:
+            stopped = "seconds"
+            break
+        x = to_float(train[rng.integers(0, len(train), cfg.batch_size)], device)
+        for g in opt.param_groups:
+            g["lr"] = warmup_cosine(cfg.lr, step, 100, budget_fraction(step, cfg.steps, elapsed, cfg.seconds))
+        losses = vae_training_step(vae, opt, x, gen)
+        step += 1
+        bar.update(1)
+        bar.set_postfix(recon=f"{losses['recon'].item():.4f}", kl=f"{losses['kl'].item():.2f}")
+        if step % 250 == 0:
+            vae.save(out, opt, {"seconds": seconds + time.time() - t0}, step)
     bar.close()
     seconds += time.time() - t0
     vae.eval()
@@ -225,7 +252,7 @@ def train_vae(reader, cfg: VAEConfig, out: Path, views, resume: bool = True, sho
     test = test[np.unique(np.linspace(0, len(test) - 1, min(400, len(test))).round().astype(np.int64))]
     rec = vae.decode(vae.encode(test))
     mse = ((rec.astype(np.float64) - test.astype(np.float64)) ** 2).mean(axis=(1, 2, 3))
-    net = metrics.lpips_net()
+    net = metrics.lpips_net(device=device)
     summary = {"steps": step, "stopped": stopped, "seconds": round(seconds, 1),
                "seconds_this_call": round(time.time() - t_start, 1),
                "params": sum(p.numel() for p in vae.parameters()), "latent_shape": list(vae.latent_shape(test.shape[1])),
