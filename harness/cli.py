@@ -194,12 +194,29 @@ def cmd_train(args) -> int:
 
 def cmd_policies(args) -> int:
     from harness.data.reader import DatasetReader
+    from harness.errors import ConfigError
     from harness.policies.learned import policy_root, read_policy_meta, trained_policy_ids
     from harness.runner import ensure_dataset
 
     prof = _profile(args)
     reader = DatasetReader(ensure_dataset(prof, args.env, args.dataset, not args.quiet, _say), verify=True)
     root = policy_root(prof.name, reader.recipe_hash)
+    if args.action == "serve":
+        from harness.policies.learned import load_policy
+        from harness.policies.openpi import serve_policy
+
+        if not args.policy:
+            raise ConfigError("policies serve: name the policy to serve, e.g. `harness policies serve bc-cnn@4800`")
+        if args.policy not in trained_policy_ids(root):
+            raise ConfigError(f"policies serve {args.policy}: no such trained policy under {root} (trained: "
+                              f"{', '.join(trained_policy_ids(root)) or 'none'})")
+        try:
+            serve_policy(load_policy(root / args.policy), args.host, args.port, say=_say)
+        except KeyboardInterrupt:
+            _say("stopped")
+        return 0
+    if args.policy:
+        raise ConfigError(f"policies {args.action}: takes no policy id ({args.policy!r}); use --policies")
     if args.action == "train":
         from harness.policies.training import train_policies
 
@@ -476,9 +493,13 @@ def build_parser() -> argparse.ArgumentParser:
     rp.set_defaults(func=cmd_reproduce)
 
     pol = sub.add_parser("policies", help="the learned image-based policies that the policy-evaluation suites rank")
-    pol.add_argument("action", choices=("train", "evaluate", "list"),
+    pol.add_argument("action", choices=("train", "evaluate", "list", "serve"),
                      help="train: train the family (resumable) and run each policy in the simulator; evaluate: "
-                     "real success of each policy on the evaluation episodes (cached); list: the trained policies")
+                     "real success of each policy on the evaluation episodes (cached); list: the trained policies; "
+                     "serve: serve one over openpi's websocket protocol (policy id openpi:HOST:PORT elsewhere)")
+    pol.add_argument("policy", nargs="?", metavar="ID", help="serve: the learned policy to serve, e.g. bc-cnn@4800")
+    pol.add_argument("--host", default="127.0.0.1", help="serve: the address to listen on (default 127.0.0.1)")
+    pol.add_argument("--port", type=int, default=8000, help="serve: the port (default 8000; 0: any free port)")
     _add_data_args(pol)
     pol.add_argument("--policies", metavar="A,B", help="evaluate: these policies only (learned ids or state-based "
                      "specs such as expert, noise-1.0)")

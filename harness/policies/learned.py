@@ -85,8 +85,9 @@ class LearnedPolicy(Policy):
                               f"{self.vocabulary}")
         return np.array([self._index[s] for s in instructions], dtype=np.int64)
 
-    def act_batch(self, frames: dict[str, np.ndarray], instructions: list[str]) -> np.ndarray:
-        """Action chunks float32 ``(B, Δ, A)`` for uint8 frames ``{view: (B, H, W, 3)}`` (its ``views``)."""
+    def act_batch(self, frames: dict[str, np.ndarray], instructions: list[str], states=None) -> np.ndarray:
+        """Action chunks float32 ``(B, Δ, A)`` for uint8 frames ``{view: (B, H, W, 3)}`` (its ``views``); it sees
+        no state (``states`` is ignored: it acts on images alone, imagined or real)."""
         import torch
 
         from harness.judges.classifier import torch_threads

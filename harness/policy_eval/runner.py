@@ -61,8 +61,14 @@ def resolve_policies(names: list[str] | None, profile: Profile, reader: DatasetR
             train_policies(profile, reader, show_progress=show_progress, say=say)
             trained = trained_policy_ids(root)
         names = trained
+    from harness.policies.openpi import is_remote_policy_id, split_remote_spec
+
     out = {}
     for name in names:
+        if is_remote_policy_id(name):  # a policy served over openpi's protocol: an image policy, like a learned one
+            pid, _ = split_remote_spec(name)
+            out[pid] = name
+            continue
         if is_learned_policy_id(name):
             if name not in trained:
                 raise ConfigError(f"--policies {name}: no such trained policy under {root} (trained: "
@@ -86,7 +92,14 @@ def resolve_policies(names: list[str] | None, profile: Profile, reader: DatasetR
 
 def policy_identity(policy_id: str, source: str) -> dict:
     from harness.policies.learned import is_learned_policy_id, read_policy_meta
+    from harness.policies.openpi import connect_policy, is_remote_policy_id
 
+    if is_remote_policy_id(policy_id):  # asked of the server: its metadata (a harness server's: the weights digest)
+        policy = connect_policy(source)
+        try:
+            return policy.identity()
+        finally:
+            policy.close()
     if not is_learned_policy_id(policy_id):
         return {"id": policy_id, "kind": "state-based"}
     from harness.data.shards import sha256_file
@@ -293,7 +306,8 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
 
     # the world models: as every other suite loads them (checkpoints, shipped references, capability checks)
     # a model must imagine the views the policies see (and the third-person view the success judge reads)
-    policy_views = _policy_views(policy_sources)
+    identities = {p: policy_identity(p, s) for p, s in policy_sources.items()}
+    policy_views = _policy_views(policy_sources, identities)
     needed = tuple(dict.fromkeys([*policy_views, third]))
     planned, skipped = base._load_models(models, suite_obj, prof, reader, needed, show_progress, say, checkpoints,
                                          device)
@@ -313,7 +327,6 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
         pm.model.close()
 
     net_name = _metric_backbone(require_pretrained)
-    identities = {p: policy_identity(p, s) for p, s in policy_sources.items()}
     setting = evaluation_setting(reader, env_name, chunk, episodes)
     run_dir = Path(out) if out is not None else default_run_dir(suite, env or env_name, prof.name)
     # what changes the numbers: the episodes, the policies' weights, each model's checkpoint, how jobs are cut
@@ -437,13 +450,16 @@ def _episodes(reader, env_name, cfg, chunk) -> list[EvalEpisode]:
         env.close()
 
 
-def _policy_views(sources: dict[str, str]) -> list[str]:
+def _policy_views(sources: dict[str, str], identities: dict[str, dict]) -> list[str]:
+    """The views the image policies see (a served policy's: its mapping's)."""
     from harness.policies.learned import is_learned_policy_id, read_policy_meta
 
     views = []
     for p, s in sources.items():
         if is_learned_policy_id(p):
             views += [v for v in read_policy_meta(Path(s))["views"] if v not in views]
+        elif identities[p].get("kind") == "openpi":
+            views += [v for v in identities[p]["mapping"]["image_keys"] if v not in views]
     return views
 
 

@@ -89,9 +89,14 @@ class EvalWorker:
             from harness.policies import make_policy
             from harness.policies.learned import is_learned_policy_id, load_policy
 
+            from harness.policies.openpi import connect_policy, is_remote_policy_id
+
             source = self.spec.policies[policy_id]
-            self._policies[policy_id] = load_policy(source) if is_learned_policy_id(policy_id) else \
-                make_policy(source, self.env())
+            if is_remote_policy_id(policy_id):
+                self._policies[policy_id] = connect_policy(source)
+            else:
+                self._policies[policy_id] = load_policy(source) if is_learned_policy_id(policy_id) else \
+                    make_policy(source, self.env())
         return self._policies[policy_id]
 
     def model(self, key: str):
@@ -118,6 +123,10 @@ class EvalWorker:
         self._parents.clear()
         for e in self._envs.values():
             e.close()
+        for p in self._policies.values():  # a remote policy's connection
+            if hasattr(p, "close"):
+                p.close()
+        self._policies.clear()
         self._models.clear()
         self._envs.clear()
 
@@ -151,12 +160,17 @@ class EvalWorker:
             r["job"] = job.key
         return JobResult(job.key, job.kind, job.policy, job.model, records, arrays, seconds)
 
-    def _act(self, policy, frames: dict[str, np.ndarray], instructions: list[str], states=None) -> np.ndarray:
-        """Action chunks ``(B, Δ, A)`` from a learned policy (batched) or a state-based one (one by one)."""
+    def _act(self, policy, frames: dict[str, np.ndarray], instructions: list[str], states=None,
+             episodes: list[str] | None = None) -> np.ndarray:
+        """Action chunks ``(B, Δ, A)`` from an image policy (learned, or served: batched) or a state-based one (one
+        by one). ``states``: the simulator's, where there is one (imagined frames have none); ``episodes``: the
+        sessions' episode keys, which a served policy names when it fails."""
         from harness.policies.base import Observation
 
+        if hasattr(policy, "episodes"):
+            policy.episodes = list(episodes or [])
         if hasattr(policy, "act_batch"):
-            return policy.act_batch(frames, instructions)
+            return policy.act_batch(frames, instructions, states)
         out = []
         for i, instruction in enumerate(instructions):
             obs = Observation(state=states[i], images={v: f[i] for v, f in frames.items()})
@@ -177,7 +191,7 @@ class EvalWorker:
             actions, progress, flags = [], [], []
             for _ in range(ep.n_chunks):
                 out = self._act(policy, {v: f[None] for v, f in frames.items()}, [ep.instruction],
-                                [res.state])[0]
+                                [res.state], [ep.key])[0]
                 if out.ndim == 1:  # a state-based policy returns one action: it acts at every step of the chunk
                     chunk_actions, res, step_flags = _per_step(policy, env, res, out, ep.instruction, chunk)
                 else:
@@ -221,7 +235,8 @@ class EvalWorker:
         taken = []
         for k in range(K):
             if policy is not None:
-                actions = self._act(policy, {v: current[v] for v in policy_views}, [e.instruction for e in eps])
+                actions = self._act(policy, {v: current[v] for v in policy_views}, [e.instruction for e in eps],
+                                    episodes=[e.key for e in eps])
             else:
                 actions = np.zeros((B, chunk, A), np.float32)
                 for i, e in enumerate(eps):
