@@ -20,47 +20,15 @@ ACTION_DIM = 4  # Meta-World's (x, y, z, gripper)
 
 
 def _build(profile: str, device: str):
-    """A dWorldEval of ``profile``'s [models.dworldeval] shapes (tokenizers fitted on toy inputs, weights
-    untrained) on ``device``, and that profile's data config."""
-    from adapters.dworldeval.action_tokenizer import FastActionTokenizer
-    from adapters.dworldeval.image_tokenizer import ImageTokenizer, ImageTokenizerConfig
-    from adapters.dworldeval.model import DWorldEvalModel
-    from adapters.dworldeval.text_tokenizer import TextTokenizer
+    from adapters.dworldeval.shapes import model_at
 
-    prof = load_profile(profile)
-    cfg, data = prof.model_config("dworldeval"), prof.data
-    rng = np.random.default_rng(0)
-    chunks = [rng.normal(size=(int(rng.integers(cfg.chunk_min, cfg.chunk_max + 1)), ACTION_DIM)).astype(np.float32)
-              for _ in range(64)]
-    fast = FastActionTokenizer().fit(chunks, vocab_size=64, scale=cfg.fast_scale)
-    text = TextTokenizer().fit(["push the puck to the goal", "open the drawer"])
-    image = ImageTokenizer(ImageTokenizerConfig(channels=cfg.tokenizer_channels, res_blocks=cfg.tokenizer_res_blocks,
-                                                lfq_bits=cfg.lfq_bits))
-    change = None
-    if cfg.target_code == "change":
-        from adapters.dworldeval.change_tokenizer import ChangeTokenizer, ChangeTokenizerConfig
-
-        change = ChangeTokenizer(ChangeTokenizerConfig(channels=cfg.tokenizer_channels,
-                                                       res_blocks=cfg.tokenizer_res_blocks, lfq_bits=cfg.change_lfq_bits,
-                                                       unroll=cfg.change_unroll))
-    action_len = fast.max_tokens(cfg.chunk_max, guaranteed=True)
-    model = DWorldEvalModel(cfg, tuple(data.views), data.views[0], data.resolution, image, fast, text, action_len,
-                            change)
-    return model.to(device), cfg, data
+    return model_at(load_profile(profile), device, ACTION_DIM)
 
 
-def _batch(model, cfg, b: int = 2) -> torch.Tensor:
-    """Clean training sequences (b, n) of random codes, the longest chunks and full memory (on the host)."""
-    rng = np.random.default_rng(1)
-    layout, K = model.layout, cfg.history_frames
-    codes = model.image.codebook_size
-    chunks = [rng.normal(size=(cfg.chunk_max, ACTION_DIM)).astype(np.float32) for _ in range(b)]
-    return model.sequences(
-        [model.encode_instruction("push the puck to the goal")] * b, np.full(b, cfg.chunk_max),
-        np.tile(np.arange(K, dtype=np.int64) * cfg.chunk_max, (b, 1)),
-        rng.integers(0, codes, (b, K, layout.history_tokens)) if K else None,
-        rng.integers(0, codes, (b, layout.views, layout.frame_tokens)), model.action_tokens(chunks),
-        rng.integers(0, codes, (b, layout.views, layout.frame_tokens)), rng.integers(0, 11, b))
+def _batch(model, cfg, b: int = 2):
+    from adapters.dworldeval.shapes import batch_at
+
+    return batch_at(model, cfg, b, ACTION_DIM)
 
 
 def _steps(model, cfg, device: str, temperature: float):

@@ -11,12 +11,11 @@ device lands on meta by default. On the CPU the same steps must give finite numb
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
 
+from adapters.latent_diffusion.shapes import TOY_INSTRUCTION as INSTRUCTION
 from harness.compute import device_generator
 from harness.config import load_profile
 from harness.models import ADAPTERS
@@ -24,8 +23,6 @@ from harness.world_model import LoadContext, RolloutStart
 
 BASELINES = ("worldgym", "ctrlworld", "worldeval")
 ACTION_DIM = 4  # MetaWorld's
-VOCABULARY = ["close", "drawer", "open", "the"]
-INSTRUCTION = "open the drawer"
 # (profile, device): the paper's shapes where only a GPU could run them, checked on meta; the quick profile's on
 # the CPU, where they run for real
 PLACES = [pytest.param("paper", "meta", id="paper-meta"), pytest.param("quick", "cpu", id="quick-cpu")]
@@ -40,52 +37,21 @@ def _one_thread():
 
 
 def _vae(cfg, device: str):
-    from adapters.latent_diffusion.vae import ConvVAE
+    from adapters.latent_diffusion.shapes import vae_at
 
-    if torch.device(device).type == "meta":
-        with torch.device("meta"):
-            return ConvVAE(cfg)
-    return ConvVAE(cfg).to(device)
+    return vae_at(cfg, device)
 
 
 def _model(name: str, profile: str, device: str, **changes):
-    """Baseline ``name`` at ``profile``'s shapes (its ``[models.<name>]`` table, its data's views and resolution)
-    on ``device``, with a small vocabulary and unit action statistics in place of a dataset's."""
-    from adapters.latent_diffusion.model import LatentVideoModel
+    from adapters.latent_diffusion.shapes import model_at
 
-    prof = load_profile(profile)
-    cfg = dataclasses.replace(prof.model_config(name), **changes)
-    design = ADAPTERS.get(name).design
-
-    def build():
-        return LatentVideoModel(name, cfg, design, prof.data.views, prof.data.resolution, _vae(cfg.vae_config(), device),
-                                VOCABULARY, np.zeros(ACTION_DIM), np.ones(ACTION_DIM))
-
-    if torch.device(device).type == "meta":
-        with torch.device("meta"):
-            model = build()
-    else:
-        model = build()
-    if cfg.predict == "change":
-        model.change_scale = 1.0  # what training measures
-    return model.to(device)
+    return model_at(name, load_profile(profile), device, ACTION_DIM, **changes)
 
 
 def _window(model, b: int = 2) -> dict:
-    """A batch of ``b`` training windows, as ``window_batch`` gives them, drawn on the host and sent to the model's
-    device (the inputs the harness would send over)."""
-    cfg = model.cfg
-    f, k = cfg.frames, cfg.chunk_max
-    g = torch.Generator().manual_seed(7)  # not the steps' seed: latents equal to the noise make a zero loss
-    steps_mask = torch.ones(b, k, dtype=torch.bool)
-    steps_mask[0, cfg.chunk_min:] = False  # a short chunk beside a full one
-    has = torch.ones(b, f, dtype=torch.bool)
-    if not model.design.diffusion_forcing:  # only the target is conditioned on its chunk
-        has[:, :-1] = False
-    batch = {"z": torch.randn((b, f, len(model.views), *model.latent_shape), generator=g),
-             "actions": torch.randn((b, f, k, model.action_dim), generator=g), "steps_mask": steps_mask,
-             "has_action": has, "text": torch.from_numpy(np.stack([model.encode_text(INSTRUCTION)] * b))}
-    return {key: v.to(model.device) for key, v in batch.items()}
+    from adapters.latent_diffusion.shapes import window_at
+
+    return window_at(model, b)
 
 
 def _on(t: torch.Tensor, device: str) -> bool:

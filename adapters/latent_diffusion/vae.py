@@ -189,11 +189,23 @@ def is_trained(directory: Path) -> bool:
     return (Path(directory) / SUMMARY_FILE).is_file()
 
 
-def _frames(reader, split: str, views) -> np.ndarray:
+def _frames(reader, split: str, views, log=print, max_bytes: int | None = None) -> np.ndarray:
+    """Every frame of ``views`` of ``split``, episode by episode; above ``max_bytes``
+    (``harness.data.reader.FRAME_CACHE_MAX_BYTES``) every k-th frame of each episode, strided as it is read, so
+    the whole split is never in memory at once."""
+    from harness.data.reader import frame_stride
+
     refs = sorted(reader.episodes(split=split), key=lambda r: r.episode_id)
     if not refs:
         raise ValueError(f"VAE: the dataset's split {split!r} has no episodes")
-    return np.concatenate([reader.load_episode(r, views=views).frames[v] for r in refs for v in views])
+    stride = frame_stride(reader, refs, len(views), max_bytes)
+    if stride > 1:
+        log(f"VAE: the {split} split's frames exceed the frame cache; keeping one frame in {stride}")
+    parts = []
+    for r in refs:
+        frames = reader.load_episode(r, views=views).frames
+        parts += [frames[v][::stride].copy() if stride > 1 else frames[v] for v in views]
+    return np.concatenate(parts)
 
 
 def train_vae(reader, cfg: VAEConfig, out: Path, views, resume: bool = True, show_progress: bool = True,
@@ -220,7 +232,7 @@ def train_vae(reader, cfg: VAEConfig, out: Path, views, resume: bool = True, sho
         meta = load_checkpoint(out, CHECKPOINT, vae, opt)
         step, seconds = int(meta["step"]), float(meta.get("seconds", 0.0))
         log(f"VAE: resuming at step {step}")
-    train = _frames(reader, "train", views)
+    train = _frames(reader, "train", views, log)
     rng = np.random.default_rng([cfg.seed, step])
     t0, stopped = time.time(), "steps"
     bar = tqdm(total=cfg.steps, initial=step, desc="latent VAE", disable=not show_progress, leave=False)
@@ -248,7 +260,7 @@ def train_vae(reader, cfg: VAEConfig, out: Path, views, resume: bool = True, sho
     vae.latent_scale.fill_(1.0)
     vae.latent_scale.fill_(float(1.0 / vae.encode(sample).std().clamp_min(1e-6)))
     vae.save(out, opt, {"seconds": seconds}, step)
-    test = _frames(reader, "test", views)
+    test = _frames(reader, "test", views, log)
     test = test[np.unique(np.linspace(0, len(test) - 1, min(400, len(test))).round().astype(np.int64))]
     rec = vae.decode(vae.encode(test))
     mse = ((rec.astype(np.float64) - test.astype(np.float64)) ** 2).mean(axis=(1, 2, 3))

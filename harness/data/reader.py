@@ -23,6 +23,26 @@ from harness.data.shards import read_array, sha256_file
 from harness.errors import DatasetError, did_you_mean
 
 
+#: the most bytes of frames a trainer holds in memory (the VAE, the image tokenizer, the success judge): above it,
+#: it keeps every k-th frame of each episode (``frame_stride``) and says so, so a paper-scale dataset trains in a
+#: bounded host memory (~4 GiB) instead of all of it (Meta-World at 256², three views: ~50 GB)
+FRAME_CACHE_MAX_BYTES = 4 << 30
+
+
+def frame_stride(reader: "DatasetReader", refs, views: int, max_bytes: int | None = None) -> int:
+    """The k for which every k-th frame of ``refs`` in ``views`` views fits in ``max_bytes`` (default
+    ``FRAME_CACHE_MAX_BYTES``): 1 when everything fits."""
+    import math
+
+    cap = FRAME_CACHE_MAX_BYTES if max_bytes is None else int(max_bytes)
+    per_frame = int(views) * reader.resolution ** 2 * 3
+    lengths = [r.length + 1 for r in refs]
+    k = max(1, math.ceil(sum(lengths) * per_frame / cap))
+    while k < max(lengths, default=1) and sum(math.ceil(n / k) for n in lengths) * per_frame > cap:
+        k += 1  # each episode keeps ceil(n / k) frames (its first, then every k-th)
+    return k
+
+
 @dataclass(frozen=True)
 class EpisodeRef:
     """Summary of one episode from the manifest (no frames)."""

@@ -262,8 +262,14 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
         check_recorded_config(cfg, out)
     else:
         write_json(out / TRAIN_CONFIG, cfg.to_json())
+    from harness.data.reader import frame_stride
+
     train_refs = sorted(reader.episodes(split="train"), key=lambda r: r.episode_id)
-    data = load_split_frames(reader, train_refs, view)
+    stride = frame_stride(reader, train_refs, 1)  # a bounded host memory at paper scale; final frames always kept
+    if stride > 1:
+        say(f"success judge: the train split's frames exceed the frame cache; keeping one frame in {stride} and "
+            "every final frame")
+    data = load_split_frames(reader, train_refs, view, stride)
     if not data.success.any() or data.success.all():
         which = "no successful" if not data.success.any() else "only successful"
         raise JudgeError(f"{reader.root}: the train split's {view!r} frames are {which} frames (simulator flag); "

@@ -99,17 +99,20 @@ class SplitFrames:
     episodes: int
 
 
-def load_split_frames(reader: DatasetReader, refs: list[EpisodeRef], view: str) -> SplitFrames:
-    """Every frame of ``view`` of the episodes ``refs``, in order, with their labels."""
+def load_split_frames(reader: DatasetReader, refs: list[EpisodeRef], view: str, stride: int = 1) -> SplitFrames:
+    """Every frame of ``view`` of the episodes ``refs``, in order, with their labels; with ``stride`` k, every
+    k-th frame of each episode and always its final one (the frame a rollout is judged on), thinned as each
+    episode is read."""
     frames, success, final, instructions, tasks = [], [], [], [], []
     for ref in refs:
         ep = reader.load_episode(ref, views=(view,))
         n = len(ep.sim_success)
-        frames.append(ep.frames[view])
-        success.append(ep.sim_success.astype(bool))
-        final.append(np.arange(n) == n - 1)
-        instructions += [ep.instruction] * n
-        tasks += [ref.task] * n
+        keep = np.unique(np.r_[np.arange(0, n, max(1, int(stride))), n - 1])
+        frames.append(ep.frames[view][keep] if len(keep) < n else ep.frames[view])
+        success.append(ep.sim_success.astype(bool)[keep])
+        final.append(keep == n - 1)
+        instructions += [ep.instruction] * len(keep)
+        tasks += [ref.task] * len(keep)
     res = reader.resolution
     return SplitFrames(frames=np.concatenate(frames) if frames else np.zeros((0, res, res, 3), np.uint8),
                        success=np.concatenate(success) if success else np.zeros(0, bool),
