@@ -274,9 +274,10 @@ def _read_v3_meta(root: Path, info: dict, cameras: dict[str, str]) -> tuple[dict
             for key in cameras:
                 if info["features"][key]["dtype"] != "video":
                     continue
-                vchunk, vfile = int(table[f"videos/{key}/chunk_index"][row]), int(table[f"videos/{key}/file_index"][row])
-                videos[key] = (root / video_template.format(video_key=key, chunk_index=vchunk, file_index=vfile),
-                               float(table[f"videos/{key}/from_timestamp"][row]))
+                column = f"videos/{key}/"
+                path = video_template.format(video_key=key, chunk_index=int(table[column + "chunk_index"][row]),
+                                             file_index=int(table[column + "file_index"][row]))
+                videos[key] = (root / path, float(table[column + "from_timestamp"][row]))
             episodes.append(_SourceEpisode(
                 index=int(table["episode_index"][row]), length=int(table["length"][row]),
                 data_file=root / data_template.format(chunk_index=chunk, file_index=file), videos=videos))
@@ -441,13 +442,14 @@ def _first_pass(source: _Source, success_column: str | None, csv: dict[int, bool
     columns += [STATE_KEY] * has_state + [success_column] * (success_column is not None and csv is None)
     columns += [PROGRESS_COLUMN] * has_progress
     data = _DataFiles(list(dict.fromkeys(columns)))
-    kept, skipped = [], []
+    kept, skipped, several_tasks = [], [], []
     widths: dict[str, tuple[int, int]] = {}  # feature -> (width, first episode with it)
     if csv is not None:
         unknown = sorted(set(csv) - {e.index for e in source.episodes})
         if unknown:
+            first, last = source.episodes[0].index, source.episodes[-1].index
             raise ConfigError(f"success CSV: episode(s) {', '.join(map(str, unknown[:10]))} are not in "
-                              f"{source.root} (it has episodes {source.episodes[0].index}..{source.episodes[-1].index})")
+                              f"{source.root} (it has episodes {first}..{last})")
         absent = [e.index for e in source.episodes if e.index not in csv]
         if absent:
             raise ConfigError(f"success CSV: no verdict for episode(s) {', '.join(map(str, absent[:10]))}"
@@ -470,7 +472,10 @@ def _first_pass(source: _Source, success_column: str | None, csv: dict[int, bool
         ep.timestamps = (table.column("timestamp").to_numpy().astype(np.float64) if "timestamp" in table.column_names
                          else np.arange(n) / source.fps)
         if "task_index" in table.column_names:
-            task_index = int(table.column("task_index")[0].as_py())
+            task_indices = table.column("task_index").to_numpy()
+            task_index = int(task_indices[0])  # a harness episode has one instruction: the one it starts with
+            if (task_indices != task_index).any():
+                several_tasks.append(ep.index)
             if task_index not in source.tasks:
                 raise DatasetError(f"{where}: task_index {task_index} is not in the tasks table "
                                    f"({', '.join(map(str, sorted(source.tasks)))})")
@@ -500,6 +505,9 @@ def _first_pass(source: _Source, success_column: str | None, csv: dict[int, bool
         raise DatasetError(f"{source.root}: no episode has the two or more frames a harness episode needs")
     for s in skipped:
         say(f"  skipped episode {s['episode_index']}: {s['reason']}")
+    if several_tasks:
+        say(f"  {len(several_tasks)} episode(s) change task_index mid-episode (e.g. {several_tasks[0]}); each "
+            "takes the instruction of its first frame")
     return kept, skipped
 
 
@@ -650,9 +658,12 @@ def _decode_image(value, root: Path, what: str) -> np.ndarray:
     raise DatasetError(f"{what}: image cell has neither bytes nor a readable path ({str(value)[:80]})")
 
 
-def _fingerprint(source: _Source, episodes: list[_SourceEpisode]) -> str:
-    """sha256 over every file the import read (metadata, parquet, videos), in path order: the source's identity
-    in the recipe hash, independent of where it lies."""
+def _fingerprint(source: _Source, episodes: list[_SourceEpisode], success_csv=None) -> str:
+    """sha256 over every file the import read (metadata, parquet, videos, the success CSV), in path order: the
+    source's identity in the recipe hash, independent of where it lies."""
+    h = hashlib.sha256()
+    if success_csv is not None:
+        h.update(Path(success_csv).read_bytes())
     files = {source.root / INFO_PATH}
     if source.version == V3:
         files |= {source.root / V3_TASKS_PATH, *(source.root / V3_EPISODES_DIR).glob("chunk-*/file-*.parquet")}
@@ -661,7 +672,6 @@ def _fingerprint(source: _Source, episodes: list[_SourceEpisode]) -> str:
     for e in episodes:
         files.add(e.data_file)
         files |= {path for path, _ in e.videos.values()}
-    h = hashlib.sha256()
     for path in sorted(files):
         h.update(str(path.relative_to(source.root)).encode())
         with open(path, "rb") as f:
@@ -708,7 +718,7 @@ def import_lerobot(src, out, *, cameras=None, success_csv=None, resolution: int 
     from tqdm import tqdm
 
     from harness.data.episode import EpisodeRecord
-    from harness.data.generate import build_manifest, versions
+    from harness.data.generate import build_manifest
     from harness.data.identity import recipe_hash
     from harness.data.plan import EpisodePlan
     from harness.data.reader import DatasetReader
@@ -754,7 +764,7 @@ def import_lerobot(src, out, *, cameras=None, success_csv=None, resolution: int 
     _deal_splits(episodes, val_fraction, test_fraction, seed)
 
     out = Path(out)
-    _prepare_out(out, (layout.MANIFEST, layout.SHARD_DIR), overwrite, "a harness dataset")
+    _prepare_out(out, (layout.MANIFEST, layout.PLAN, layout.SHARD_DIR), overwrite, "a harness dataset")
     (out / layout.SHARD_DIR).mkdir()
     tolerance = FRAME_TOLERANCE_PERIODS / source.fps
     image_keys = [k for k in source.cameras if features[k]["dtype"] == "image"]
@@ -774,12 +784,14 @@ def import_lerobot(src, out, *, cameras=None, success_csv=None, resolution: int 
         write_sidecar((out / name).with_suffix(".json"), record)
         records.append(record)
 
+    def convert(frame) -> np.ndarray:
+        return _square(frame.to_ndarray(format="rgb24"), resolution)
+
     bar = tqdm(total=len(episodes), unit="ep", desc=f"import {source.root.name}", disable=not show_progress,
                file=sys.stderr)
     try:
         for ep in episodes:
             frames = {}
-            convert = lambda frame: _square(frame.to_ndarray(format="rgb24"), resolution)  # noqa: E731
             for key, (path, start) in ep.videos.items():
                 if key not in readers or readers[key].path != path:
                     if key in readers:
@@ -856,7 +868,7 @@ def import_lerobot(src, out, *, cameras=None, success_csv=None, resolution: int 
             "proprio_feature": STATE_KEY if STATE_KEY in features else None,
             "resize": f"center crop to a square, area resize to {resolution}x{resolution} (uint8 RGB)",
             "skipped_episodes": skipped,
-            "fingerprint": _fingerprint(source, episodes),
+            "fingerprint": _fingerprint(source, episodes, success_csv),
         },
     }
     # the same source imported the same way is the same recipe on every machine: the local path stays out
@@ -915,6 +927,8 @@ class _VideoWriter:
 
         path = self.root / V3_VIDEO_PATH.format(video_key=self.key, chunk_index=self.chunk, file_index=self.file)
         path.parent.mkdir(parents=True, exist_ok=True)
+        if self.encoder == "libsvtav1":  # SVT-AV1 prints a banner of ~25 lines per file unless told errors only
+            os.environ.setdefault("SVT_LOG", "1")
         self._container = av.open(str(path), "w")
         self._stream = self._container.add_stream(self.encoder, rate=self.fps, options=dict(self.options))
         self._stream.width = self._stream.height = self.resolution
@@ -964,7 +978,7 @@ class _ImageStats:
     """Per-channel statistics of a view's frames in [0, 1], shaped (3, 1, 1) as LeRobot stores image stats."""
 
     def __init__(self) -> None:
-        self.n, self.sum, self.sq = 0, np.zeros(3), np.zeros(3)
+        self.n, self.pixels, self.sum, self.sq = 0, 0, np.zeros(3), np.zeros(3)
         self.lo, self.hi = np.full(3, np.inf), np.full(3, -np.inf)
 
     def add(self, frames: np.ndarray) -> None:
@@ -973,11 +987,11 @@ class _ImageStats:
         self.sum += x.sum(0)
         self.sq += (x * x).sum(0)
         self.lo, self.hi = np.minimum(self.lo, x.min(0)), np.maximum(self.hi, x.max(0))
-        self._pixels = getattr(self, "_pixels", 0) + len(x)
+        self.pixels += len(x)
 
     def to_json(self) -> dict:
-        mean = self.sum / self._pixels
-        std = np.sqrt(np.maximum(self.sq / self._pixels - mean * mean, 0))
+        mean = self.sum / self.pixels
+        std = np.sqrt(np.maximum(self.sq / self.pixels - mean * mean, 0))
         shape = lambda v: [[[float(c)]] for c in v]  # noqa: E731
         return {"min": shape(self.lo), "max": shape(self.hi), "mean": shape(mean), "std": shape(std),
                 "count": [self.n]}
@@ -1095,7 +1109,7 @@ def export_lerobot(dataset_dir, out, *, codec: str = "h264", fps: int | None = N
     for view in reader.views:
         features[IMAGES_PREFIX + view] = {
             "dtype": "video", "shape": [res, res, 3], "names": ["height", "width", "channels"],
-            "info": {"video.height": res, "video.width": res, "video.codec": encoder.removeprefix("lib"),
+            "info": {"video.height": res, "video.width": res, "video.codec": codec,
                      "video.pix_fmt": pix_fmt, "video.is_depth_map": False, "video.fps": fps,
                      "video.channels": 3, "has_audio": False}}
     features[ACTION_KEY] = {"dtype": "float32", "shape": [action_dim], "names": None}
