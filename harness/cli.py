@@ -252,6 +252,19 @@ def cmd_policies(args) -> int:
     return 0
 
 
+def cmd_plan(args) -> int:
+    from harness.plan import plan, render, to_json
+
+    prof = _profile(args)
+    stages = plan(prof)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(to_json(prof, stages) + "\n")
+        _say(f"wrote {args.out}")
+    print(render(prof, stages))
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     from harness.reproduce import reproduce
 
@@ -468,6 +481,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--device", default="auto", metavar="DEV", help=DEVICE_HELP)
     t.add_argument("--quiet", action="store_true", help="no progress bars")
     t.set_defaults(func=cmd_train)
+
+    pl = sub.add_parser("plan", help="what each training stage of a profile needs: parameters, GPU memory (training "
+                        "state + activations, measured on the meta device), host memory, wall-clock caps")
+    pl.add_argument("--profile", default="quick", metavar="NAME", help="smoke | quick | paper (default quick)")
+    pl.add_argument("--profile-file", metavar="TOML", help="a profile file of your own with the same tables")
+    pl.add_argument("--out", metavar="FILE", help="also write the plan as JSON")
+    pl.set_defaults(func=cmd_plan)
 
     from harness.reproduce import STEP_NAMES
 

@@ -54,3 +54,20 @@ def device_generator(device: str | torch.device, seed: int) -> torch.Generator:
     device = torch.device(device)
     gen = torch.Generator(device=device) if device.type == "cuda" else torch.Generator()
     return gen.manual_seed(int(seed))
+
+
+def autocast_dtype(precision: str, device_type: str) -> torch.dtype | None:
+    """``precision`` "auto" (bf16 where it is fast), "bf16" or "fp32" -> the autocast dtype, None for fp32 (and on
+    ``meta``, which has no autocast: its tensors carry shapes only)."""
+    if device_type == "meta" or precision == "fp32" or (precision == "auto" and not bf16_matmuls_are_fast(device_type)):
+        return None
+    return torch.bfloat16
+
+
+def autocast(precision: str, device_type: str):
+    """The autocast context of ``precision`` on ``device_type`` (a no-op context for fp32): weights stay fp32,
+    matmuls run in bf16 where asked."""
+    import contextlib
+
+    dtype = autocast_dtype(precision, device_type)
+    return torch.autocast(device_type, dtype=dtype) if dtype is not None else contextlib.nullcontext()

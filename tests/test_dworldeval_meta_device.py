@@ -52,6 +52,17 @@ def _steps(model, cfg, device: str, temperature: float):
 @pytest.mark.parametrize("temperature", [0.0, 1.0])
 def test_transformer_meta_device_trains_and_samples_at_paper_shapes(temperature):
     model, cfg, data = _build("paper", "meta")
+    _check_meta_steps(model, cfg, temperature)
+
+
+def test_transformer_meta_device_with_the_quick_recipes_levers():
+    """The quick recipe's levers (change tokens, NULL bias, action broadcast, guidance) on meta too."""
+    model, cfg, data = _build("quick", "meta")
+    assert cfg.copy_bias and cfg.target_code == "change"
+    _check_meta_steps(model, cfg, 0.0)
+
+
+def _check_meta_steps(model, cfg, temperature):
     assert model.device.type == "meta" and model.image.quantizer.powers.device.type == "meta"
     stats, vis, prog, probs = _steps(model, cfg, "meta", temperature)
     assert all(v.device.type == "meta" for v in stats.values())

@@ -168,3 +168,29 @@ def test_checkpoint_meta_device_load_puts_the_denoiser_and_the_vae_there(name, t
     assert loaded.device.type == "meta" and not loaded.net.training and not loaded.vae.training
     tensors = [*loaded.net.parameters(), *loaded.vae.parameters(), *loaded.vae.buffers()]
     assert all(t.device.type == "meta" for t in tensors)
+
+
+def test_activation_checkpointing_meta_device_same_gradients_less_memory():
+    """Recomputing each DiT block in the backward pass changes what is kept, not what is computed: the same loss
+    and gradients on the CPU at the quick shapes; at the paper shapes on meta, far fewer saved activations."""
+    from adapters.latent_diffusion.train import denoising_loss
+    from harness.plan import saved_activation_bytes
+
+    grads = []
+    for checkpointing in (False, True):
+        model = _model("ctrlworld", "quick", "cpu", activation_checkpointing=checkpointing)
+        model.net.train()
+        loss = denoising_loss(model, _window(model), device_generator("cpu", 0))
+        loss.backward()
+        grads.append((float(loss.detach()), [p.grad.clone() for p in model.net.parameters() if p.grad is not None]))
+    assert grads[0][0] == pytest.approx(grads[1][0], rel=1e-6)
+    for a, b in zip(grads[0][1], grads[1][1]):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+    saved = []
+    for checkpointing in (False, True):
+        model = _model("worldgym", "paper", "meta", activation_checkpointing=checkpointing)
+        model.net.train()
+        batch = _window(model, 4)
+        saved.append(saved_activation_bytes(lambda: denoising_loss(model, batch, device_generator("meta", 0)).backward(),
+                                            list(model.net.parameters())))
+    assert saved[1] < saved[0] / 4

@@ -21,24 +21,14 @@ Notation: b - batch, n - sequence, t - target positions, d - model width, c - co
 
 from __future__ import annotations
 
-import contextlib
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from adapters.dworldeval.sequence import N_MODALITIES, PAD, SequenceLayout, Vocab, no_change_targets
-from harness.compute import bf16_matmuls_are_fast
+from harness.compute import autocast
 
 ACTION_SLOT_FEATURES = 16  # features per action slot in the action_broadcast summary
-
-
-def autocast_dtype(precision: str, device: str) -> torch.dtype | None:
-    """``precision`` "auto" (bf16 where it is fast), "bf16" or "fp32" -> the autocast dtype, None for fp32 (and on
-    ``meta``, which has no autocast: its tensors carry shapes only)."""
-    if device == "meta" or precision == "fp32" or (precision == "auto" and not bf16_matmuls_are_fast(device)):
-        return None
-    return torch.bfloat16
 
 
 def encoder_block(layer: nn.TransformerEncoderLayer, x: torch.Tensor, attend: torch.Tensor) -> torch.Tensor:
@@ -94,8 +84,7 @@ class MaskedDiffusionTransformer(nn.Module):
         if tokens.shape[1] != self.layout.length:
             raise ValueError(f"tokens: expected (b, {self.layout.length}), got {tuple(tokens.shape)}")
         # weights stay fp32; matmuls run in bf16 where that is fast; the logits come back fp32
-        dtype = autocast_dtype(self.precision, tokens.device.type)
-        with torch.autocast(tokens.device.type, dtype=dtype) if dtype is not None else contextlib.nullcontext():
+        with autocast(self.precision, tokens.device.type):
             visual, progress = self._forward(tokens)
         visual = visual.float()
         if self.copy_scale is not None:  # added in fp32: a bf16 logit would round the small learned scalar
@@ -107,7 +96,9 @@ class MaskedDiffusionTransformer(nn.Module):
         current frame's code there, or NULL for change tokens (``no_change_targets``)."""
         layout = self.layout
         current = no_change_targets(tokens, layout, self.vocab)  # (b, t-1)
-        if current.min() < 0 or current.max() >= self.vocab.target_size:
+        # checked by name on the CPU only: elsewhere the check would wait on the device at every step (scatter_add's
+        # own bounds check still fails there, with a less helpful message)
+        if current.device.type == "cpu" and (current.min() < 0 or current.max() >= self.vocab.target_size):
             raise ValueError(f"tokens: the current-view segment must hold image codes (ids {self.vocab.image0}.."
                              f"{self.vocab.image0 + self.vocab.codebook_size - 1}) for the copy bias")
         scale = self.copy_scale.repeat_interleave(layout.frame_tokens)  # (t-1,): one scalar per view

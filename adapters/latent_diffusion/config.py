@@ -81,6 +81,11 @@ class LatentVideoConfig:
     seconds: float = 1200.0
     checkpoint_every: int = 200
     seed: int = 0
+    # -- memory (compute settings, not the recipe: the same model, less GPU memory) --
+    # "fp32", or "auto": bf16 autocast where the device has fast bf16 matmuls (a GPU), fp32 weights and losses
+    precision: str = "fp32"
+    # recompute each DiT block's activations in the backward pass instead of keeping them (training only)
+    activation_checkpointing: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "vae_channels", tuple(int(c) for c in self.vae_channels))
@@ -99,6 +104,7 @@ class LatentVideoConfig:
             (self.steps >= 0 and self.seconds > 0, "steps/seconds", "steps >= 0 and seconds > 0"),
             (self.batch_size >= 1 and self.patch >= 1, "batch_size/patch", ">= 1"),
             (self.predict in PREDICT, "predict", f"one of {', '.join(map(repr, PREDICT))}"),
+            (self.precision in ("fp32", "auto", "bf16"), "precision", 'one of "fp32", "auto", "bf16"'),
         ]
         for ok, key, expected in checks:
             if not ok:
@@ -125,4 +131,4 @@ class LatentVideoConfig:
 LATER_KEYS = {"predict": "frame"}
 # Keys a resumed training may change (budgets, inference settings); any other difference is refused.
 RESUMABLE_KEYS = frozenset({"steps", "seconds", "vae_steps", "vae_seconds", "checkpoint_every", "sampling_steps",
-                            "context_noise", "guidance_scale"})
+                            "context_noise", "guidance_scale", "precision", "activation_checkpointing"})

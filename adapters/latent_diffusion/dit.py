@@ -22,6 +22,7 @@ import math
 
 import torch
 import torch.nn.functional as F
+import torch.utils.checkpoint
 from einops import rearrange
 from torch import nn
 
@@ -127,6 +128,7 @@ class LatentVideoDiT(nn.Module):
             raise ValueError(f"d_model {d}: expected a multiple of heads {heads}")
         self.latent_shape, self.views, self.patch, self.canvas = (c, h, w), views, patch, canvas
         self.frames = frames
+        self.checkpoint_blocks = False  # activation checkpointing in training (LatentVideoConfig)
         self.tokens = views * (h // patch) * (w // patch)
         self.embed = nn.Linear(c * patch * patch, d)
         # one learned position per token of the frame (views side by side: on a canvas the views are one image,
@@ -169,8 +171,13 @@ class LatentVideoDiT(nn.Module):
         if p + f > self.frames:
             raise ValueError(f"{p + f} frames: this model was built for at most {self.frames}")
         x = self.embed(self.patchify(z)) + self.pos + self.time_pos[p:p + f, None]
+        recompute = self.checkpoint_blocks and self.training and torch.is_grad_enabled() and past is None \
+            and keep is None
         for i, block in enumerate(self.blocks):
-            x = block(x, cond, context, context_padding, past=None if past is None else past[i], keep=keep)
+            if recompute:  # keep only the block's inputs; its activations are recomputed in the backward pass
+                x = torch.utils.checkpoint.checkpoint(block, x, cond, context, context_padding, use_reentrant=False)
+            else:
+                x = block(x, cond, context, context_padding, past=None if past is None else past[i], keep=keep)
         if keep is not None:
             return None
         shift, scale = self.final_ada(cond).chunk(2, dim=-1)

@@ -30,6 +30,7 @@ from adapters.latent_diffusion.objectives import make_objective
 from adapters.latent_diffusion.shared_vae import VAE_DIR
 from adapters.latent_diffusion.vae import ConvVAE
 from harness.checkpoints import load_checkpoint
+from harness.compute import autocast
 from harness.config import config_from_table
 from harness.errors import CheckpointError
 
@@ -79,6 +80,7 @@ class LatentVideoModel:
             cond = Conditioner(design.action_route, cfg.d_model, len(self.action_mean), cfg.chunk_max,
                                len(self.vocabulary) + 2, cfg.max_text_tokens, design.language)
             self.net = Denoiser(dit, cond)
+        dit.checkpoint_blocks = cfg.activation_checkpointing
 
     @property
     def action_dim(self) -> int:
@@ -142,7 +144,9 @@ class LatentVideoModel:
     def predict(self, z, level, actions, steps_mask, has_action, text):
         """The network's output for noisy latents ``z`` (b, f, V, c, h, w) at ``level`` (b, f)."""
         obj = self.objective
-        return self.net(obj.net_input(z, level), obj.net_level(level), actions, steps_mask, has_action, text)
+        with autocast(self.cfg.precision, z.device.type):  # bf16 matmuls where asked; the prediction in fp32
+            return self.net(obj.net_input(z, level), obj.net_level(level), actions, steps_mask, has_action,
+                            text).float()
 
     @torch.no_grad()
     def sample_next(self, context: torch.Tensor, context_has_action: torch.Tensor, actions: torch.Tensor,
@@ -171,6 +175,10 @@ class LatentVideoModel:
         past: dict[bool, list[torch.Tensor]] = {}
 
         def predict_target(lv: float, conditional: bool) -> torch.Tensor:
+            with autocast(cfg.precision, x.device.type):  # bf16 matmuls where asked; the prediction in fp32
+                return _predict_target(lv, conditional).float()
+
+        def _predict_target(lv: float, conditional: bool) -> torch.Tensor:
             """The network's output for the target frame: the context frames (causal, so independent of the target)
             run once per conditioning and are reused by every sampling step (``LatentVideoDiT.forward``)."""
             level = torch.cat([ctx_level, torch.full((b, 1), float(lv), device=dev)], dim=1)
