@@ -55,6 +55,41 @@ def cmd_data_generate(args) -> int:
     return 0
 
 
+def cmd_data_import(args) -> int:
+    from harness.data.lerobot import import_lerobot
+    from harness.errors import ConfigError
+    from harness.paths import default_cache
+
+    src = Path(args.src)
+    out = Path(args.out) if args.out else default_cache() / "datasets" / f"lerobot-{src.resolve().name}"
+    cameras = None
+    if args.cameras:
+        cameras = {}
+        for item in _csv(args.cameras):
+            key, sep, view = item.partition("=")
+            if not key:
+                raise ConfigError(f"--cameras {item!r}: expected KEY or KEY=VIEW, e.g. "
+                                  "observation.images.front=corner")
+            cameras[key] = view if sep and view else key.rsplit(".", 1)[-1]
+    import_lerobot(src, out, cameras=cameras, success_csv=args.success_csv, resolution=args.resolution,
+                   action_kind=args.action_kind, overwrite=args.overwrite, show_progress=not args.quiet, say=_say)
+    from harness.data.reader import DatasetReader
+
+    m = DatasetReader(out, verify=True).manifest
+    print(f"{out}: imported from {src} ({m['episodes']} episodes, recipe {m['recipe_hash']}, content "
+          f"{m['content_hash']}); run the suites on it with --dataset {out}")
+    return 0
+
+
+def cmd_data_export(args) -> int:
+    from harness.data.lerobot import export_lerobot
+
+    export_lerobot(Path(args.dataset), Path(args.out), codec=args.codec, fps=args.fps, overwrite=args.overwrite,
+                   say=_say)
+    print(f"{args.out}: LeRobot v3.0 dataset of {args.dataset} ({args.codec})")
+    return 0
+
+
 def _print_summary(m: dict, out: Path) -> None:
     print(f"{out}: {m['episodes']} episodes, {m['steps']} steps, {m['bytes'] / 1e6:.1f} MB, recipe "
           f"{m['recipe_hash']}, content {m['content_hash']}; this call {m['generation_seconds_this_call']:.1f} s "
@@ -430,6 +465,32 @@ def build_parser() -> argparse.ArgumentParser:
                      "a later call adds the others and keeps what is there")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_data_generate)
+
+    im = dsub.add_parser("import", help="import a local dataset of another format as a harness dataset (LeRobot "
+                         "v3.0 / v2.1: docs/real_data.md)")
+    im.add_argument("src", metavar="PATH", help="the dataset's directory (a local LeRobotDataset: meta/info.json ...)")
+    im.add_argument("--format", required=True, choices=("lerobot",), help="its format")
+    im.add_argument("--out", metavar="DIR", help="the harness dataset (default: the cache, lerobot-<name>)")
+    im.add_argument("--cameras", metavar="KEY[=VIEW],...", help="the camera features to import and their view names "
+                    "(default: every camera, named after its key's last part)")
+    im.add_argument("--success-csv", metavar="FILE", help="episode_index,success per episode, for a dataset without a "
+                    "success column")
+    im.add_argument("--resolution", type=int, default=64, help="square frames of this side (center crop, area "
+                    "resize; default 64, the quick profile's)")
+    im.add_argument("--action-kind", default="delta", choices=("delta", "absolute"),
+                    help="delta (end-effector or joint deltas: invertible by negation) or absolute positions")
+    im.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
+    im.add_argument("--quiet", action="store_true", help="no progress bar")
+    im.set_defaults(func=cmd_data_import)
+    ex = dsub.add_parser("export", help="write a harness dataset in another format (LeRobot v3.0)")
+    ex.add_argument("dataset", metavar="DATASET", help="a harness dataset directory")
+    ex.add_argument("--format", required=True, choices=("lerobot",), help="the format to write")
+    ex.add_argument("--out", required=True, metavar="DIR", help="where to write it")
+    ex.add_argument("--codec", default="h264", choices=("h264", "av1", "ffv1"),
+                    help="the videos' codec: h264 (lossy, what LeRobot's tools read everywhere), av1, ffv1 (lossless)")
+    ex.add_argument("--fps", type=int, help="frames per second (default: the source's, else 20)")
+    ex.add_argument("--overwrite", action="store_true", help="replace an existing export in --out")
+    ex.set_defaults(func=cmd_data_export)
 
     v = dsub.add_parser("verify", help="check checksums and every episode's fields")
     v.add_argument("dir", metavar="DIR")

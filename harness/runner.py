@@ -193,8 +193,11 @@ def load_context(profile: Profile, reader: DatasetReader, checkpoint: Path | Non
 def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader: DatasetReader, views,
                  show_progress: bool, say, checkpoints: dict[str, Path] | None = None, device: str = "auto"
                  ) -> tuple[list[PlannedModel], dict[str, str]]:
+    from harness.envs import env_backend_class
+
     explicit = names is not None
     checkpoints = dict(checkpoints or {})
+    simulates = env_backend_class(reader.config["env"]).simulates
     names = list(ADAPTERS.names()) if names is None else names
     for name in checkpoints:
         if name not in names:
@@ -227,6 +230,9 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
         model = cls.load(ctx)
         caps = model.capabilities()
         why = caps.problems(views, ev.chunk, reader.resolution, need_progress=suite.need_progress)
+        if caps.privileged and not simulates:  # the oracle replays the simulator of the dataset's platform
+            why.append(f"needs the simulator, and dataset {reader.root} is recorded robot data "
+                       f"({reader.config['env']}) with none")
         if why and explicit:
             problems.append(f"{name}: " + "; ".join(why))  # refused before anything runs
             continue
@@ -238,8 +244,9 @@ def _load_models(names: list[str] | None, suite: Suite, profile: Profile, reader
         for reference in model.reference_models():  # e.g. tokenized-oracle beside dworldeval
             if any(pm.key == reference.result_key for pm in planned):
                 continue  # one row per reference: the baselines of one dataset share their VAE and its vae-oracle
-            if not reference.capabilities().problems(views, ev.chunk, reader.resolution,
-                                                     need_progress=suite.need_progress):
+            rcaps = reference.capabilities()
+            if (simulates or not rcaps.privileged) and not rcaps.problems(views, ev.chunk, reader.resolution,
+                                                                           need_progress=suite.need_progress):
                 planned.append(PlannedModel(reference, reference.result_key, brought_by=own))
         if suite.runs_no_memory_variant and caps.no_memory_variant:
             ablation = model.without_memory()
@@ -412,7 +419,12 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     for name, why in skipped.items():
         say(f"  skipped {name}: {why}")
     suite_obj.prepare(ctx, requests)
-    strip_keys = set(suite_obj.strip_requests(requests, prof.eval.rollout_strips))
+    from harness.envs import env_backend_class
+
+    # a suite whose strips show the simulator's own rollout has none on recorded data
+    strips = 0 if suite_obj.strips_need_simulator and not env_backend_class(env_name).simulates \
+        else prof.eval.rollout_strips
+    strip_keys = set(suite_obj.strip_requests(requests, strips))
     strip_refs = {r.key: r.ref for r in requests if r.key in strip_keys}
 
     result = RunResult(suite=suite, created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),

@@ -450,3 +450,44 @@ def test_missing_video_and_bad_options_are_named(v3_source, v3_imported, tmp_pat
         import_lerobot(v3_source, v3_imported)
     with pytest.raises(ConfigError, match="codec 'vp9'"):
         export_lerobot(v3_imported, tmp_path / "exp", codec="vp9")
+
+
+# ---- the door in use: the CLI, then the suites on an imported dataset ----------------------------------------
+@pytest.fixture(scope="module")
+def imported_smoke(suite_dataset, tmp_path_factory):
+    """The smoke dataset exported by ``harness data export`` (H.264) and imported back by ``harness data import``."""
+    from harness.cli import main
+
+    root = tmp_path_factory.mktemp("lerobot_cli")
+    assert main(["data", "export", str(suite_dataset), "--format", "lerobot", "--out", str(root / "lerobot"),
+                 "--codec", "h264"]) == 0
+    assert main(["data", "import", str(root / "lerobot"), "--format", "lerobot", "--out", str(root / "imported"),
+                 "--resolution", "32", "--quiet"]) == 0
+    return root / "imported"
+
+
+def test_suites_run_on_an_imported_dataset_and_the_oracle_is_refused_by_name(imported_smoke, smoke_profile,
+                                                                            tmp_path):
+    """controllability and consistency with copy-last and a learned model (dworldeval, trained here on the
+    imported data); the oracle needs the simulator the recorded data does not have, and says so."""
+    from harness.errors import ConfigError
+    from harness.results import RunResult
+    from harness.runner import run_suite
+    from harness.world_model import CapabilityError
+
+    kw = dict(profile=smoke_profile, dataset=imported_smoke, report=False, show_progress=False, say=lambda *_: None)
+    for suite in ("controllability", "consistency"):
+        run = run_suite(suite, models=["copy-last", "dworldeval"], out=tmp_path / suite, **kw)
+        res = RunResult.load(run)
+        assert set(res.models) >= {"copy-last", "dworldeval"} and res.dataset["env"] == "lerobot"
+        for key in ("copy-last", "dworldeval"):
+            values = [m.value for m in res.models[key].metrics.values() if m.n]
+            assert values and all(np.isfinite(v) for v in values)
+        assert "tokenized-oracle" not in res.models  # it replays the simulator too
+    with pytest.raises(CapabilityError, match=r"oracle: needs the simulator, and dataset .* is recorded robot data "
+                                              r"\(lerobot\)"):
+        run_suite("controllability", models=["oracle"], out=tmp_path / "oracle", **kw)
+    from harness.policy_eval.runner import run_policy_suite
+
+    with pytest.raises(ConfigError, match="recorded robot data .* no simulator"):
+        run_policy_suite("policy-eval", models=["copy-last"], out=tmp_path / "pe", **kw)

@@ -28,6 +28,17 @@ class NoSimulator(PlatformUnavailable):
     """Something asked a recorded dataset's platform for a simulator."""
 
 
+def check_invertible(reader, what: str) -> None:
+    """Refuse ``what`` (a suite that inverts action chunks) on a recorded dataset whose actions are absolute
+    positions: negating them undoes nothing, and the inverse needs the position before the chunk."""
+    from harness.errors import ConfigError
+
+    kind = reader.manifest.get("action_kind", "delta")
+    if reader.config.get("env") == RECORDED_ENV and kind != "delta":
+        raise ConfigError(f"{what}: dataset {reader.root} holds {kind} actions (imported with --action-kind {kind}); "
+                          "its inverse chunks are defined for delta actions only")
+
+
 class RecordedBackend(EnvBackend):
     name = RECORDED_ENV
     third_person_view = ""  # the dataset's first view (``harness.runner.third_person_view``)

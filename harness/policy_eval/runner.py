@@ -296,6 +296,12 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
     data_dir = base.ensure_dataset(prof, env, dataset, show_progress, say)
     reader = DatasetReader(data_dir, verify=True)
     env_name = reader.config["env"]
+    from harness.envs import env_backend_class
+
+    if not env_backend_class(env_name).simulates:
+        raise ConfigError(f"suite {suite}: dataset {reader.root} is recorded robot data ({env_name}) with no "
+                          "simulator; policy evaluation runs every policy in the simulator (its real arm) and "
+                          "starts the imagined rollouts from simulator episodes")
     third = base.third_person_view(reader)
     chunk = prof.eval.chunk
     identity = base.dataset_identity(reader, prof, say)

@@ -110,6 +110,8 @@ class Suite(abc.ABC):
     need_progress: ClassVar[bool] = False
     #: whether models with a no-memory variant also run it (Table 2's ablation rows)
     runs_no_memory_variant: ClassVar[bool] = False
+    #: whether its rollout strips show a simulator's rollout beside the model's (none on recorded data)
+    strips_need_simulator: ClassVar[bool] = False
     #: whether it scores imagined success for every model: then the runner has the success judge
     #: (``harness.judges``) decide it for models without a progress output, on their final imagined frame of the
     #: third-person view, and sets ``imagined_success``, ``success_probability`` and ``success_judge`` on their

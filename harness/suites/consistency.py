@@ -17,6 +17,7 @@ import numpy as np
 
 import metrics
 from harness.envs import make_env
+from harness.envs.recorded import check_invertible
 from harness.rollout import imagine
 from harness.suites.base import RolloutRequest, Suite, capped, ground_truth_chunks
 from harness.suites.scoring import base_record, mean_metric, values_of
@@ -24,6 +25,17 @@ from harness.suites.strips import pick_strips
 
 GROUND_TRUTH_DIR = "ground_truth/round_trip"
 SIMULATOR = "oracle"  # the registered world model that is the simulator itself: the physical floor
+
+
+def _simulates(ctx) -> bool:
+    from harness.envs import env_backend_class
+
+    return env_backend_class(ctx.env).simulates
+
+
+def _number(x) -> float | None:
+    """A record's value: None where there is none (JSON has no NaN; the aggregates drop None)."""
+    return None if np.isnan(x) else float(x)
 
 
 def _safe(key: str) -> str:
@@ -35,6 +47,7 @@ class ConsistencySuite(Suite):
     paper_tables = ("Table 2", "Table 5")
     report_tables = "reports.tables:consistency_tables"
     runs_no_memory_variant = True
+    strips_need_simulator = True  # the strip beside the model's is the simulator's own round trip
 
     def views(self, dataset_views, third_person):
         return tuple(dataset_views)  # "averaged across all synchronized views" (Table 2 caption)
@@ -42,6 +55,7 @@ class ConsistencySuite(Suite):
     def requests(self, ctx):
         chunk = ctx.eval.chunk
         test = ctx.reader.episodes(split="test")
+        check_invertible(ctx.reader, f"suite {self.name} (its round trips invert the chunks)")
         with make_env(ctx.env) as env:
             out = []
             for H in ctx.eval.round_trip_horizons:
@@ -64,7 +78,7 @@ class ConsistencySuite(Suite):
         strips = set(self.strip_requests(requests, ctx.eval.rollout_strips))
         todo = [r for r in requests if not self._gt_path(ctx, r.key).exists()
                 or (r.key in strips and not self._has_strip(ctx, r.key))]
-        if not todo:
+        if not todo or not _simulates(ctx):  # recorded data: no physical floor, only the round trip itself
             return
         (ctx.run_dir / GROUND_TRUTH_DIR).mkdir(parents=True, exist_ok=True)
         sim = ADAPTERS.get(SIMULATOR)()  # the oracle adapter: the simulator replaying the same actions
@@ -100,19 +114,22 @@ class ConsistencySuite(Suite):
         records = []
         firsts = {v: np.stack([o.frames[v][0] for o in outputs]) for v in ctx.views}
         lasts = {v: np.stack([o.frames[v][-1] for o in outputs]) for v in ctx.views}
-        sims = []
-        for r in requests:
-            with np.load(self._gt_path(ctx, r.key), allow_pickle=False) as z:
-                sims.append({v: z[v] for v in ctx.views})
         rt = {v: metrics.round_trip(firsts[v], lasts[v], net=ctx.lpips) for v in ctx.views}
-        gap = {v: metrics.lpips_distance(np.stack([s[v] for s in sims]), lasts[v], net=ctx.lpips)
-               for v in ctx.views}
-        floor = {v: metrics.round_trip(firsts[v], np.stack([s[v] for s in sims]), net=ctx.lpips)
-                 for v in ctx.views}
+        if _simulates(ctx):
+            sims = []
+            for r in requests:
+                with np.load(self._gt_path(ctx, r.key), allow_pickle=False) as z:
+                    sims.append({v: z[v] for v in ctx.views})
+            gap = {v: metrics.lpips_distance(np.stack([s[v] for s in sims]), lasts[v], net=ctx.lpips)
+                   for v in ctx.views}
+            floor = {v: metrics.round_trip(firsts[v], np.stack([s[v] for s in sims]), net=ctx.lpips)
+                     for v in ctx.views}
+        else:  # recorded data: no simulator to say where the physics returns (NaN: no value, n = 0)
+            gap = floor = {v: np.full(len(requests), np.nan) for v in ctx.views}
         for i, (r, o) in enumerate(zip(requests, outputs)):
             rec = base_record(r, o)
-            rec["values"] = {v: {"round_trip": float(rt[v][i]), "round_trip_gap": float(gap[v][i]),
-                                 "physical_floor": float(floor[v][i])} for v in ctx.views}
+            rec["values"] = {v: {"round_trip": float(rt[v][i]), "round_trip_gap": _number(gap[v][i]),
+                                 "physical_floor": _number(floor[v][i])} for v in ctx.views}
             records.append(rec)
         return records
 

@@ -31,6 +31,7 @@ import numpy as np
 
 import metrics
 from harness.envs import make_env
+from harness.envs.recorded import check_invertible
 from harness.suites.base import RolloutRequest, Suite, capped
 from harness.suites.controllability import SUBSETS
 from harness.suites.scoring import VIDEO_METRICS, base_record, mean_metric, score_videos, values_of, view_metric
@@ -85,6 +86,7 @@ class SensitivitySuite(Suite):
             own.append((a[t: t + d].astype(np.float32), a[t - 1] if t > 0 else a[0]))
         perm = metrics.derangement(len(windows), np.random.default_rng([ctx.eval.seed, 12]))
         out = []
+        check_invertible(ctx.reader, f"suite {self.name} (its inverse condition inverts the chunks)")
         with make_env(ctx.env) as env:
             for i, (subset, ref, t) in enumerate(windows):
                 chunk, previous = own[i]
