@@ -58,6 +58,9 @@ class Capabilities:
     # returns its own success verdict with each frame (``Prediction.success``; the oracle: the simulator's flag),
     # which then decides its imagined success instead of the progress token or the success judge
     success: bool = False
+    # whether it starts from weights pretrained elsewhere (a video or vision-language prior); False: trained from
+    # scratch on the dataset (the report says so beside its rows); None: the adapter does not say
+    pretrained: bool | None = None
 
     def problems(self, views, chunk: int, resolution: int, need_progress: bool = False,
                  need_no_memory: bool = False) -> list[str]:

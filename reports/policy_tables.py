@@ -24,8 +24,8 @@ from harness.policy_eval.runner import MODEL_VERDICT_JUDGE
 from harness.results import MetricValue, ModelResult, RunResult
 from harness.suites.policy_eval import COMMON_JUDGE, policy_sort_key
 from reports.table import Cell, LabelColumn, Row, RowGroup, Table, ValueColumn
-from reports.tables import (BASELINE_ROLES, JUDGE, METHOD, find_metric, judge_description, ordered_keys, provenance,
-                            reference_blocks)
+from reports.tables import (BASELINE_ROLES, JUDGE, METHOD, find_metric, from_scratch_note, judge_description,
+                            ordered_keys, provenance, reference_blocks)
 
 POLICY = LabelColumn("policy", "Policy")
 #: the entries of the model's own estimate (no ``estimator`` label), and those of the common judge
@@ -216,6 +216,8 @@ def policy_notes(result: RunResult, keys: list[str], bold: str | None, estimator
                      f"No {adapter} row: this run did not include the {adapter} adapter, which {text}.")
     if coded := sorted(adapters & set(EXPLAINING_NOTES)):
         notes.append(" ".join(f"{adapter}: {EXPLAINING_NOTES[adapter]}." for adapter in coded) + " " + EXPLAINING)
+    if (scratch := from_scratch_note(result, keys)) is not None:
+        notes.append(scratch)
     notes += undefined_r_notes(result, keys, estimator)
     if bad := real_rates_disagree(result):
         notes.append("Real success differs between the models' entries for " + ", ".join(bad) + "; the first "

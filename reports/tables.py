@@ -189,8 +189,22 @@ def standard_notes(result: RunResult, groups: Iterable[RowGroup], bold_scope: st
     if any(c is not None and c.excluded for r in rows for c in r.cells):
         notes.append("ΔLPIPS leaves out ground-truth steps without motion; the excluded counts are in the CSV "
                      "(column excluded).")
+    if (scratch := from_scratch_note(result, [k for k in result.models])) is not None:
+        notes.append(scratch)
     notes += [f"Not run in this suite: {name} ({why})." for name, why in sorted(result.skipped_models.items())]
     return notes
+
+
+def from_scratch_note(result: RunResult, keys) -> str | None:
+    """The note on the learned models trained from scratch (``Capabilities.pretrained`` False), or None."""
+    names = sorted({result.models[k].adapter for k in keys
+                    if result.models[k].capabilities.get("pretrained") is False})
+    if not names:
+        return None
+    return (f"{', '.join(names)}: trained from scratch on this dataset at the profile's scale, no pretrained "
+            "weights (the originals start from pretrained models: dWorldEval from an 8B vision-language-action "
+            "model, the video baselines from pretrained video diffusion models), so a pretrained video prior "
+            "that overrides the actions, the paper's account of the baselines' failures, cannot show here.")
 
 
 def make_table(result: RunResult, name: str, title: str, label_columns: list[LabelColumn],

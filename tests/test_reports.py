@@ -348,3 +348,13 @@ def test_fidelity_over_platforms_groups_rows_by_platform(tmp_path):
                               dataclasses.replace(lib, metric_provenance=jax)])
     assert fidelity_tables_over([dataclasses.replace(mw, metric_provenance=jax),
                                  dataclasses.replace(lib, metric_provenance=jax)])
+
+
+def test_models_trained_from_scratch_are_said_so_beside_their_rows():
+    from reports import tables_for, to_markdown
+
+    result = make_result("controllability")
+    assert "trained from scratch" not in to_markdown(tables_for(result)[0])  # the toy adapter does not say
+    result.models["toy"].capabilities["pretrained"] = False
+    table = to_markdown(tables_for(result)[0])
+    assert "toy: trained from scratch on this dataset at the profile's scale, no pretrained weights" in table

@@ -84,7 +84,7 @@ class DWorldEvalAdapter(WorldModel):
         return Capabilities(views=self.model.views, progress=True, memory=self.use_memory and cfg.history_frames > 0,
                             no_memory_variant=self.use_memory and cfg.history_frames > 0, language=True,
                             chunk_lengths=(cfg.chunk_min, min(cfg.chunk_max, 9)),
-                            resolutions=(self.model.resolution,))
+                            resolutions=(self.model.resolution,), pretrained=False)
 
     # ---- sessions --------------------------------------------------------------------------------------
     def start(self, batch: RolloutStart) -> None:

@@ -77,7 +77,8 @@ class LatentVideoAdapter(WorldModel, abstract=True):
         cfg, has_memory = self.model.cfg, bool(self.model.cfg.history_offsets)
         return Capabilities(views=self.model.views, progress=False, memory=self.use_memory and has_memory,
                             no_memory_variant=self.use_memory and has_memory, language=self.design.language,
-                            chunk_lengths=(cfg.chunk_min, cfg.chunk_max), resolutions=(self.model.resolution,))
+                            chunk_lengths=(cfg.chunk_min, cfg.chunk_max), resolutions=(self.model.resolution,),
+                            pretrained=False)
 
     # ---- sessions --------------------------------------------------------------------------------------
     def start(self, batch: RolloutStart) -> None:
