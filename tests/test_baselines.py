@@ -377,3 +377,66 @@ def test_change_prediction_samples_the_latent_change_and_writes_it_onto_the_last
         assert np.array_equal(pred.frames[v], change_coding.composite(first[v], change, gate))
         assert np.array_equal(pred.frames[v][~gate], first[v][~gate])
         assert o.frames[v].shape == (2, reader.resolution, reader.resolution, 3)
+
+
+def test_a_weight_ema_is_kept_beside_the_weights_and_sampling_reads_it(trained, smoke_profile, tmp_path):
+    """ema_decay > 0 (WorldGym's original samples from an EMA): the average is saved beside the weights, it is
+    what ``load`` puts in the network for sampling, and it differs from the last trained weights."""
+    import shutil
+
+    import torch
+
+    from adapters.latent_diffusion.model import DENOISER, DENOISER_EMA, LatentVideoModel
+    from adapters.latent_diffusion.train import WeightEMA, train
+    from harness.checkpoints import exists, load_checkpoint
+
+    net = torch.nn.Linear(2, 1, bias=False)
+    ema = WeightEMA(net, 0.9)
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+    before = ema.net.weight.detach().clone()
+    ema.update(net, step=1000)  # past the warm-up: decay 0.9
+    torch.testing.assert_close(ema.net.weight, 0.9 * before + 0.1 * torch.ones_like(before))
+
+    ctx, _ = trained["worldgym"]
+    ckpt = tmp_path / "ema"
+    shutil.copytree(ctx.checkpoint_dir, ckpt)
+    for stem in (DENOISER,):
+        for f in ckpt.glob(f"{stem}.*"):
+            f.unlink()
+    cfg = dataclasses.replace(smoke_profile.model_config("worldgym"), ema_decay=0.9)
+    train("worldgym", cfg, ADAPTERS.get("worldgym").design, ctx.dataset_dir, ckpt, smoke_profile.name,
+          resume=False, show_progress=False, log=lambda *_: None)
+    assert exists(ckpt, DENOISER_EMA)
+    model = LatentVideoModel.load(ckpt, type(cfg), ADAPTERS.get("worldgym").design)
+    raw = LatentVideoModel.load(ckpt, type(cfg), ADAPTERS.get("worldgym").design)
+    load_checkpoint(ckpt, DENOISER, raw.net)
+    loaded = dict(model.net.named_parameters())
+    assert any(not torch.equal(p, loaded[k]) for k, p in raw.net.named_parameters())
+    for f in ckpt.glob(f"{DENOISER_EMA}.*"):
+        f.unlink()
+    with pytest.raises(CheckpointError, match="its weight EMA"):
+        LatentVideoModel.load(ckpt, type(cfg), ADAPTERS.get("worldgym").design)
+
+
+def test_context_noise_label_mode_keeps_the_context_clean(trained):
+    """WorldGym's original stabilises the context by its level label alone: "label" samples from the clean
+    context under the noisy level's label, "add" from a re-noised context; both differ from clean levels."""
+    from adapters.latent_diffusion.shapes import window_at
+    from harness.compute import device_generator
+
+    ctx, _ = trained["worldgym"]
+    model = ADAPTERS.get("worldgym").load(ctx).model
+    batch = window_at(model, 2)
+
+    def sample(mode: str):
+        model.cfg = dataclasses.replace(model.cfg, context_noise=0.1, context_noise_mode=mode)
+        return model.sample_next(batch["z"][:, :-1], batch["has_action"][:, :-1], batch["actions"],
+                                 batch["steps_mask"], batch["text"], device_generator("cpu", 3), steps=2)
+
+    label, add = sample("label"), sample("add")
+    assert not torch.equal(label, add)
+    model.cfg = dataclasses.replace(model.cfg, context_noise=0.0)
+    clean_levels = model.sample_next(batch["z"][:, :-1], batch["has_action"][:, :-1], batch["actions"],
+                                     batch["steps_mask"], batch["text"], device_generator("cpu", 3), steps=2)
+    assert not torch.equal(label, clean_levels)  # the label alone changes the prediction

@@ -1,7 +1,7 @@
 """``ctrlworld``: Ctrl-World reimplemented at the harness's scale on the shared latent backbone.
 
 Follows the original:
-- the views stacked into one canvas (side by side), so one frame's attention spans every camera;
+- the views side by side in one frame's tokens, so one frame's attention spans every camera (see Deviates);
 - per-frame cross-attention from the frame's tokens to the embeddings of its own action chunk (one token per
   control step) and of the instruction; the noise level alone drives AdaLN;
 - memory: sparse history frames at fixed past offsets (t − 4Δ, t − 2Δ) concatenated in time with o_t, clean,
@@ -11,6 +11,14 @@ Follows the original:
 
 Scaled down: the shared 16×16×4 latent of a small VAE trained on the dataset instead of the Stable Video
 Diffusion VAE and U-Net it fine-tunes; d = 128, 4 blocks; two memory frames; 10 sampling steps; guidance 1.5.
+
+Deviates (named, not yet built):
+- trained from scratch: no pretrained video prior (``Capabilities.pretrained`` False; every table says so);
+- the original conditions every frame, history included, on its end-effector pose; here the history frames get
+  the null action and no pose (the dataset has the proprio state; a pose embedding is not built);
+- the original augments the history and current frames with noise in training; here they are clean;
+- the "canvas" is a reorder of the tokens under one learned position per token, which a learned embedding does
+  not distinguish from separate views: it changes nothing but the order (no 2-D positions).
 """
 
 from __future__ import annotations

@@ -67,6 +67,9 @@ class LatentVideoConfig:
     # -- sampling --
     sampling_steps: int = 10
     context_noise: float = 0.0  # level the context frames are re-noised to at inference (WorldGym)
+    # how context_noise stabilises the context: "add", fresh noise to that level (this harness's first recipe);
+    # "label", clean context frames that the network is told are at that level (WorldGym's original)
+    context_noise_mode: str = "add"
     action_dropout: float = 0.0  # share of training windows without actions (classifier-free guidance)
     guidance_scale: float = 1.0  # 1: plain conditional sampling
     # what the target frame's latent is (docs/change_coding.md): "frame", the latent of o_{t+Δ} (every original);
@@ -81,6 +84,9 @@ class LatentVideoConfig:
     seconds: float = 1200.0
     checkpoint_every: int = 200
     seed: int = 0
+    # weight EMA for sampling (WorldGym samples from one): 0, off (sampling reads the trained weights); else the
+    # decay of an exponential moving average of the weights, kept beside them and loaded for sampling
+    ema_decay: float = 0.0
     # -- memory (compute settings, not the recipe: the same model, less GPU memory) --
     # "fp32", or "auto": bf16 autocast where the device has fast bf16 matmuls (a GPU), fp32 weights and losses
     precision: str = "fp32"
@@ -105,6 +111,8 @@ class LatentVideoConfig:
             (self.batch_size >= 1 and self.patch >= 1, "batch_size/patch", ">= 1"),
             (self.predict in PREDICT, "predict", f"one of {', '.join(map(repr, PREDICT))}"),
             (self.precision in ("fp32", "auto", "bf16"), "precision", 'one of "fp32", "auto", "bf16"'),
+            (0.0 <= self.ema_decay < 1.0, "ema_decay", "in [0, 1) (0: no EMA)"),
+            (self.context_noise_mode in ("add", "label"), "context_noise_mode", 'one of "add", "label"'),
         ]
         for ok, key, expected in checks:
             if not ok:
@@ -128,7 +136,10 @@ class LatentVideoConfig:
 
 
 # Keys added after checkpoints were first recorded, with the value a recorded config without them was trained under.
-LATER_KEYS = {"predict": "frame"}
+LATER_KEYS = {"predict": "frame", "ema_decay": 0.0, "precision": "fp32", "activation_checkpointing": False,
+              "context_noise_mode": "add"}
 # Keys a resumed training may change (budgets, inference settings); any other difference is refused.
 RESUMABLE_KEYS = frozenset({"steps", "seconds", "vae_steps", "vae_seconds", "checkpoint_every", "sampling_steps",
-                            "context_noise", "guidance_scale", "precision", "activation_checkpointing"})
+                            "context_noise", "context_noise_mode", "guidance_scale", "precision",
+                            "activation_checkpointing"})
+# (ema_decay is not resumable: an average started at another decay is another average)

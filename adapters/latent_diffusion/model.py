@@ -29,13 +29,14 @@ from adapters.latent_diffusion.dit import LatentVideoDiT
 from adapters.latent_diffusion.objectives import make_objective
 from adapters.latent_diffusion.shared_vae import VAE_DIR
 from adapters.latent_diffusion.vae import ConvVAE
-from harness.checkpoints import load_checkpoint
+from harness.checkpoints import exists, load_checkpoint
 from harness.compute import autocast
 from harness.config import config_from_table
 from harness.errors import CheckpointError
 
 MODEL_JSON = "model.json"
 DENOISER = "denoiser"
+DENOISER_EMA = "denoiser_ema"  # the weight EMA (``ema_decay`` > 0): what sampling loads"
 FORMAT = 1
 _WORD = re.compile(r"[^\W_]+")
 
@@ -155,7 +156,8 @@ class LatentVideoModel:
         """The target frame's latents (b, V, c, h, w) after ``context`` (b, f−1, V, c, h, w) of history and o_t.
 
         ``actions`` (b, f, k, a): per frame, the chunk that led into it (the last: the chunk to imagine);
-        context frames are re-noised to ``cfg.context_noise`` (fresh noise, fixed through the sampling); with
+        context frames are re-noised to ``cfg.context_noise`` (fresh noise, fixed through the sampling; with
+        ``context_noise_mode`` "label" they stay clean and only their level label says ``context_noise``); with
         guidance, the unconditional pass drops the target's chunk (the null embedding), as action dropout did
         in training. Every input on the model's device, ``gen`` a generator for it; the result stays there.
         """
@@ -165,7 +167,7 @@ class LatentVideoModel:
         b, fc = context.shape[:2]
         dev = context.device
         ctx_level = torch.full((b, fc), float(cfg.context_noise if cfg.context_noise else obj.clean_level), device=dev)
-        if cfg.context_noise:
+        if cfg.context_noise and cfg.context_noise_mode == "add":  # "label": clean frames at a noisy level's label
             context = obj.corrupt(context, torch.randn(context.shape, generator=gen, device=dev), ctx_level)
         has = torch.cat([context_has_action, torch.ones(b, 1, dtype=torch.bool, device=dev)], dim=1)
         levels = obj.levels(steps)
@@ -230,6 +232,11 @@ class LatentVideoModel:
             raise CheckpointError(f"{path}: a change-predicting model without its change_scale (training did not "
                                   "finish measuring it); train it again")
         load_checkpoint(directory, DENOISER, model.net)
+        if cfg.ema_decay > 0:  # sampling reads the moving average of the weights, as the original does
+            if not exists(directory, DENOISER_EMA):
+                raise CheckpointError(f"{directory}: trained with ema_decay {cfg.ema_decay} but its weight EMA "
+                                      f"({DENOISER_EMA}.*) is missing; train it again")
+            load_checkpoint(directory, DENOISER_EMA, model.net)
         model.to(device)
         model.net.eval()
         return model

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from adapters.latent_diffusion.config import LATER_KEYS, RESUMABLE_KEYS, Design, LatentVideoConfig
-from adapters.latent_diffusion.model import DENOISER, MODEL_JSON, LatentVideoModel, words
+from adapters.latent_diffusion.model import DENOISER, DENOISER_EMA, MODEL_JSON, LatentVideoModel, words
 from adapters.latent_diffusion.shared_vae import VAE_DIR, ensure_vae, shared_vae_dir
 from adapters.latent_diffusion.vae import ConvVAE
 from harness.checkpoints import exists, load_checkpoint, save_checkpoint, write_json
@@ -172,6 +172,26 @@ def training_step(model: LatentVideoModel, opt: torch.optim.Optimizer, batch: di
     return {"loss": loss.detach(), "grad_norm": grad_norm}
 
 
+class WeightEMA:
+    """An exponential moving average of a network's weights, kept as a copy of the network (saved and loaded
+    like it). The decay warms up as min(decay, (1 + step) / (10 + step)), so the first updates are not
+    dominated by the initial weights."""
+
+    def __init__(self, net: torch.nn.Module, decay: float) -> None:
+        import copy
+
+        self.decay = float(decay)
+        self.net = copy.deepcopy(net).eval().requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, net: torch.nn.Module, step: int) -> None:
+        d = min(self.decay, (1 + step) / (10 + step))
+        for avg, p in zip(self.net.parameters(), net.parameters()):
+            avg.lerp_(p.detach(), 1.0 - d)
+        for avg, b in zip(self.net.buffers(), net.buffers()):
+            avg.copy_(b)
+
+
 class ActionDiagnostic:
     """Teacher-forced target loss under own / shuffled (another window's) / no actions, fixed windows, noise
     and levels (a few mid-range levels, where the actions decide what the target looks like)."""
@@ -281,6 +301,9 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
         step, losses, seconds_before = meta["step"], meta.get("losses", []), meta.get("seconds", 0.0)
         curve = meta.get("diagnostic_curve", [])
         log(f"{name}: resuming the denoiser at step {step}")
+    ema = WeightEMA(net, cfg.ema_decay) if cfg.ema_decay > 0 else None
+    if ema is not None and resume and exists(out, DENOISER_EMA):
+        load_checkpoint(out, DENOISER_EMA, ema.net)
     rng = np.random.default_rng([cfg.seed, step])
     gen = device_generator(device, cfg.seed + step)
     t0, stop = time.time(), "steps"
@@ -299,6 +322,8 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
         for g in opt.param_groups:
             g["lr"] = warmup_cosine(cfg.lr, step, 200, budget_fraction(step, cfg.steps, elapsed, cfg.seconds))
         stats = training_step(model, opt, batch, gen, cfg.action_dropout)
+        if ema is not None:
+            ema.update(net, step)
         step += 1
         losses.append(round(float(stats["loss"]), 5))
         bar.update(1)
@@ -310,11 +335,15 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
                 f"(gap {curve[-1]['action_gap']:+.4f})")
         if step % cfg.checkpoint_every == 0:
             save_checkpoint(out, DENOISER, net, opt, meta_now(), step)
+            if ema is not None:  # after the weights: a kill between the two resumes an EMA one save behind
+                save_checkpoint(out, DENOISER_EMA, ema.net, None, {"decay": cfg.ema_decay}, step)
     bar.close()
     if not curve or curve[-1]["step"] != step:
         curve.append(diagnostic(step, seconds_before + time.time() - t0))
     final = meta_now()
     save_checkpoint(out, DENOISER, net, opt, final, step)
+    if ema is not None:
+        save_checkpoint(out, DENOISER_EMA, ema.net, None, {"decay": cfg.ema_decay}, step)
     net.eval()
     summary.update(denoiser_steps=step, denoiser_seconds=round(final["seconds"], 1), denoiser_stopped_by=stop,
                    parameters=model.parameter_count(), objective=model.objective.name, design=model.meta()["design"],

@@ -8,7 +8,8 @@ Follows the original:
 - flow matching with Euler sampling (10 steps).
 
 Scaled down: the shared 16×16×4 latent of a small VAE trained on the dataset instead of a pretrained video
-model's VAE and backbone; d = 128, 4 blocks; one frame per chunk.
+model's VAE and backbone; d = 128, 4 blocks; one frame per chunk. Trained from scratch: no pretrained video prior
+(``Capabilities.pretrained`` False; every table says so).
 """
 
 from __future__ import annotations
