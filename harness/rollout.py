@@ -58,8 +58,16 @@ def imagine(model: WorldModel, requests: list[RolloutRequest], reader: DatasetRe
     # a session starts from every view the model supports (it may condition on views the suite does not score)
     start_views = tuple(views) if caps.views is None else \
         tuple(v for v in reader.views if v in caps.views or v in views)
+    cached = _cache_paths(model, requests, reader, views, chunk, env) if model.cacheable_rollouts else {}
     for batch in batches_by_length(requests, batch_size):
         episodes = {r.ref.episode_id: reader.load_episode(r.ref, views=start_views) for r in batch}
+        if cached:  # a rollout of the dataset alone: read back where an earlier run left it (harness/rollout_cache.py)
+            from harness import rollout_cache
+
+            outputs = [rollout_cache.read(cached[r.key], views) for r in batch]
+            if all(o is not None for o in outputs):
+                yield batch, outputs, episodes
+                continue
         ids = [r.key for r in batch]
         eps = [episodes[r.ref.episode_id] for r in batch]
         start = RolloutStart(
@@ -93,4 +101,22 @@ def imagine(model: WorldModel, requests: list[RolloutRequest], reader: DatasetRe
         outputs = [RolloutOutput(frames={v: stacked[v][i, :r.n_chunks + 1] for v in views},
                                  progress=None if prog is None else prog[i, :r.n_chunks])
                    for i, r in enumerate(batch)]
+        if cached:
+            from harness import rollout_cache
+
+            for r, o in zip(batch, outputs):
+                rollout_cache.write(cached[r.key], o)
         yield batch, outputs, episodes
+
+
+def _cache_paths(model: WorldModel, requests, reader: DatasetReader, views, chunk: int, env: str) -> dict:
+    """Request key -> the cache file of its rollout by ``model`` (an adapter whose rollouts depend on the dataset
+    alone)."""
+    from harness import rollout_cache
+
+    root = rollout_cache.cache_dir(model.name)
+    out = {}
+    for r in requests:
+        key = rollout_cache.rollout_key(model.name, env, reader.content_hash, r, views, reader.resolution, chunk)
+        out[r.key] = root / key[:2] / f"{key}.npz"
+    return out

@@ -155,6 +155,9 @@ class WorldModel(abc.ABC):
     name: ClassVar[str] = ""
     #: whether the harness must train it (``train``) before it can be loaded (``load``)
     trainable: ClassVar[bool] = False
+    #: whether its rollouts are a function of the dataset and the request alone (the simulator: the oracle), so
+    #: they are cached across runs (``harness/rollout_cache.py``)
+    cacheable_rollouts: ClassVar[bool] = False
     #: which variant of the model this object is (``"no-memory"`` for the Table 2 ablation)
     variant: str | None = None
     #: its options: a dataclass whose every field has a default, filled from a profile's ``[models.<name>]``

@@ -27,6 +27,7 @@ from harness.world_model import Capabilities, CapabilityError, Prediction, Rollo
 
 class OracleAdapter(WorldModel):
     name = "oracle"
+    cacheable_rollouts = True  # the simulator replaying the request's actions: a function of the dataset alone
 
     def __init__(self) -> None:
         # (env, resolution, views, slot) -> backend, reused across batches; slot 0 only, unless restores replay
