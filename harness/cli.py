@@ -153,20 +153,19 @@ def cmd_run(args) -> int:
         _say(f"{args.suite} over the platforms present: {', '.join(envs)} (choose with --env A,B)")
     from harness.suites.policy_eval import ClosedLoopSuite
 
-    closed_loop = {"policies": list(_csv(args.policies)) if args.policies else None, "executor": args.executor,
-                   "address": args.address, "workers": args.workers}
+    # every suite runs its jobs through the same executors (local: this process; ray: actors)
+    common.update(executor=args.executor, address=args.address, workers=args.workers)
     if issubclass(suite, ClosedLoopSuite):
         from harness.policy_eval.runner import run_policy_suite
 
         if len(envs) > 1:
             raise ConfigError(f"suite {args.suite}: one platform at a time (--env {envs[0]})")
-        run_dir = run_policy_suite(args.suite, env=envs[0] if envs else None, dataset=args.dataset, **closed_loop,
-                                   **common)
+        run_dir = run_policy_suite(args.suite, env=envs[0] if envs else None, dataset=args.dataset,
+                                   policies=list(_csv(args.policies)) if args.policies else None, **common)
         print(to_markdown(tables_for(RunResult.load(run_dir))[0]))
         return 0
-    given = [f"--{k}" for k, v in closed_loop.items() if v not in (None, "local")]
-    if given:
-        raise ConfigError(f"{', '.join(given)}: only the policy-evaluation suites take these "
+    if args.policies:
+        raise ConfigError(f"--policies: only the policy-evaluation suites take it "
                           f"({', '.join(n for n in SUITES.names() if issubclass(SUITES.get(n), ClosedLoopSuite))})")
     if len(envs) > 1:
         if args.dataset is not None:
@@ -513,7 +512,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "takes state-based ones: expert, noise-<sigma>, random-<p>, stall, early-release)")
     how = r.add_argument_group("how")
     how.add_argument("--executor", default="local", choices=("local", "ray"),
-                     help="policy-evaluation suites: where the episodes run (ray: one actor per worker)")
+                     help="where the rollouts run, for every suite (ray: one actor per worker, one per GPU where "
+                     "the cluster has GPUs)")
     how.add_argument("--address", metavar="ADDR", help="with --executor ray: a running Ray cluster (default: start a "
                      "local one)")
     how.add_argument("--workers", type=int, metavar="N", help="with --executor ray: the number of actors (default: "
@@ -564,7 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--policies", metavar="A,B", help="the policies the policy steps rank (default: the profile's "
                     "learned policies, trained when missing)")
     rp.add_argument("--out", metavar="DIR", help="default runs/reproduce-<profile>; an existing one is resumed")
-    rp.add_argument("--executor", default="local", choices=("local", "ray"), help="for the policy-evaluation steps")
+    rp.add_argument("--executor", default="local", choices=("local", "ray"), help="where every step's rollouts run")
     rp.add_argument("--address", metavar="ADDR", help="with --executor ray: a running Ray cluster")
     rp.add_argument("--workers", type=int, metavar="N", help="with --executor ray: the number of actors")
     rp.add_argument("--device", default="auto", metavar="DEV", help=DEVICE_HELP)

@@ -88,13 +88,13 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
         t0 = time.time()
         try:
             common = dict(profile=prof, out=run_dir, show_progress=show_progress, say=say, models=models,
-                          require_pretrained=require_pretrained, device=device)
+                          require_pretrained=require_pretrained, device=device, executor=executor,
+                          address=address, workers=workers)
             if step.over_platforms:
                 run_over_platforms(step.suite, list(envs), **common)
                 entry["platforms"] = list(envs)
             elif step.suite.startswith("policy-"):
-                run_policy_suite(step.suite, policies=policies, executor=executor, address=address, workers=workers,
-                                 **common)
+                run_policy_suite(step.suite, policies=policies, **common)
             else:
                 run_suite(step.suite, **common)
             entry["status"] = "done"

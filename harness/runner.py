@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from harness.config import Profile, data_config_for, load_profile
 from harness.data.plan import plan_episodes
@@ -36,9 +37,13 @@ from harness.models import ADAPTERS
 from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
 from harness.reference_checkpoints import content_check, is_shipped, use_shipped
 from harness.results import ModelResult, RunResult
-from harness.rollout import imagine
+from harness.policy_eval.episodes import OPEN_LOOP, Job
+from harness.policy_eval.executors import LocalExecutor, make_executor
+from harness.policy_eval.worker import WorkerSpec, model_spec
+from harness.rollout import batches_by_length
 from harness.suites import SUITES, Suite, SuiteContext
 from harness.training import ensure_trained, is_trained
+from harness.suites.base import RolloutOutput
 from harness.world_model import CapabilityError, LoadContext, WorldModel
 
 RUN_CONFIG = "run.json"
@@ -352,8 +357,12 @@ def _save_strip(run_dir: Path, key: str, req, output, gt: np.ndarray, view: str,
 def run_suite(suite: str, models: list[str] | None = None, profile: str | Profile = "quick", env: str | None = None,
               out: str | Path | None = None, dataset: str | Path | None = None, require_pretrained: bool = False,
               overwrite: bool = False, show_progress: bool = True, report: bool = True, say=print,
-              checkpoints: dict[str, str | Path] | None = None, device: str = "auto") -> Path:
+              checkpoints: dict[str, str | Path] | None = None, device: str = "auto", executor="local",
+              address: str | None = None, workers: int | None = None) -> Path:
     """Run ``suite`` for ``models`` (default: every registered adapter that can run it); return the run dir.
+
+    ``executor``: where the rollouts run ("local": this process; "ray": Ray actors, ``address`` and ``workers``
+    as for policy evaluation, ``harness/policy_eval/executors.py``); the results do not depend on it.
 
     ``checkpoints``: model name -> checkpoint directory to score instead of the profile's own (``harness run
     --checkpoint NAME=DIR``; an ablation's checkpoint, say); such a model is loaded as it is, never trained.
@@ -452,34 +461,61 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     # rows that are a function of another row's rollouts (tokenized-oracle of the oracle's) ride on its pass; what
     # they still miss afterwards (a run resumed between the two) they imagine themselves in their own turn
     riders = {key: [pm for pm in planned if pm.model.derived_from == key] for key in {pm.key for pm in planned}}
-    for pm in planned:
-        todo = [r for r in requests if (pm.key, r.key) not in log.done
-                or any((rider.key, r.key) not in log.done for rider in riders[pm.key])]
-        if todo:
-            bar = tqdm(total=len(todo), desc=f"{suite} · {pm.key}", unit="rollout", disable=not show_progress,
-                       file=sys.stderr)
-            for batch, outputs, episodes in imagine(pm.model, todo, reader, views, prof.eval.chunk,
-                                                    prof.eval.batch_size, env_name):
-                own = [i for i, r in enumerate(batch) if (pm.key, r.key) not in log.done]
-                if own:
-                    score_and_log(pm.key, [batch[i] for i in own], [outputs[i] for i in own], episodes)
-                for rider in riders[pm.key]:
-                    missing = [i for i, r in enumerate(batch) if (rider.key, r.key) not in log.done]
-                    if missing:
-                        score_and_log(rider.key, [batch[i] for i in missing],
-                                      rider.model.derive([outputs[i] for i in missing]), episodes)
-                bar.update(len(batch))
-            bar.close()
+    def _aggregate(pm) -> None:
         caps = pm.model.capabilities()
         # what decided this model's imagined success (results.json keeps the field's first name, progress_judge)
         success_judge = judge.name if pm.key in judged else PROGRESS_TOKEN_JUDGE if caps.progress else None
+        records = sorted(log.of(pm.key), key=lambda r: order.get(r["key"], len(order)))
         result.models[pm.key] = ModelResult(
             display_name=pm.model.display_name, adapter=pm.model.name, variant=pm.model.variant,
             levers=pm.model.levers(),
             capabilities=caps.to_json(), progress_judge=success_judge,
-            metrics=suite_obj.aggregate(ctx, log.of(pm.key), success_judge is not None))
+            metrics=suite_obj.aggregate(ctx, records, success_judge is not None))
         result.rollouts = _strip_entries(run_dir, result.models, third, strip_refs)
         result.save(run_dir / RESULTS)
+
+    # every batch of every model is a job run by the executor (local: a worker in this process, lent the models
+    # loaded above; ray: actors that build them again from the same load contexts), scored here as each arrives
+    spec = WorkerSpec(env=env_name, resolution=reader.resolution, views=tuple(reader.views),
+                      third_person_view=third, chunk=prof.eval.chunk, policies={},
+                      models={pm.key: model_spec(pm) for pm in planned}, dataset=str(reader.root),
+                      # this process's thread count everywhere: CPU kernels round differently with another one,
+                      # and a model's greedy decoding can follow (a Ray actor would otherwise use its CPU share)
+                      threads=torch.get_num_threads())
+    ex = make_executor(executor, address, workers) if isinstance(executor, str) else executor
+    if isinstance(ex, LocalExecutor):
+        ex.lend({pm.key: pm.model for pm in planned})
+    # the records' order for the aggregates: a fresh run's batch order, whatever order the results arrive in
+    order = {r.key: i for i, r in enumerate(r for b in batches_by_length(requests, prof.eval.batch_size) for r in b)}
+    score_views = tuple(dict.fromkeys([*views, third]))
+    try:
+        for pm in planned:
+            todo = [r for r in requests if (pm.key, r.key) not in log.done
+                    or any((rider.key, r.key) not in log.done for rider in riders[pm.key])]
+            if todo:
+                bar = tqdm(total=len(todo), desc=f"{suite} · {pm.key}", unit="rollout", disable=not show_progress,
+                           file=sys.stderr)
+                jobs = {j.key: j for j in (Job(OPEN_LOOP, "", (), model=pm.key, requests=tuple(b), views=tuple(views))
+                                           for b in batches_by_length(todo, prof.eval.batch_size))}
+                for done in ex.run(spec, list(jobs.values())):
+                    batch = list(jobs[done.key].requests)
+                    got = {rec["request"]: arr for rec, arr in zip(done.records, done.arrays)}
+                    outputs = [RolloutOutput(frames={v: got[r.key][f"frames/{v}"] for v in views},
+                                             progress=got[r.key].get("progress")) for r in batch]
+                    episodes = {r.ref.episode_id: reader.load_episode(r.ref, views=score_views) for r in batch}
+                    own = [i for i, r in enumerate(batch) if (pm.key, r.key) not in log.done]
+                    if own:
+                        score_and_log(pm.key, [batch[i] for i in own], [outputs[i] for i in own], episodes)
+                    for rider in riders[pm.key]:
+                        missing = [i for i, r in enumerate(batch) if (rider.key, r.key) not in log.done]
+                        if missing:
+                            score_and_log(rider.key, [batch[i] for i in missing],
+                                          rider.model.derive([outputs[i] for i in missing]), episodes)
+                    bar.update(len(batch))
+                bar.close()
+            _aggregate(pm)
+    finally:
+        ex.close()
     for pm in planned:
         pm.model.close()
     _write_videos(run_dir, result, say)

@@ -225,3 +225,35 @@ def test_without_ray_the_error_says_how_to_install_it(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)
     with pytest.raises(ConfigError, match=r"pip install 'dworldeval-harness\[ray\]'"):
         RayExecutor()
+
+
+OPEN_LOOP_SUITES = ("controllability", "consistency", "shuffle", "fidelity", "sensitivity")
+
+
+@pytest.mark.parametrize("suite", OPEN_LOOP_SUITES)
+def test_every_open_loop_suite_gives_the_local_results_on_ray(suite, executor, suite_dataset, smoke_profile,
+                                                             dworldeval_smoke, tmp_path):
+    """One runner for every suite: the world-model suites' rollouts cut into jobs and run on Ray actors (which
+    build the models again from their load contexts, a learned one included) give the local run's records and
+    results, to the bit."""
+    import json
+
+    from harness.results import RunResult
+    from harness.runner import run_suite
+
+    ctx, _ = dworldeval_smoke
+    kw = dict(models=["oracle", "copy-last", "dworldeval"], profile=smoke_profile, dataset=suite_dataset,
+              report=False, show_progress=False, say=lambda *_: None, checkpoints={"dworldeval": ctx.checkpoint_dir})
+    runs = {name: run_suite(suite, out=tmp_path / name, executor=ex, **kw)
+            for name, ex in (("local", "local"), ("ray", executor))}
+
+    def records(run):
+        recs = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines()]
+        return sorted((json.dumps(r, sort_keys=True) for r in recs))
+
+    assert records(runs["local"]) == records(runs["ray"])
+    local, remote = (RunResult.load(runs[n]) for n in ("local", "ray"))
+    assert set(local.models) == set(remote.models) and len(local.models) >= 3
+    for key, m in local.models.items():
+        assert {k: v.to_json() for k, v in m.metrics.items()} == \
+            {k: v.to_json() for k, v in remote.models[key].metrics.items()}, key

@@ -19,8 +19,8 @@ import numpy as np
 from harness.data.reader import DatasetReader
 from harness.errors import ConfigError
 
-#: job kinds
-REAL, CLOSED_LOOP, REPLAY = "real", "closed-loop", "replay"
+#: job kinds; OPEN_LOOP: a batch of a world-model suite's rollout requests (``harness.runner.run_suite``)
+REAL, CLOSED_LOOP, REPLAY, OPEN_LOOP = "real", "closed-loop", "replay", "open-loop"
 
 
 @dataclass(frozen=True)
@@ -49,9 +49,14 @@ class Job:
     model: str | None = None
     start_frames: dict[str, np.ndarray] = field(default_factory=dict)
     actions: np.ndarray | None = None
+    #: ``OPEN_LOOP``: the batch of ``harness.suites.base.RolloutRequest`` to imagine, and the views to return
+    requests: tuple = ()
+    views: tuple[str, ...] = ()
 
     @property
     def key(self) -> str:
+        if self.kind == OPEN_LOOP:
+            return f"{self.kind}|{self.model}|{self.requests[0].key}..{self.requests[-1].key}|{len(self.requests)}"
         first, last = self.episodes[0].key, self.episodes[-1].key
         return f"{self.kind}|{self.model or 'simulator'}|{self.policy}|{first}..{last}|{len(self.episodes)}"
 

@@ -46,12 +46,19 @@ class LocalExecutor(Executor):
     def __init__(self) -> None:
         self._worker: EvalWorker | None = None
         self._spec: WorkerSpec | None = None
+        self._lent: dict = {}
+
+    def lend(self, models: dict) -> None:
+        """World models this process has already built (result key -> model): the worker uses them instead of
+        loading them again (an open-loop suite has loaded every model to check it can run)."""
+        self._lent.update(models)
 
     def run(self, spec: WorkerSpec, jobs: list[Job]) -> Iterator[JobResult]:
         if self._worker is None or self._spec is not spec:
             if self._worker is not None:
                 self._worker.close()
             self._worker, self._spec = EvalWorker(spec), spec
+            self._worker.lend(self._lent)
         for job in jobs:
             result = self._worker.run(job)
             result.worker = "local"

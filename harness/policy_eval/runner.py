@@ -34,7 +34,7 @@ from harness.suites.policy_eval import policy_run
 from harness.paths import default_cache, default_run_dir
 from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, EvalEpisode, Job, cut_jobs, evaluation_episodes
 from harness.policy_eval.executors import Executor, make_executor
-from harness.policy_eval.worker import ModelSpec, WorkerSpec
+from harness.policy_eval.worker import ModelSpec, WorkerSpec, model_spec  # noqa: F401 (model_spec: re-exported)
 from harness.results import ModelResult, RunResult
 from harness.world_model import NO_MEMORY, AdapterOutputError
 
@@ -117,14 +117,6 @@ def closed_loop_rows(planned: list, suite_obj, cfg) -> list:
     explain = suite_obj.runs_reference_rows and cfg.explaining_rows
     return [pm for pm in planned
             if explain or (pm.brought_by is None and pm.model.variant != NO_MEMORY)]
-
-
-def model_spec(pm) -> ModelSpec:
-    """How a worker builds the row: a reference row from the model that brings it."""
-    if pm.brought_by is not None:
-        owner = pm.brought_by
-        return ModelSpec(owner.model.name, owner.model.variant, owner.context, reference=pm.key)
-    return ModelSpec(pm.model.name, pm.model.variant, pm.context)
 
 
 def model_identity(pm) -> dict:

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness.errors import ConfigError
-from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, Job
+from harness.policy_eval.episodes import CLOSED_LOOP, OPEN_LOOP, REAL, REPLAY, Job
 from harness.world_model import NO_MEMORY, EpisodeContext, LoadContext, RolloutStart, validate_prediction
 
 
@@ -44,6 +44,14 @@ class ModelSpec:
     reference: str | None = None
 
 
+def model_spec(pm) -> ModelSpec:
+    """How a worker builds the row: a reference row from the model that brings it."""
+    if pm.brought_by is not None:
+        owner = pm.brought_by
+        return ModelSpec(owner.model.name, owner.model.variant, owner.context, reference=pm.key)
+    return ModelSpec(pm.model.name, pm.model.variant, pm.context)
+
+
 @dataclass
 class WorkerSpec:
     env: str
@@ -54,6 +62,8 @@ class WorkerSpec:
     policies: dict[str, str]  # policy id -> checkpoint folder (learned) or a spec string (state-based)
     models: dict[str, ModelSpec] = field(default_factory=dict)  # result key -> how to build it
     threads: int = 1  # torch CPU threads of this worker
+    #: open-loop suites: the dataset the requests refer to (the worker reads their start frames from it)
+    dataset: str | None = None
 
 
 @dataclass
@@ -75,6 +85,7 @@ class EvalWorker:
         self._models: dict[str, object] = {}
         self._policies: dict[str, object] = {}
         self._parents: list = []  # the models that brought reference rows along
+        self._lent: set[str] = set()  # models the caller built and closes itself (``lend``)
 
     # ---- what a worker keeps ---------------------------------------------------------------------------------
     def env(self):
@@ -117,9 +128,16 @@ class EvalWorker:
             self._models[key] = model
         return self._models[key]
 
+    def lend(self, models: dict) -> None:
+        """Use these already built models (result key -> model) instead of building them again; the caller
+        keeps them (this worker never closes them)."""
+        self._models.update(models)
+        self._lent |= set(models)
+
     def close(self) -> None:
-        for m in (*self._models.values(), *self._parents):
+        for m in (*[m for k, m in self._models.items() if k not in self._lent], *self._parents):
             m.close()
+        self._lent.clear()
         self._parents.clear()
         for e in self._envs.values():
             e.close()
@@ -136,11 +154,11 @@ class EvalWorker:
 
         from harness.judges.classifier import torch_threads
 
-        if job.kind not in (REAL, CLOSED_LOOP, REPLAY):
+        if job.kind not in (REAL, CLOSED_LOOP, REPLAY, OPEN_LOOP):
             raise ValueError(f"job {job.key}: unknown kind {job.kind!r}")
         # build what the job needs first: building draws random numbers (a network's initial weights), and the
         # draws the job itself sees must not depend on whether this worker has built it before
-        if job.kind != REPLAY:
+        if job.kind not in (REPLAY, OPEN_LOOP):
             self.policy(job.policy)
         if job.kind == REAL:
             self.env()
@@ -152,13 +170,38 @@ class EvalWorker:
             np.random.seed(job.seed % (2 ** 32))
             t0 = time.perf_counter()
             try:
-                records, arrays = self._real(job) if job.kind == REAL else self._imagined(job)
+                records, arrays = self._real(job) if job.kind == REAL else \
+                    self._open_loop(job) if job.kind == OPEN_LOOP else self._imagined(job)
             finally:  # the caller's process (the local executor's) keeps its own random state
                 np.random.set_state(numpy_state)
             seconds = time.perf_counter() - t0
         for r in records:
             r["job"] = job.key
         return JobResult(job.key, job.kind, job.policy, job.model, records, arrays, seconds)
+
+    def reader(self):
+        from harness.data.reader import DatasetReader
+
+        if "reader" not in self._envs:
+            if self.spec.dataset is None:
+                raise ValueError("an open-loop job needs WorkerSpec.dataset")
+            self._envs["reader"] = DatasetReader(self.spec.dataset, verify=False)
+        return self._envs["reader"]
+
+    def _open_loop(self, job: Job) -> tuple[list[dict], list[dict]]:
+        """A world-model suite's batch of requests, imagined as one batch of sessions (``harness.rollout``);
+        every rollout's frames of ``job.views`` and its progress go back as arrays, the head scores them."""
+        from harness.rollout import imagine
+
+        model, requests = self.model(job.model), list(job.requests)
+        records, arrays = [], []
+        for batch, outputs, _ in imagine(model, requests, self.reader(), tuple(job.views), self.spec.chunk,
+                                         len(requests), self.spec.env):
+            for r, o in zip(batch, outputs):
+                records.append({"request": r.key})
+                arrays.append({**{f"frames/{v}": f for v, f in o.frames.items()},
+                               **({"progress": o.progress} if o.progress is not None else {})})
+        return records, arrays
 
     def _act(self, policy, frames: dict[str, np.ndarray], instructions: list[str], states=None,
              episodes: list[str] | None = None) -> np.ndarray:
