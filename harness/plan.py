@@ -25,13 +25,20 @@ import dataclasses
 import json
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from harness.config import Profile
 
 GB = 1e9
 ADAMW_BYTES_PER_PARAM = 16  # fp32 weight + gradient + two moments
+
+
+@dataclass(frozen=True)
+class PlanData:
+    """What a model's stages need to know of the profile's dataset."""
+
+    frames_per_view: int  # frames of each view in all splits, at the profile's horizon
+    frame_cache_bytes: int  # what a trainer holds of them (capped at FRAME_CACHE_MAX_BYTES)
 
 
 @dataclass
@@ -91,70 +98,17 @@ def plan(profile: Profile) -> list[StagePlan]:
     frame_cache = min(frame_bytes, FRAME_CACHE_MAX_BYTES)
     out = []
 
-    # dWorldEval: the image tokenizer, the transformer
-    from adapters.dworldeval.shapes import batch_at, model_at
-    from adapters.dworldeval.train import training_step
+    # every registered model plans its own stages (``WorldModel.plan_stages``); a stage two models share (the
+    # baselines' VAE) is counted once
+    from harness.models import ADAPTERS
 
-    model, cfg, _ = model_at(profile, "meta")
-    tok = model.image
-    b = cfg.tokenizer_batch_size
-    x = torch.zeros(b, 3, res, res, device="meta")
-    act = saved_activation_bytes(lambda: tok(x)[1]["total"].backward(), list(tok.parameters()))
-    n = sum(p.numel() for p in tok.parameters())
-    out.append(StagePlan("dworldeval: image tokenizer", n, n * ADAMW_BYTES_PER_PARAM / GB, b, act / GB,
-                         frame_cache / GB, cfg.tokenizer_seconds, "frame cache"))
-    if model.change is not None:
-        out.append(StagePlan("dworldeval: change tokenizer", sum(p.numel() for p in model.change.parameters()),
-                             sum(p.numel() for p in model.change.parameters()) * ADAMW_BYTES_PER_PARAM / GB, b,
-                             float("nan"), frame_cache / GB, cfg.change_tokenizer_seconds,
-                             "activations not measured (its loss reads the coded cells on the host)"))
-    tokens = batch_at(model, cfg, cfg.batch_size).to("meta")
-    opt = torch.optim.AdamW(model.net.parameters())
-    act = saved_activation_bytes(lambda: training_step(model.net, opt, tokens, cfg, torch.Generator().manual_seed(0)),
-                                 list(model.net.parameters()))
-    n = model.net.parameter_count()
-    token_cache = frames * (n_views * model.layout.frame_tokens + model.layout.history_tokens) * 2  # int16
-    out.append(StagePlan("dworldeval: transformer", n, n * ADAMW_BYTES_PER_PARAM / GB, cfg.batch_size, act / GB,
-                         token_cache / GB, cfg.seconds,
-                         f"sequence {model.layout.length} tokens; token cache (int16) on the host"))
-
-    # the baselines: their shared VAE (once), each denoiser
-    from adapters.latent_diffusion.shapes import model_at as baseline_at, vae_at, window_at
-    from adapters.latent_diffusion.train import training_step as denoiser_step
-    from adapters.latent_diffusion.vae import vae_training_step
-
-    names = [n_ for n_ in ("worldgym", "ctrlworld", "worldeval") if n_ in _registered()]
-    if names:
-        bcfg = profile.model_config(names[0])
-        vcfg = bcfg.vae_config()
-        vae = vae_at(vcfg, "meta")
-        x = torch.zeros(vcfg.batch_size, 3, res, res, device="meta")
-        vopt = torch.optim.AdamW(vae.parameters())
-        act = saved_activation_bytes(lambda: vae_training_step(vae, vopt, x), list(vae.parameters()))
-        n = sum(p.numel() for p in vae.parameters())
-        out.append(StagePlan("baselines: shared VAE", n, n * ADAMW_BYTES_PER_PARAM / GB, vcfg.batch_size, act / GB,
-                             frame_cache / GB, vcfg.seconds, "frame cache; trained once for the three"))
-    def denoiser_activations(name: str, checkpointing: bool):
-        m = baseline_at(name, profile, "meta", activation_checkpointing=checkpointing)
-        batch = window_at(m, m.cfg.batch_size)
-        mopt = torch.optim.AdamW(m.net.parameters())
-        m.net.train()
-        return m, saved_activation_bytes(lambda: denoiser_step(m, mopt, batch, torch.Generator().manual_seed(0),
-                                                               m.cfg.action_dropout), list(m.net.parameters()))
-
-    for name in names:
-        m, full = denoiser_activations(name, False)
-        c = profile.model_config(name)
-        act, how = full, "all activations kept"
-        if c.activation_checkpointing:  # the block inputs kept, and one block's activations while it is recomputed
-            act = denoiser_activations(name, True)[1] + full / c.layers
-            how = "activation checkpointing: block inputs + one block recomputed"
-        n = sum(p.numel() for p in m.net.parameters())
-        latent_cache = frames * n_views * int(np.prod(m.latent_shape)) * 2  # float16
-        out.append(StagePlan(f"{name}: denoiser", n, n * ADAMW_BYTES_PER_PARAM / GB, c.batch_size, act / GB,
-                             latent_cache / GB, c.seconds,
-                             f"{c.frames} frames a window; {how} (without: {full / GB:.0f} GB); "
-                             f"precision {c.precision}; latent cache (fp16)"))
+    data_info = PlanData(frames_per_view=frames, frame_cache_bytes=frame_cache)
+    seen = set()
+    for name in ADAPTERS.names():
+        for stage in ADAPTERS.get(name).plan_stages(profile, data_info):
+            if stage.stage not in seen:
+                seen.add(stage.stage)
+                out.append(stage)
 
     # the success judge and the policy family
     from harness.judges.classifier import build_network
@@ -175,12 +129,6 @@ def plan(profile: Profile) -> list[StagePlan]:
                          float("nan"), len(fams) * profile.policies.seconds,
                          "small CNNs / MLPs; each run capped at [policies] seconds"))
     return out
-
-
-def _registered() -> set[str]:
-    from harness.models import ADAPTERS
-
-    return set(ADAPTERS.names())
 
 
 def render(profile: Profile, stages: list[StagePlan]) -> str:

@@ -209,6 +209,12 @@ class WorldModel(abc.ABC):
         raise NotImplementedError(f"{self.name}: no no-memory variant; implement without_memory() and set "
                                   "Capabilities.no_memory_variant = True to offer one")
 
+    @classmethod
+    def plan_stages(cls, profile, data) -> list:
+        """Its training stages for ``harness plan`` (``harness.plan.StagePlan`` each, from ``profile``'s shapes
+        and ``data``, a ``harness.plan.PlanData``); none by default (a model that does not train here)."""
+        return []
+
     def reference_models(self) -> list["WorldModel"]:
         """Reference rows that come with this model and run beside it in every suite (none by default; dworldeval
         brings ``tokenized-oracle``, the simulator's frames through its own image tokenizer). They are never

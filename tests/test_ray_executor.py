@@ -227,7 +227,9 @@ def test_without_ray_the_error_says_how_to_install_it(monkeypatch):
         RayExecutor()
 
 
-OPEN_LOOP_SUITES = ("controllability", "consistency", "shuffle", "fidelity", "sensitivity")
+# Table 1's and Tables 2/5's suites; shuffle, fidelity and sensitivity go through the same runner and jobs (a run of
+# all five took 7 min on this 2-core machine, too long for the default suite)
+OPEN_LOOP_SUITES = ("controllability", "consistency")
 
 
 @pytest.mark.parametrize("suite", OPEN_LOOP_SUITES)

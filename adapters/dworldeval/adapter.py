@@ -48,6 +48,12 @@ class DWorldEvalAdapter(WorldModel):
                      device=ctx.device)
 
     @classmethod
+    def plan_stages(cls, profile, data) -> list:
+        from adapters.dworldeval.plan import plan_stages
+
+        return plan_stages(profile, data)
+
+    @classmethod
     def load(cls, ctx: LoadContext) -> "DWorldEvalAdapter":
         from adapters.dworldeval.model import DWorldEvalModel
 

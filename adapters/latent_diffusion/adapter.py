@@ -43,6 +43,12 @@ class LatentVideoAdapter(WorldModel, abstract=True):
                      log=lambda m: print(f"harness: {m}", flush=True), device=ctx.device)
 
     @classmethod
+    def plan_stages(cls, profile, data) -> list:
+        from adapters.latent_diffusion.plan import plan_stages
+
+        return plan_stages(cls.name, profile, data)
+
+    @classmethod
     def load(cls, ctx: LoadContext) -> "LatentVideoAdapter":
         from adapters.latent_diffusion.model import LatentVideoModel
 
