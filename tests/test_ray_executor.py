@@ -228,7 +228,8 @@ def test_without_ray_the_error_says_how_to_install_it(monkeypatch):
 
 
 # Table 1's and Tables 2/5's suites; shuffle, fidelity and sensitivity go through the same runner and jobs (a run of
-# all five took 7 min on this 2-core machine, too long for the default suite)
+# controllability alone took 7 min on this 2-core machine while two other jobs shared it: all five would be too
+# long for the default suite)
 OPEN_LOOP_SUITES = ("controllability", "consistency")
 
 
