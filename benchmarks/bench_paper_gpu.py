@@ -31,8 +31,9 @@ sys.path.insert(0, str(ROOT))
 MODELS = ("dworldeval", "worldgym", "ctrlworld", "worldeval")
 
 
-def brief_profile(steps: int, batch: int | None, tasks: int, episodes: int):
-    """The paper profile with a small dataset and every trainer capped at ``steps`` (and ``batch``)."""
+def brief_profile(steps: int, batch: int | None, tasks: int, episodes: int, sampling_steps: int | None = None):
+    """The paper profile with a small dataset and every trainer capped at ``steps`` (and ``batch``; and the
+    baselines' samplers at ``sampling_steps``, for a check on a CPU)."""
     from harness.config import load_profile
 
     paper = load_profile("paper")
@@ -51,6 +52,8 @@ def brief_profile(steps: int, batch: int | None, tasks: int, episodes: int):
             change.update(vae_steps=steps, vae_seconds=3600.0)
             if batch:
                 change.update(batch_size=batch, vae_batch_size=batch)
+            if sampling_steps:
+                change.update(sampling_steps=sampling_steps)
         models[name] = dataclasses.replace(cfg, **{k: v for k, v in change.items() if hasattr(cfg, k)})
     return dataclasses.replace(paper, name="paper-gpu-check", data=data, models=models)
 
@@ -69,6 +72,9 @@ def main() -> int:
     ap.add_argument("--tasks", type=int, default=2)
     ap.add_argument("--episodes", type=int, default=4, help="episodes a task")
     ap.add_argument("--sessions", type=int, default=8, help="sessions imagined at once when timing sampling")
+    ap.add_argument("--chunks", type=int, default=3, help="chunks each timed session imagines")
+    ap.add_argument("--sampling-steps", type=int, help="the baselines' sampler steps (default: the paper profile's; "
+                    "fewer for a check on a CPU)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
 
@@ -82,9 +88,9 @@ def main() -> int:
     from harness.suites.base import RolloutRequest, ground_truth_chunks
 
     device = resolve_device(args.device)
-    prof = brief_profile(args.steps, args.batch, args.tasks, args.episodes)
+    prof = brief_profile(args.steps, args.batch, args.tasks, args.episodes, args.sampling_steps)
     out = args.out or ROOT / "benchmarks" / "results" / f"paper_gpu_{device.split(':')[0]}.json"
-    doc = {"device": device, "gpu": torch.cuda.get_device_name(0) if device.startswith("cuda") else None,
+    doc = {"command": " ".join(sys.argv), "device": device, "gpu": torch.cuda.get_device_name(0) if device.startswith("cuda") else None,
            "machine": platform.machine(), "torch": torch.__version__, "profile": prof.name, "steps": args.steps,
            "batch": args.batch, "dataset": {"tasks": list(prof.data.tasks), "episodes_per_task": args.episodes,
                                            "resolution": prof.data.resolution, "views": list(prof.data.views)},
@@ -113,7 +119,7 @@ def main() -> int:
         requests = []
         for i in range(args.sessions):
             ref = refs[i % len(refs)]
-            chunks = ground_truth_chunks(reader.load_episode(ref, views=()), chunk)[:3]
+            chunks = ground_truth_chunks(reader.load_episode(ref, views=()), chunk)[:args.chunks]
             requests.append(RolloutRequest(key=f"s{i}", ref=ref, chunks=chunks))
         if device.startswith("cuda"):
             torch.cuda.synchronize()

@@ -468,15 +468,16 @@ def imported_smoke(suite_dataset, tmp_path_factory):
 
 def test_suites_run_on_an_imported_dataset_and_the_oracle_is_refused_by_name(imported_smoke, smoke_profile,
                                                                             tmp_path):
-    """controllability and consistency with copy-last and a learned model (dworldeval, trained here on the
-    imported data); the oracle needs the simulator the recorded data does not have, and says so."""
+    """controllability, consistency and sensitivity (own vs another chunk against the recorded future) with
+    copy-last and a learned model (dworldeval, trained here on the imported data); the oracle needs the simulator
+    the recorded data does not have, and says so."""
     from harness.errors import ConfigError
     from harness.results import RunResult
     from harness.runner import run_suite
     from harness.world_model import CapabilityError
 
     kw = dict(profile=smoke_profile, dataset=imported_smoke, report=False, show_progress=False, say=lambda *_: None)
-    for suite in ("controllability", "consistency"):
+    for suite in ("controllability", "consistency", "sensitivity"):
         run = run_suite(suite, models=["copy-last", "dworldeval"], out=tmp_path / suite, **kw)
         res = RunResult.load(run)
         assert set(res.models) >= {"copy-last", "dworldeval"} and res.dataset["env"] == "lerobot"
