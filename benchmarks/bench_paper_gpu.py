@@ -75,6 +75,7 @@ def main() -> int:
     ap.add_argument("--chunks", type=int, default=3, help="chunks each timed session imagines")
     ap.add_argument("--sampling-steps", type=int, help="the baselines' sampler steps (default: the paper profile's; "
                     "fewer for a check on a CPU)")
+    ap.add_argument("--models", default=",".join(MODELS), help="comma-separated (default: all four)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
 
@@ -103,7 +104,7 @@ def main() -> int:
     reader = DatasetReader(data_dir)
     refs = reader.episodes(split="test") or reader.episodes()
 
-    for name in MODELS:
+    for name in [m for m in args.models.split(",") if m]:
         cls = ADAPTERS.get(name)
         ctx = load_context(prof, reader, checkpoint_dir(name, prof.name, reader.recipe_hash), device=device)
         if device.startswith("cuda"):
@@ -111,9 +112,10 @@ def main() -> int:
         t0 = time.time()
         summary = cls.train(ctx, resume=False, show_progress=False) or {}
         seconds = time.time() - t0
-        doc["stages"][name] = {"seconds": round(seconds, 1), "peak_gpu_gb": peak_gb(device),
-                               "seconds_per_step": round(seconds / max(1, args.steps), 3),
-                               "summary_keys": sorted(summary)[:40]}
+        steps = summary.get("transformer_steps", summary.get("denoiser_steps"))
+        doc["stages"][name] = {"seconds": round(seconds, 1), "peak_gpu_gb": peak_gb(device), "steps": steps,
+                               "seconds_per_step": round(seconds / max(1, steps or args.steps), 3),
+                               "note": "every stage of the model's training (tokenizers / VAE, caches, validation)"}
         model = cls.load(ctx)
         chunk = prof.eval.chunk
         requests = []
