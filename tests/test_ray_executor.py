@@ -227,10 +227,9 @@ def test_without_ray_the_error_says_how_to_install_it(monkeypatch):
         RayExecutor()
 
 
-# Table 1's and Tables 2/5's suites; shuffle, fidelity and sensitivity go through the same runner and jobs (a run of
-# controllability alone took 7 min on this 2-core machine while two other jobs shared it: all five would be too
-# long for the default suite)
-OPEN_LOOP_SUITES = ("controllability", "consistency")
+# Table 1's suite; consistency, shuffle, fidelity and sensitivity go through the same runner and jobs (with
+# consistency too the default suite took 27.5 min on this 2-core machine while the main job shared it)
+OPEN_LOOP_SUITES = ("controllability",)
 
 
 @pytest.mark.parametrize("suite", OPEN_LOOP_SUITES)
