@@ -24,6 +24,7 @@ from einops import rearrange
 from torch import nn
 
 from harness.checkpoints import load_checkpoint, read_meta, save_checkpoint, write_json
+from harness.data.reader import FRAME_CACHE_MAX_BYTES, frame_stride
 from harness.schedule import budget_fraction, warmup_cosine
 from harness.errors import CheckpointError
 
@@ -42,7 +43,6 @@ EXACT_ENTROPY_MAX_BITS = 12
 HISTORY_EVERY = 4  # every 4th training batch is history-view frames at reduced resolution (Sec. 3.2.2)
 CHECKPOINT_EVERY = 200
 EVAL_FRAMES_PER_VIEW = 200
-CACHE_MAX_BYTES = 4 << 30  # above this the training-frame cache keeps every k-th frame (and says so)
 INFER_CHUNK = 256  # frames per forward pass in encode/decode: bounded memory at any batch size
 
 
@@ -318,10 +318,11 @@ def _load_frames(reader, split, views, history_view, history_resolution, log, pe
         raise ValueError(f"reader: split {split!r} has no episodes")
     need = tuple(dict.fromkeys(views + ((history_view,) if history_view else ())))
     n = sum(r.length + 1 for r in refs)
-    stride = 1 if per_view else max(1, math.ceil(n * len(views) * reader.resolution**2 * 3 / CACHE_MAX_BYTES))
+    # the frame cache every trainer shares (harness.data.reader.FRAME_CACHE_MAX_BYTES): every k-th frame above it
+    stride = 1 if per_view else frame_stride(reader, refs, len(views))
     if stride > 1:
-        log(f"image tokenizer: {n} frames per view exceed the {CACHE_MAX_BYTES >> 20} MiB cache; keeping one frame "
-            f"in {stride}")
+        log(f"image tokenizer: {n} frames per view exceed the {FRAME_CACHE_MAX_BYTES >> 20} MiB cache; keeping one "
+            f"frame in {stride}")
     chunks: dict[str, list] = {v: [] for v in need}
     for ref in refs:  # stride each episode as it arrives (a copy), so the full split is never in memory at once
         ep = reader.load_episode(ref, views=need).frames
