@@ -1,9 +1,14 @@
 """Change coding at quick (Meta-World): code flicker and the ceilings of each representation in the suites.
 
+    .venv/bin/python benchmarks/change_coding.py train --out DIR [--set KEY=VALUE ...] [--seconds S]
     .venv/bin/python benchmarks/change_coding.py flicker [--change-tokenizer DIR]
     .venv/bin/python benchmarks/change_coding.py errors --change-tokenizer DIR [--tag T]
     .venv/bin/python benchmarks/change_coding.py suite --suite sensitivity [--change-tokenizer DIR] [--tag T]
         [--models oracle,copy-last,dworldeval,...]
+
+``train``: a change tokenizer variant on the quick dataset, as ``harness train`` trains dworldeval's (the quick
+profile's ``[models.dworldeval]`` values), with ``--set`` overriding ``ChangeTokenizerConfig`` fields (e.g.
+``lfq_bits=14``); resumes from ``--out``; its summary (held-out PSNR/LPIPS) lands there.
 
 ``flicker``: over every chunk boundary (t, t + Δ) of the test split, both views, the share of cells that a
 representation marks changed although their pixels and those of their one-cell neighbourhood are identical
@@ -136,6 +141,34 @@ def error_split(change_dir: Path, windows: int = 160) -> dict:
     return out
 
 
+def train_variant(out: Path, overrides: list[str], seconds: float | None) -> dict:
+    import dataclasses
+
+    from adapters.dworldeval.change_tokenizer import ChangeTokenizerConfig, train_change_tokenizer
+    from harness.config import data_config_for, load_profile
+    from harness.data.reader import DatasetReader
+    from harness.paths import default_dataset_dir
+
+    prof = load_profile("quick")
+    cfg = prof.model_config("dworldeval")
+    base = ChangeTokenizerConfig(channels=cfg.tokenizer_channels, res_blocks=cfg.tokenizer_res_blocks,
+                                 lfq_bits=cfg.change_lfq_bits, entropy_weight=cfg.tokenizer_entropy_weight,
+                                 changed_pixel_weight=cfg.change_pixel_weight, unroll=cfg.change_unroll,
+                                 lr=cfg.tokenizer_lr, batch_size=cfg.tokenizer_batch_size,
+                                 steps=cfg.change_tokenizer_steps, seed=cfg.seed)
+    fields = {f.name: f.type for f in dataclasses.fields(base)}
+    changes = {}
+    for item in overrides:
+        key, _, value = item.partition("=")
+        if key not in fields:
+            raise SystemExit(f"--set {item}: {key!r} is not a ChangeTokenizerConfig field ({', '.join(fields)})")
+        changes[key] = json.loads(value)
+    reader = DatasetReader(default_dataset_dir(data_config_for(prof)))
+    return train_change_tokenizer(reader, dataclasses.replace(base, **changes), out, reader.views,
+                                  (cfg.chunk_min, cfg.chunk_max), prof.eval.chunk, show_progress=False,
+                                  time_budget_s=seconds or cfg.change_tokenizer_seconds)
+
+
 def register_change_oracle() -> None:
     """tokenized-oracle[change] as a model of its own (it normally comes with a dworldeval trained on change
     tokens), reading the change tokenizer named by CHANGE_TOKENIZER_ENV."""
@@ -188,7 +221,11 @@ def suite(name: str, change_dir: Path | None, tag: str, models: list[str] | None
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("what", choices=("flicker", "suite", "errors"))
+    p.add_argument("what", choices=("train", "flicker", "suite", "errors"))
+    p.add_argument("--out", type=Path, help="train: the variant's directory")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="train: a ChangeTokenizerConfig field (JSON value), e.g. lfq_bits=14")
+    p.add_argument("--seconds", type=float, help="train: the time budget (default: the quick profile's)")
     p.add_argument("--suite", default="sensitivity")
     p.add_argument("--change-tokenizer", type=Path)
     p.add_argument("--tag", default="")
@@ -198,6 +235,12 @@ def main() -> None:
                    "dworldeval, worldgym)")
     a = p.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
+    if a.what == "train":
+        if a.out is None:
+            raise SystemExit("train: --out DIR is required")
+        doc = train_variant(a.out, a.set, a.seconds)
+        print(json.dumps(doc["per_view"], indent=1))
+        return
     if a.what == "flicker":
         doc, dest = flicker(a.change_tokenizer), OUT / "flicker.json"
     elif a.what == "errors":

@@ -79,6 +79,7 @@ def imagine(model: WorldModel, requests: list[RolloutRequest], reader: DatasetRe
             context=[EpisodeContext(r.ref.episode_id, env, r.ref.task, r.ref.seed,
                                     prefix_actions=ep.actions[:r.start]) for r, ep in zip(batch, eps)]
             if caps.privileged else [],
+            proprio=np.stack([ep.proprio[r.start] for r, ep in zip(batch, eps)]),
         )
         model.start(start)
         K = max(r.n_chunks for r in batch)

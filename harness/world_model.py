@@ -104,7 +104,10 @@ class RolloutStart:
 
     ``frames``: ``{view: uint8 (B, H, W, 3)}`` — the real first frame o_0 of every view the suite uses.
     ``instructions``: one per session; ``chunk``: Δ, the actions every ``step`` brings; ``context``: the
-    privileged facts of each session's episode (read by ``privileged`` adapters only).
+    privileged facts of each session's episode (read by ``privileged`` adapters only); ``proprio``: float
+    ``(B, P)``, the recorded state vector at o_0 as the dataset stores it (what the robot itself reports, not
+    privileged; a model reads the robot's own columns of it, ``EnvBackend.robot_state_columns``), or None where
+    the caller has none.
     """
 
     session_ids: list[str]
@@ -112,6 +115,7 @@ class RolloutStart:
     instructions: list[str]
     chunk: int
     context: list[EpisodeContext] = field(default_factory=list)
+    proprio: np.ndarray | None = None
 
     @property
     def batch_size(self) -> int:

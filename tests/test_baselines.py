@@ -146,12 +146,13 @@ def test_a_memorised_rollout_is_reproduced(name, trained, suite_dataset):
     cfg = dataclasses.replace(base.cfg, d_model=64, heads=4, layers=2, history_dropout=0.0, action_dropout=0.0,
                               guidance_scale=1.0, sampling_steps=20)
     model = LatentVideoModel(name, cfg, cls.design, base.views, base.resolution, base.vae, base.vocabulary,
-                             base.action_mean, base.action_std)
+                             base.action_mean, base.action_std, base.pose_model)
     reader = DatasetReader(suite_dataset)
     ref = sorted(reader.episodes(split="train"), key=lambda r: r.episode_id)[0]
     cache = LatentCache(model, reader, [ref], ctx.checkpoint_dir / "one_episode.npz", lambda m: None)
     ep = reader.load_episode(ref, views=())
     texts = {ref.episode_id: model.encode_text(ep.instruction)}
+    poses = {ref.episode_id: model.pose_model.pose_of(ep.proprio)} if model.pose_model else None
     # windows at the rollout's chunk boundaries only, so a few hundred updates suffice
     starts = [0, 4]
     opt = torch.optim.AdamW(model.net.parameters(), lr=2e-3)
@@ -159,7 +160,7 @@ def test_a_memorised_rollout_is_reproduced(name, trained, suite_dataset):
     model.net.train()
     for _ in range(400):
         windows = [(ref.episode_id, 4, int(rng.choice(starts)), True) for _ in range(8)]
-        loss = denoising_loss(model, window_batch(model, cache, texts, windows), gen)
+        loss = denoising_loss(model, window_batch(model, cache, texts, windows, poses), gen)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -169,7 +170,8 @@ def test_a_memorised_rollout_is_reproduced(name, trained, suite_dataset):
 
     z = torch.from_numpy(cache.latents(ref.episode_id).astype(np.float32))
     full = reader.load_episode(ref, views=reader.views)
-    adapter.start(RolloutStart(["s"], {v: full.frames[v][:1] for v in reader.views}, [ep.instruction], 4))
+    adapter.start(RolloutStart(["s"], {v: full.frames[v][:1] for v in reader.views}, [ep.instruction], 4,
+                               proprio=ep.proprio[:1]))
     for k, t in enumerate(starts):
         adapter.step(ep.actions[t: t + 4][None].astype(np.float32))
         predicted, truth, current = adapter._s["latents"][t + 4][0], z[t + 4], z[t]
@@ -211,7 +213,8 @@ def test_a_session_keeps_only_the_frames_its_history_can_reach(trained, suite_da
     reader = DatasetReader(suite_dataset)
     ref = sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[0]
     ep = reader.load_episode(ref, views=reader.views)
-    model.start(RolloutStart(["s"], {v: ep.frames[v][:1] for v in reader.views}, [ep.instruction], 4))
+    model.start(RolloutStart(["s"], {v: ep.frames[v][:1] for v in reader.views}, [ep.instruction], 4,
+                             proprio=ep.proprio[:1]))
     for k in range(1, 8):
         model.step(np.zeros((1, 4, ep.actions.shape[1]), np.float32))
         t = 4 * k
@@ -237,7 +240,7 @@ def test_training_resumes_from_its_last_checkpoint(trained, smoke_profile, tmp_p
     assert summary["denoiser_steps"] == 40 and [p["step"] for p in summary["diagnostic_curve"]][-2:] == [30, 40]
 
 
-def _full_window_sample(model, context, has_context, actions, steps_mask, text, gen, scale):
+def _full_window_sample(model, context, has_context, actions, steps_mask, text, gen, scale, pose=None):
     """The sampler as written before the context frames were cached: every step (and both passes of guidance)
     runs the network over the whole window. The reference the cached sampler must equal."""
     obj, cfg = model.objective, model.cfg
@@ -251,11 +254,11 @@ def _full_window_sample(model, context, has_context, actions, steps_mask, text, 
     for lv, nxt in zip(levels[:-1], levels[1:]):
         z = torch.cat([context, x], dim=1)
         level = torch.cat([ctx_level, torch.full((b, 1), float(lv))], dim=1)
-        pred = model.predict(z, level, actions, steps_mask, has, text)[:, -1:]
+        pred = model.predict(z, level, actions, steps_mask, has, text, pose)[:, -1:]
         if scale != 1.0:
             un = has.clone()
             un[:, -1] = False
-            pred_u = model.predict(z, level, actions, steps_mask, un, text)[:, -1:]
+            pred_u = model.predict(z, level, actions, steps_mask, un, text, pose)[:, -1:]
             pred = pred_u + scale * (pred - pred_u)
         x = obj.step(x, pred, lv, nxt)
     return x[:, 0]
@@ -283,11 +286,12 @@ def test_the_cached_sampler_equals_the_full_window_one(name, trained):
     steps_mask = torch.ones(b, cfg.chunk_max, dtype=torch.bool)
     steps_mask[2, 2:] = False
     text = torch.as_tensor(np.stack([model.encode_text("open the drawer")] * b)) if cls.design.language else None
+    pose = torch.randn((b, cfg.frames, model.pose_model.dim), generator=g) if model.pose_model else None
     for scale in (1.0, 1.5):
         cached = model.sample_next(context, has_context, actions, steps_mask, text, torch.Generator().manual_seed(1),
-                                   guidance_scale=scale)
+                                   guidance_scale=scale, pose=pose)
         full = _full_window_sample(model, context, has_context, actions, steps_mask, text,
-                                   torch.Generator().manual_seed(1), scale)
+                                   torch.Generator().manual_seed(1), scale, pose)
         assert cached.shape == full.shape == (b, len(model.views), *model.latent_shape)
         assert torch.allclose(cached, full, atol=1e-4, rtol=1e-4), (name, scale, (cached - full).abs().max())
 
@@ -440,3 +444,138 @@ def test_context_noise_label_mode_keeps_the_context_clean(trained):
     clean_levels = model.sample_next(batch["z"][:, :-1], batch["has_action"][:, :-1], batch["actions"],
                                      batch["steps_mask"], batch["text"], device_generator("cpu", 3), steps=2)
     assert not torch.equal(label, clean_levels)  # the label alone changes the prediction
+
+
+# ---- Ctrl-World's own mechanisms: pose-conditioned frames, context noise augmentation, a 2-D canvas ----------
+def test_the_pose_model_fits_a_linear_pose_step_and_names_a_short_state():
+    """The pose step is fitted by least squares on (Σ actions, Δ, 1): a pose that moves by a fixed map of the
+    actions is recovered exactly (R² 1) and advances a session's pose as the data does."""
+    from types import SimpleNamespace
+
+    from adapters.latent_diffusion.model import PoseModel
+
+    rng = np.random.default_rng(0)
+    true_step = np.array([[0.01, 0.0], [0.0, 0.02], [0.0, 0.0]])  # two action dims move two pose dims
+    episodes = []
+    for _ in range(3):
+        a = rng.normal(size=(30, 3))
+        pose = np.concatenate([np.zeros((1, 2)), np.cumsum(a @ true_step, 0)]) + 0.5
+        episodes.append(SimpleNamespace(actions=a, proprio=np.concatenate([pose, rng.normal(size=(31, 5))], 1)))
+    pm = PoseModel.fit(episodes, (0, 1), 4, 4)
+    assert np.allclose(pm.step[:3], true_step, atol=1e-9) and np.allclose(pm.fit_r2, 1.0)
+    ep = episodes[0]
+    assert np.allclose(pm.advance(pm.pose_of(ep.proprio[[2]]), ep.actions[None, 2:6]), pm.pose_of(ep.proprio[[6]]))
+    again = PoseModel.from_json(json.loads(json.dumps(pm.to_json())))
+    assert np.array_equal(again.step, pm.step) and again.columns == (0, 1)
+    with pytest.raises(ValueError, match=r"pose columns \[0, 1\]"):
+        pm.pose_of(np.zeros((1, 1)))
+
+
+def test_ctrlworld_conditions_every_frame_history_included_on_its_pose(trained):
+    """The target's prediction changes when only a history frame's pose changes (its chunk is the null action, so
+    the pose is all that frame's context says about the arm), and the trained checkpoint records its pose model
+    (the robot's own columns of Meta-World's state: hand xyz and gripper)."""
+    from adapters.latent_diffusion.shapes import window_at
+
+    from adapters.latent_diffusion.model import LatentVideoModel
+
+    ctx, summary = trained["ctrlworld"]
+    base = ADAPTERS.get("ctrlworld").load(ctx).model
+    assert base.pose_model.columns == (0, 1, 2, 3) and summary["pose_model"]["columns"] == [0, 1, 2, 3]
+    # two blocks: a frame's cross-attention comes after its temporal attention, so an earlier frame's context
+    # reaches the target from the second block on
+    model = LatentVideoModel("ctrlworld", dataclasses.replace(base.cfg, layers=2), base.design, base.views,
+                             base.resolution, base.vae, base.vocabulary, base.action_mean, base.action_std,
+                             base.pose_model)
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():  # away from AdaLN-Zero's identity, so every input reaches the output
+        for p in model.net.parameters():
+            p.add_(torch.randn(p.shape, generator=g) * 0.05)
+    batch = window_at(model, 2)
+    assert not batch["has_action"][:, 0].any()
+    lv = torch.full(batch["has_action"].shape, 0.0)
+    lv[:, -1] = 1.0
+    moved = batch["pose"].clone()
+    moved[:, 0] += 1.0
+
+    def target(pose):
+        return model.predict(batch["z"], lv, batch["actions"], batch["steps_mask"], batch["has_action"],
+                             batch["text"], pose)[:, -1]
+
+    with torch.no_grad():
+        assert not torch.allclose(target(batch["pose"]), target(moved))
+    with pytest.raises(ValueError, match="pose"):
+        target(None)
+    worldeval = ADAPTERS.get("worldeval").load(trained["worldeval"][0]).model
+    assert worldeval.pose_model is None and not hasattr(worldeval.net.cond, "pose_mlp")
+
+
+def test_a_ctrlworld_session_needs_the_robots_start_state_and_tracks_its_pose(trained, suite_dataset):
+    from harness.world_model import RolloutStart
+
+    ctx, _ = trained["ctrlworld"]
+    model = ADAPTERS.get("ctrlworld").load(ctx)
+    reader = DatasetReader(suite_dataset)
+    ref = sorted(reader.episodes(split="test"), key=lambda r: r.episode_id)[0]
+    ep = reader.load_episode(ref, views=reader.views)
+    with pytest.raises(ValueError, match=r"ctrlworld: .*RolloutStart.proprio"):
+        model.start(RolloutStart(["s"], {v: ep.frames[v][:1] for v in reader.views}, [ep.instruction], 4))
+    model.start(RolloutStart(["s"], {v: ep.frames[v][:1] for v in reader.views}, [ep.instruction], 4,
+                             proprio=ep.proprio[:1]))
+    pm = model.model.pose_model
+    model.step(ep.actions[None, 0:4].astype(np.float32))
+    assert np.allclose(model._s["poses"][4], pm.advance(pm.pose_of(ep.proprio[:1]), ep.actions[None, 0:4]))
+
+
+def test_ctrlworld_trains_on_noised_context_frames_told_their_level(trained):
+    """Ctrl-World's augmentation: in training o_t is at σ in [0, current_noise_max] and each history frame at
+    σ = |N(0, history_noise_std²)|, the network told each level; validation (fixed levels) keeps them clean, and
+    the other baselines have no augmentation."""
+    from adapters.latent_diffusion.shapes import window_at
+    from adapters.latent_diffusion.train import denoising_loss
+
+    model = ADAPTERS.get("ctrlworld").load(trained["ctrlworld"][0]).model
+    cfg = model.cfg
+    assert (cfg.current_noise_max, cfg.history_noise_std) == (0.2, 0.3)
+    seen = []
+    inner = model.predict
+    model.predict = lambda z, level, *a: seen.append(level.clone()) or inner(z, level, *a)
+    batch = window_at(model, 64)
+    denoising_loss(model, batch, torch.Generator().manual_seed(0))
+    lv = seen[-1]
+    assert 0 < float(lv[:, -2].max()) <= 0.2 and float(lv[:, -2].min()) >= 0
+    assert float(lv[:, :-2].min()) >= 0 and 0.3 < float(lv[:, :-2].max()) < 2.0
+    denoising_loss(model, batch, torch.Generator().manual_seed(0), level=torch.tensor(1.0))
+    assert float(seen[-1][:, :-1].abs().max()) == 0.0
+    for name in ("worldgym", "worldeval"):
+        c = ADAPTERS.get(name).config_class()
+        assert (c.current_noise_max, c.history_noise_std) == (0.0, 0.0)
+    with pytest.raises(ConfigError, match="EDM"):
+        from adapters.latent_diffusion.model import LatentVideoModel
+
+        wg = ADAPTERS.get("worldgym").load(trained["worldgym"][0]).model
+        LatentVideoModel("worldgym", dataclasses.replace(wg.cfg, current_noise_max=0.1), wg.design, wg.views,
+                         wg.resolution, wg.vae, wg.vocabulary, wg.action_mean, wg.action_std)
+
+
+def test_the_canvas_places_tokens_by_their_row_and_column_on_the_wide_image(trained):
+    """Ctrl-World's canvas: fixed 2-D positions of the views side by side (no learned per-token table), so the
+    last column of one view and the first of the next are neighbouring columns of one image; separate views
+    (WorldGym) keep a learned position per token."""
+    from adapters.latent_diffusion.dit import canvas_positions
+
+    dit = ADAPTERS.get("ctrlworld").load(trained["ctrlworld"][0]).model.net.dit
+    assert dit.pos is None and "pos" not in dict(dit.named_parameters())
+    c, h, w = dit.latent_shape
+    rows, cols = h // dit.patch, w // dit.patch
+    grid = dit.canvas_pos.reshape(rows, dit.views * cols, -1)
+    assert torch.equal(dit.canvas_pos, canvas_positions(rows, dit.views * cols, grid.shape[-1]))
+    half = grid.shape[-1] // 2
+    assert rows > 1 and not torch.equal(grid[0, :, :half], grid[-1, :, :half])  # one row code per row
+    assert torch.equal(grid[:, :, :half], grid[:, :1, :half].expand_as(grid[:, :, :half]))
+    assert torch.equal(grid[:, 0, half:], grid[:, 0, half:][[0] * rows])  # one column: one column code
+    seam = (grid[0, cols - 1, half:] - grid[0, cols, half:]).norm()
+    far = (grid[0, 0, half:] - grid[0, cols, half:]).norm()
+    assert seam < far  # across the seam: neighbours on the canvas
+    worldgym = ADAPTERS.get("worldgym").load(trained["worldgym"][0]).model.net.dit
+    assert isinstance(worldgym.pos, torch.nn.Parameter)

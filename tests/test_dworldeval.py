@@ -595,12 +595,33 @@ def test_change_tokens_train_decode_onto_the_last_frame_and_bring_their_ceiling(
         prev = derived.frames["corner"][k]
 
 
-def test_change_tokenizer_nulls_exactly_the_unchanged_cells_and_copies_them():
+def test_fsq_codes_and_indices_are_one_grid():
+    """FSQ: every index of the ∏ L_k grid decodes to a code whose index is itself again, codes lie on the levels,
+    and the rounding passes gradients straight through."""
+    from adapters.dworldeval.image_tokenizer import FiniteScalarQuantizer
+
+    q = FiniteScalarQuantizer((7, 5, 3))
+    idx = torch.arange(q.codebook_size)
+    codes = q.indices_to_codes(idx)
+    assert q.codebook_size == 105 and codes.shape == (105, 3) and float(codes.abs().max()) == 1.0
+    assert torch.equal(q.codes_to_indices(torch.atanh(codes * 0.999)), idx)
+    z = torch.randn(16, 3, requires_grad=True)
+    c = q.quantize(z)
+    assert torch.equal(q.codes_to_indices(z.detach()), q.codes_to_indices(torch.atanh(c.detach() * 0.999)))
+    c.sum().backward()
+    assert float(z.grad.abs().sum()) > 0
+    with pytest.raises(ValueError, match="odd"):
+        FiniteScalarQuantizer((4, 5))
+
+
+@pytest.mark.parametrize("quantizer", ["lfq", "fsq"])
+def test_change_tokenizer_nulls_exactly_the_unchanged_cells_and_copies_them(quantizer):
     from adapters import change_coding
     from adapters.dworldeval.change_tokenizer import ChangeTokenizer, ChangeTokenizerConfig
 
     torch.manual_seed(0)
-    tok = ChangeTokenizer(ChangeTokenizerConfig(channels=(8, 16), lfq_bits=4)).eval()
+    tok = ChangeTokenizer(ChangeTokenizerConfig(channels=(8, 16), lfq_bits=4, quantizer=quantizer,
+                                                fsq_levels=(5, 3))).eval()
     rng = np.random.default_rng(0)
     ref = rng.integers(0, 256, (2, 16, 16, 3), dtype=np.uint8)
     target = ref.copy()

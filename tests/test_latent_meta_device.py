@@ -90,7 +90,7 @@ def test_denoiser_meta_device_sampling_step(name, profile, device):
     model.net.eval()
     batch, b = _window(model), 2
     z = model.sample_next(batch["z"][:, :-1], batch["has_action"][:, :-1], batch["actions"], batch["steps_mask"],
-                          batch["text"], device_generator(device, 1), steps=2)
+                          batch["text"], device_generator(device, 1), steps=2, pose=batch.get("pose"))
     assert z.shape == (b, len(model.views), *model.latent_shape) and _on(z, device)
     if device != "meta":
         assert torch.isfinite(z).all()
@@ -109,7 +109,7 @@ def test_session_meta_device_samples_where_the_model_is(name, profile, device):
     res, views, b, chunk = prof.data.resolution, prof.data.views, 2, prof.eval.chunk
     adapter = cls(model)
     adapter.start(RolloutStart(["a", "b"], {v: np.zeros((b, res, res, 3), np.uint8) for v in views},
-                               [INSTRUCTION] * b, chunk))
+                               [INSTRUCTION] * b, chunk, proprio=np.zeros((b, 4))))
     s = adapter._s
     assert _on(s["latents"][0], device) and _on(s["text"], device)
     assert s["gen"].device.type == ("cuda" if torch.device(device).type == "cuda" else "cpu")

@@ -32,7 +32,8 @@ from einops import rearrange
 from torch import nn
 
 from adapters.change_coding import CHANGE_THRESHOLD
-from adapters.dworldeval.image_tokenizer import LookupFreeQuantizer, ResBlock, _norm, _to_float
+from adapters.dworldeval.image_tokenizer import (FiniteScalarQuantizer, LookupFreeQuantizer, ResBlock, _norm,
+                                                 _to_float)
 from harness.checkpoints import load_checkpoint, read_meta, save_checkpoint, write_json
 from harness.errors import CheckpointError
 from harness.schedule import budget_fraction, warmup_cosine
@@ -50,6 +51,10 @@ class ChangeTokenizerConfig:
     channels: tuple[int, ...] = (32, 64, 128)  # as the frame tokenizer: 8x downsampling, 8x8 cells a 64² view
     res_blocks: int = 1
     lfq_bits: int = 10  # 1024 change codes + NULL
+    # "lfq": a code is the signs of lfq_bits channels (as the frame tokenizer); "fsq": each of len(fsq_levels)
+    # channels rounded to one of its levels (∏ fsq_levels codes; 7·5·5·5 = 875, about LFQ's 10 bits)
+    quantizer: str = "lfq"
+    fsq_levels: tuple[int, ...] = (7, 5, 5, 5)
     entropy_weight: float = 0.02
     commitment_weight: float = 0.25
     changed_pixel_weight: float = 4.0  # loss weight of the pixels that really changed, within the coded cells
@@ -72,6 +77,9 @@ class ChangeTokenizerConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        object.__setattr__(self, "fsq_levels", tuple(int(n) for n in self.fsq_levels))
+        if self.quantizer not in ("lfq", "fsq"):
+            raise ValueError(f"change tokenizer quantizer: expected 'lfq' or 'fsq', got {self.quantizer!r}")
         if not self.channels or min(self.channels) < 1:
             raise ValueError(f"change tokenizer channels: expected positive ints, got {self.channels!r}")
         if not 1 <= self.lfq_bits <= 14:
@@ -82,7 +90,7 @@ class ChangeTokenizerConfig:
             raise ValueError(f"change tokenizer changed_pixel_weight: expected > 0, got {self.changed_pixel_weight}")
 
     def to_json(self) -> dict:
-        return {**dataclasses.asdict(self), "channels": list(self.channels)}
+        return {**dataclasses.asdict(self), "channels": list(self.channels), "fsq_levels": list(self.fsq_levels)}
 
 
 def moved_pixels(target: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
@@ -111,13 +119,15 @@ class ChangeTokenizer(nn.Module):
         for i, c in enumerate(ch):
             enc.append(nn.Conv2d(ch[max(i - 1, 0)], c, 3, stride=2, padding=1))
             enc += [ResBlock(c) for _ in range(cfg.res_blocks)]
-        self.encoder = nn.Sequential(*enc, _norm(ch[-1]), nn.SiLU(), nn.Conv2d(ch[-1], cfg.lfq_bits, 1))
-        self.quantizer = LookupFreeQuantizer(cfg.lfq_bits)
+        self.quantizer = LookupFreeQuantizer(cfg.lfq_bits) if cfg.quantizer == "lfq" else \
+            FiniteScalarQuantizer(cfg.fsq_levels)
+        code_dim = self.quantizer.bits
+        self.encoder = nn.Sequential(*enc, _norm(ch[-1]), nn.SiLU(), nn.Conv2d(ch[-1], code_dim, 1))
         # the reference's features at every scale: full resolution, then after each stride-2 stage
         self.ref_stem = nn.Conv2d(3, ch[0], 3, padding=1)
         self.ref_stages = nn.ModuleList(
             nn.Sequential(nn.Conv2d(ch[max(i - 1, 0)], c, 3, stride=2, padding=1), ResBlock(c)) for i, c in enumerate(ch))
-        self.dec_in = nn.Conv2d(cfg.lfq_bits + 1, ch[-1], 3, padding=1)  # codes (0 at NULL) + the NULL mask
+        self.dec_in = nn.Conv2d(code_dim + 1, ch[-1], 3, padding=1)  # codes (0 at NULL) + the NULL mask
         self.dec_blocks = nn.ModuleList(nn.Sequential(*[ResBlock(c) for _ in range(cfg.res_blocks)]) for c in ch)
         self.dec_up = nn.ModuleList(nn.Conv2d(ch[i], ch[max(i - 1, 0)], 3, padding=1) for i in range(len(ch)))
         self.dec_out = nn.Sequential(_norm(ch[0]), nn.SiLU(), nn.Conv2d(ch[0], 4 if cfg.pixel_gate else 3, 3, padding=1))
@@ -190,9 +200,12 @@ class ChangeTokenizer(nn.Module):
         """One coding step on float frames in [-1, 1]: (reconstruction, null bool (b, h, w), unweighted losses
         {"commitment", "entropy"} over the coded cells). ``moved``: as in ``_decode`` (training)."""
         z, null = self.code(target, reference)
+        zero = z.new_zeros(())
+        if self.cfg.quantizer == "fsq":  # no codebook terms: every code of the grid is reachable
+            q = rearrange(self.quantizer.quantize(rearrange(z, "b d h w -> b h w d")), "b h w d -> b d h w")
+            return self._decode(q, null, reference, moved), null, {"commitment": zero, "entropy": zero}
         q = torch.where(z > 0, 1.0, -1.0).to(z.dtype)
         coded_rows = rearrange(z, "b d h w -> (b h w) d")[~rearrange(null, "b h w -> (b h w)")]
-        zero = z.new_zeros(())
         losses = {"commitment": F.mse_loss(coded_rows, torch.sign(coded_rows).detach()) if len(coded_rows) else zero,
                   "entropy": self.quantizer.entropy_loss(coded_rows) if self.training and len(coded_rows) > 1
                   else zero}

@@ -156,6 +156,52 @@ def _norm(c: int) -> nn.GroupNorm:
     return nn.GroupNorm(math.gcd(c, 8), c)  # groups must divide c; 8 for every width used here
 
 
+
+class FiniteScalarQuantizer(nn.Module):
+    """FSQ (Mentzer et al., 2023): each of d channels is bounded by tanh to (−1, 1) and rounded to one of L_k
+    evenly spaced levels (odd L_k, so 0 is a level); the codebook is the grid of ∏ L_k codes, a code's index
+    the mixed-radix number of its level indices. Every code is reachable by construction, so there is no
+    codebook to collapse and no entropy or commitment term."""
+
+    def __init__(self, levels) -> None:
+        super().__init__()
+        self.levels = tuple(int(n) for n in levels)
+        if not self.levels or any(n < 3 or n % 2 == 0 for n in self.levels):
+            raise ValueError(f"FSQ levels: expected odd counts >= 3, got {self.levels}")
+        basis = [1]
+        for n in self.levels[:-1]:
+            basis.append(basis[-1] * n)
+        self.register_buffer("half_width", torch.tensor([(n - 1) / 2 for n in self.levels]), persistent=False)
+        self.register_buffer("basis", torch.tensor(basis, dtype=torch.long), persistent=False)
+
+    @property
+    def bits(self) -> int:  # the channels a code has (LFQ's name for them)
+        return len(self.levels)
+
+    @property
+    def codebook_size(self) -> int:
+        return int(np.prod(self.levels))
+
+    def quantize(self, z: torch.Tensor) -> torch.Tensor:
+        """z float (..., d) -> codes in [−1, 1] with a straight-through gradient through the rounding."""
+        half = self.half_width.to(z.device, z.dtype)
+        bounded = torch.tanh(z) * half
+        return (bounded + (bounded.round() - bounded).detach()) / half
+
+    def codes_to_indices(self, z: torch.Tensor) -> torch.Tensor:
+        """z float (..., d), codes or latents -> long (...)."""
+        half = self.half_width.to(z.device)
+        level = (torch.tanh(z.float()) * half).round() + half
+        return (level.long() * self.basis.to(z.device)).sum(-1)
+
+    def indices_to_codes(self, indices: torch.Tensor) -> torch.Tensor:
+        if not isinstance(indices, torch.Tensor) or indices.dtype != torch.long:
+            raise ValueError(f"indices: expected a torch.long tensor, got {getattr(indices, 'dtype', indices)}")
+        levels = torch.tensor(self.levels, device=indices.device)
+        level = (indices.unsqueeze(-1) // self.basis.to(indices.device)) % levels
+        half = self.half_width.to(indices.device)
+        return (level.float() - half) / half
+
 class ResBlock(nn.Module):
     """x + conv3x3(SiLU(GN(conv3x3(SiLU(GN(x)))))): MAGVIT-v2's residual block, 2-D."""
 

@@ -7,7 +7,9 @@ chunk that led into each; ``step`` assembles the history frames at t − kΔ (o_
 in the "w/o memory" variant, as in the windows trained with history dropout), samples the next latent frame
 and decodes every view. A change-predicting model (``predict = "change"``) samples the latent change instead:
 the next latent is z_t plus it, and the frames are the last output frames plus the decoded change
-D(z_{t+Δ}) − D(z_t) where it reaches 3 grey levels (dilated by 2 pixels), copied exactly elsewhere.
+D(z_{t+Δ}) − D(z_t) where it reaches 3 grey levels (dilated by 2 pixels), copied exactly elsewhere. A
+pose-conditioned design (Ctrl-World) also keeps each frame's robot pose: o_0's from ``RolloutStart.proprio``, every
+imagined frame's advanced from the last by the model's fitted pose step and the chunk that led into it.
 
 The model trains and imagines on ``ctx.device``: a session's latents stay there, its actions go over once a step
 and its frames come back decoded (``next_latents`` is the sampling step alone, on device tensors).
@@ -93,8 +95,15 @@ class LatentVideoAdapter(WorldModel, abstract=True):
         from harness.compute import device_generator
 
         m = self.model
+        poses = None
+        if m.pose_model is not None:  # the robot's pose in o_0, from the state it reports
+            if batch.proprio is None or len(batch.proprio) != batch.batch_size:
+                raise ValueError(f"{self.name}: conditions every frame on the robot's pose, so each session needs "
+                                 f"RolloutStart.proprio (B={batch.batch_size}, P), got "
+                                 f"{None if batch.proprio is None else np.shape(batch.proprio)}")
+            poses = {0: m.pose_model.pose_of(batch.proprio)}
         z0 = m.encode_frames({v: batch.frames[v] for v in m.views})
-        self._s = {"ids": list(batch.session_ids), "t": 0, "latents": {0: z0}, "incoming": {0: None},
+        self._s = {"poses": poses, "ids": list(batch.session_ids), "t": 0, "latents": {0: z0}, "incoming": {0: None},
                    # predict "change": the last output frames and the decoding of their latents, which the next
                    # decoded change is measured from and written onto
                    "frames": {v: np.array(batch.frames[v], copy=True) for v in m.views},
@@ -127,8 +136,13 @@ class LatentVideoAdapter(WorldModel, abstract=True):
             has.append(known)
         target, mask = m.action_array(list(actions))
         arr = np.stack([m.action_array(list(c))[0] for c in chunks] + [target], axis=1)  # (b, f, k, a)
+        pose = None
+        if m.pose_model is not None:  # each context frame's pose, then the pose this chunk leads to
+            pm = m.pose_model
+            raw = [s["poses"][i] for i in idx] + [pm.advance(s["poses"][t], actions)]
+            pose = torch.from_numpy(np.stack([pm.normalise(p) for p in raw], axis=1)).to(dev)
         return m.sample_next(context, torch.tensor(has, device=dev).expand(b, -1), torch.from_numpy(arr).to(dev),
-                             torch.from_numpy(mask).to(dev), s["text"], s["gen"])
+                             torch.from_numpy(mask).to(dev), s["text"], s["gen"], pose=pose)
 
     def step(self, actions: np.ndarray) -> Prediction:
         m, s = self.model, self._s
@@ -141,10 +155,14 @@ class LatentVideoAdapter(WorldModel, abstract=True):
         s["t"] = t + d
         s["latents"][s["t"]] = z
         s["incoming"][s["t"]] = np.asarray(actions, dtype=np.float32)
+        if s["poses"] is not None:
+            s["poses"][s["t"]] = m.pose_model.advance(s["poses"][t], actions)
         # keep o_0 (the stand-in before the start) and the frames a later step can still reach
         oldest = s["t"] - max(m.cfg.history_offsets, default=0) * d
         for i in [i for i in s["latents"] if 0 < i < oldest]:
             del s["latents"][i], s["incoming"][i]
+            if s["poses"] is not None:
+                del s["poses"][i]
         frames = frames if frames is not None else m.decode_frames(z)
         s["frames"] = frames
         return Prediction(session_ids=list(s["ids"]), frames=frames)

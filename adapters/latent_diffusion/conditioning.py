@@ -2,11 +2,13 @@
 
 Every route returns ``(cond, context, context_padding)`` for ``LatentVideoDiT.forward``: ``cond`` (b, f, d) drives
 each frame's AdaLN, ``context`` (b, f, l, d) is what each frame's tokens cross-attend to (None: no
-cross-attention). A frame "has an action" when the chunk that led into it is known (the target always; a
+cross-attention). With a robot pose (``pose_dim`` > 0, Ctrl-World), every frame's context starts with a token of
+that frame's pose, history frames included, whatever its chunk. A frame "has an action" when the chunk that led into it is known (the target always; a
 history frame in WorldGym's window when it is not before the episode's start); a dropped or unknown chunk is
 the learned null embedding, which is also the unconditional model of classifier-free guidance.
 
-Einstein notation: b batch, f frames, k steps of a chunk (padded to chunk_max), a action dims, l context tokens.
+Einstein notation: b batch, f frames, k steps of a chunk (padded to chunk_max), a action dims, l context tokens,
+p pose dims.
 """
 
 from __future__ import annotations
@@ -19,9 +21,14 @@ from adapters.latent_diffusion.dit import timestep_embedding
 
 class Conditioner(nn.Module):
     def __init__(self, route: str, d: int, action_dim: int, chunk_max: int, vocab_size: int, text_len: int,
-                 language: bool) -> None:
+                 language: bool, pose_dim: int = 0) -> None:
         super().__init__()
         self.route, self.d, self.chunk_max, self.language = route, d, chunk_max, language
+        self.pose_dim = pose_dim
+        if pose_dim and route != "cross-per-frame":
+            raise ValueError(f"a pose token per frame needs the cross-per-frame route, not {route!r}")
+        if pose_dim:  # Ctrl-World: each frame's pose embedded as one more context token of that frame
+            self.pose_mlp = nn.Sequential(nn.Linear(pose_dim, d), nn.SiLU(), nn.Linear(d, d))
         self.level_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
         if route == "adaln":  # WorldGym: embed(action chunk) added to the noise-level embedding
             self.action_mlp = nn.Sequential(nn.Linear(chunk_max * action_dim + chunk_max, d), nn.SiLU(), nn.Linear(d, d))
@@ -45,9 +52,10 @@ class Conditioner(nn.Module):
             self.context_norm = nn.LayerNorm(d)
 
     def forward(self, net_level: torch.Tensor, actions: torch.Tensor, steps_mask: torch.Tensor,
-                has_action: torch.Tensor, text: torch.Tensor | None):
+                has_action: torch.Tensor, text: torch.Tensor | None, pose: torch.Tensor | None = None):
         """``net_level`` (b, f); ``actions`` float (b, f, k, a) normalised, zero-padded; ``steps_mask`` bool (b, k)
-        (True: a step of the chunk, Δ ≤ chunk_max); ``has_action`` bool (b, f); ``text`` int64 (b, l) or None."""
+        (True: a step of the chunk, Δ ≤ chunk_max); ``has_action`` bool (b, f); ``text`` int64 (b, l) or None;
+        ``pose`` float (b, f, p) normalised, each frame's robot pose (required when ``pose_dim``)."""
         b, f = net_level.shape
         cond = self.level_mlp(timestep_embedding(net_level, self.d))
         if self.route == "adaln":
@@ -60,9 +68,15 @@ class Conditioner(nn.Module):
         if self.language and text is not None:
             text_tok = self.words(text) + self.word_pos[: text.shape[1]]  # (b, l, d)
             text_pad = text == 0
-        if self.route == "cross-per-frame":  # Ctrl-World: [its chunk's steps | instruction] per frame
+        if self.route == "cross-per-frame":  # Ctrl-World: [its pose | its chunk's steps | instruction] per frame
             step = torch.where(has_action[..., None, None], step, self.null_action)
             pad = (~steps_mask)[:, None, :].expand(b, f, -1)
+            if self.pose_dim:
+                if pose is None or pose.shape != (b, f, self.pose_dim):
+                    raise ValueError(f"pose: expected float (b={b}, f={f}, {self.pose_dim}), got "
+                                     f"{None if pose is None else tuple(pose.shape)}")
+                step = torch.cat([self.pose_mlp(pose.to(step.dtype))[:, :, None], step], dim=2)
+                pad = torch.cat([torch.zeros(b, f, 1, dtype=torch.bool, device=pad.device), pad], dim=2)
             if text_tok is None:
                 return cond, self.context_norm(step), pad
             ctx = torch.cat([step, text_tok[:, None].expand(b, f, -1, -1)], dim=2)

@@ -27,7 +27,10 @@ class Design:
     time, projected and added to the instruction tokens all frames cross-attend to (WorldEval).
     ``diffusion_forcing``: every frame of a training window gets its own noise level and loss (WorldGym);
     otherwise the context frames are clean and only the target is denoised. ``canvas``: views side by side as
-    one image (Ctrl-World). ``language``: conditions on the instruction.
+    one image under 2-D positions of that image (Ctrl-World). ``language``: conditions on the instruction.
+    ``pose``: every frame, history included, is conditioned on the robot's pose in it (Ctrl-World: a pose token
+    in each frame's cross-attention context; the imagined frames' poses follow from the chunks by the model's
+    fitted pose step, ``model.PoseModel``).
     """
 
     objective: str
@@ -35,10 +38,13 @@ class Design:
     diffusion_forcing: bool = False
     canvas: bool = False
     language: bool = True
+    pose: bool = False
 
     def __post_init__(self):
         if self.action_route not in ACTION_ROUTES:
             raise ValueError(f"action_route {self.action_route!r}: expected one of {ACTION_ROUTES}")
+        if self.pose and self.action_route != "cross-per-frame":
+            raise ValueError("pose: a pose token per frame needs action_route 'cross-per-frame'")
 
 
 @dataclass(frozen=True)
@@ -71,6 +77,10 @@ class LatentVideoConfig:
     # "label", clean context frames that the network is told are at that level (WorldGym's original)
     context_noise_mode: str = "add"
     action_dropout: float = 0.0  # share of training windows without actions (classifier-free guidance)
+    # noise augmentation of the context in training (Ctrl-World; EDM σ, the frames told their level): o_t at
+    # σ ~ U(0, current_noise_max), each history frame at σ = |N(0, history_noise_std²)|; clean at sampling
+    current_noise_max: float = 0.0
+    history_noise_std: float = 0.0
     guidance_scale: float = 1.0  # 1: plain conditional sampling
     # what the target frame's latent is (docs/change_coding.md): "frame", the latent of o_{t+Δ} (every original);
     # "change", the latent change z_{t+Δ} − z_t (scaled to unit variance), decoded as a residual on the current
@@ -113,6 +123,8 @@ class LatentVideoConfig:
             (self.precision in ("fp32", "auto", "bf16"), "precision", 'one of "fp32", "auto", "bf16"'),
             (0.0 <= self.ema_decay < 1.0, "ema_decay", "in [0, 1) (0: no EMA)"),
             (self.context_noise_mode in ("add", "label"), "context_noise_mode", 'one of "add", "label"'),
+            (self.current_noise_max >= 0.0 and self.history_noise_std >= 0.0, "current_noise_max/history_noise_std",
+             ">= 0 (0: clean context in training)"),
         ]
         for ok, key, expected in checks:
             if not ok:
@@ -137,7 +149,7 @@ class LatentVideoConfig:
 
 # Keys added after checkpoints were first recorded, with the value a recorded config without them was trained under.
 LATER_KEYS = {"predict": "frame", "ema_decay": 0.0, "precision": "fp32", "activation_checkpointing": False,
-              "context_noise_mode": "add"}
+              "context_noise_mode": "add", "current_noise_max": 0.0, "history_noise_std": 0.0}
 # Keys a resumed training may change (budgets, inference settings); any other difference is refused.
 RESUMABLE_KEYS = frozenset({"steps", "seconds", "vae_steps", "vae_seconds", "checkpoint_every", "sampling_steps",
                             "context_noise", "context_noise_mode", "guidance_scale", "precision",

@@ -35,6 +35,22 @@ def timestep_embedding(level: torch.Tensor, dim: int, max_period: float = 10000.
     return torch.cat([torch.cos(args), torch.sin(args)], dim=-1)
 
 
+def canvas_positions(rows: int, cols: int, dim: int) -> torch.Tensor:
+    """Fixed 2-D sin-cos positions (rows·cols, dim) of a grid in row-major order: half the features encode the
+    row, half the column (as ViT/MAE), so tokens side by side on a canvas are neighbours across a view's seam."""
+    if dim % 4:
+        raise ValueError(f"d_model {dim}: 2-D sin-cos positions need a multiple of 4")
+    quarter = dim // 4
+    omega = 1.0 / 10000 ** (torch.arange(quarter, dtype=torch.float32) / quarter)
+
+    def axis(pos: torch.Tensor) -> torch.Tensor:
+        out = pos.float()[:, None] * omega[None]
+        return torch.cat([torch.sin(out), torch.cos(out)], dim=1)
+
+    r, c = torch.meshgrid(torch.arange(rows), torch.arange(cols), indexing="ij")
+    return torch.cat([axis(r.reshape(-1)), axis(c.reshape(-1))], dim=1)
+
+
 class Attention(nn.Module):
     def __init__(self, d: int, heads: int, context_dim: int | None = None) -> None:
         super().__init__()
@@ -131,9 +147,11 @@ class LatentVideoDiT(nn.Module):
         self.checkpoint_blocks = False  # activation checkpointing in training (LatentVideoConfig)
         self.tokens = views * (h // patch) * (w // patch)
         self.embed = nn.Linear(c * patch * patch, d)
-        # one learned position per token of the frame (views side by side: on a canvas the views are one image,
-        # otherwise each view's tokens have their own positions, which a learned embedding does not distinguish)
-        self.pos = nn.Parameter(torch.randn(self.tokens, d) * 0.02)
+        if canvas:  # Ctrl-World: the views are one wide image, so a token's position is its place on that image
+            self.register_buffer("canvas_pos", canvas_positions(h // patch, views * (w // patch), d), persistent=False)
+            self.pos = None
+        else:  # one learned position per token of the frame (each view's tokens their own)
+            self.pos = nn.Parameter(torch.randn(self.tokens, d) * 0.02)
         self.time_pos = nn.Parameter(torch.randn(frames, d) * 0.02)
         self.blocks = nn.ModuleList(VideoDiTBlock(d, heads, mlp_ratio, cross_attention) for _ in range(layers))
         self.final_norm = nn.LayerNorm(d, elementwise_affine=False)
@@ -170,7 +188,8 @@ class LatentVideoDiT(nn.Module):
         f = z.shape[1]
         if p + f > self.frames:
             raise ValueError(f"{p + f} frames: this model was built for at most {self.frames}")
-        x = self.embed(self.patchify(z)) + self.pos + self.time_pos[p:p + f, None]
+        pos = self.canvas_pos if self.pos is None else self.pos
+        x = self.embed(self.patchify(z)) + pos + self.time_pos[p:p + f, None]
         recompute = self.checkpoint_blocks and self.training and torch.is_grad_enabled() and past is None \
             and keep is None
         for i, block in enumerate(self.blocks):

@@ -13,6 +13,7 @@ from harness.config import Profile
 
 TOY_VOCABULARY = ["close", "drawer", "open", "the"]
 TOY_INSTRUCTION = "open the drawer"
+TOY_POSE_DIM = 4
 
 
 def vae_at(cfg, device: str = "meta"):
@@ -31,13 +32,18 @@ def model_at(name: str, profile: Profile, device: str = "meta", action_dim: int 
     from adapters.latent_diffusion.model import LatentVideoModel
     from harness.models import ADAPTERS
 
+    from adapters.latent_diffusion.model import PoseModel
+
     cfg = dataclasses.replace(profile.model_config(name), **changes)
     design = ADAPTERS.get(name).design
+    # a pose-conditioned design: a toy pose (hand xyz and gripper) that each action step moves by itself
+    pose = PoseModel(range(TOY_POSE_DIM), np.zeros(TOY_POSE_DIM), np.ones(TOY_POSE_DIM),
+                     np.vstack([np.eye(action_dim, TOY_POSE_DIM), np.zeros((2, TOY_POSE_DIM))])) if design.pose else None
 
     def build():
         return LatentVideoModel(name, cfg, design, profile.data.views, profile.data.resolution,
                                 vae_at(cfg.vae_config(), device), TOY_VOCABULARY, np.zeros(action_dim),
-                                np.ones(action_dim))
+                                np.ones(action_dim), pose)
 
     if torch.device(device).type == "meta":
         with torch.device("meta"):
@@ -63,4 +69,6 @@ def window_at(model, b: int = 2) -> dict:
     batch = {"z": torch.randn((b, f, len(model.views), *model.latent_shape), generator=g),
              "actions": torch.randn((b, f, k, model.action_dim), generator=g), "steps_mask": steps_mask,
              "has_action": has, "text": torch.from_numpy(np.stack([model.encode_text(TOY_INSTRUCTION)] * b))}
+    if model.pose_model is not None:
+        batch["pose"] = torch.randn((b, f, model.pose_model.dim), generator=g)
     return {key: v.to(model.device) for key, v in batch.items()}

@@ -9,7 +9,10 @@ A window (training and validation alike): an episode, Δ ~ U{chunk_min..chunk_ma
 t − kΔ for the history offsets k (before the start: o_0, as the first frames of a session), o_t and the target
 o_{t+Δ}; with probability ``history_dropout`` every history frame is o_t (what ``without_memory`` feeds). Each
 frame's incoming chunk a[i−Δ : i] is known where i ≥ Δ and the frame is not a stand-in; only a
-diffusion-forcing design conditions history frames on theirs.
+diffusion-forcing design conditions history frames on theirs. A pose-conditioned design (Ctrl-World) gives every
+context frame its recorded pose and the target the pose its chunk leads to by the fitted pose step (what a rollout
+gives it: ``model.PoseModel``); with ``current_noise_max`` / ``history_noise_std`` the context frames are noised in
+training, each told its level (Ctrl-World's augmentation; clean at sampling).
 
 Every ``diagnostic_every`` updates (and at the end) the denoising loss on fixed validation windows is measured
 with each window's own, another window's and no actions, at fixed noise levels: ``action_gap`` (shuffled −
@@ -32,7 +35,7 @@ import numpy as np
 import torch
 
 from adapters.latent_diffusion.config import LATER_KEYS, RESUMABLE_KEYS, Design, LatentVideoConfig
-from adapters.latent_diffusion.model import DENOISER, DENOISER_EMA, MODEL_JSON, LatentVideoModel, words
+from adapters.latent_diffusion.model import DENOISER, DENOISER_EMA, MODEL_JSON, LatentVideoModel, PoseModel, words
 from adapters.latent_diffusion.shared_vae import VAE_DIR, ensure_vae, shared_vae_dir
 from adapters.latent_diffusion.vae import ConvVAE
 from harness.checkpoints import exists, load_checkpoint, save_checkpoint, write_json
@@ -100,11 +103,16 @@ def sample_windows(cfg: LatentVideoConfig, refs, rng: np.random.Generator, n: in
     return out
 
 
-def window_batch(model: LatentVideoModel, cache: LatentCache, texts: dict, windows) -> dict[str, torch.Tensor]:
+def window_batch(model: LatentVideoModel, cache: LatentCache, texts: dict, windows,
+                 poses: dict | None = None) -> dict[str, torch.Tensor]:
     """Tensors of ``windows`` on the model's device: latents (b, f, V, c, h, w), actions (b, f, k, a), steps_mask
-    (b, k), has_action (b, f), text (b, l)."""
+    (b, k), has_action (b, f), text (b, l); for a pose-conditioned design also pose (b, f, p), normalised, from
+    ``poses`` {episode id: the robot's recorded poses (T+1, p)}."""
     cfg = model.cfg
-    z, acts, masks, has, text = [], [], [], [], []
+    pm = model.pose_model
+    if pm is not None and poses is None:
+        raise ValueError(f"{model.name}: a pose-conditioned design's windows need the episodes' poses")
+    z, acts, masks, has, text, pose = [], [], [], [], [], []
     for ep, d, t, keep in windows:
         lat, a = cache.latents(ep), cache.actions(ep)
         idx = [t - k * d for k in sorted(cfg.history_offsets, reverse=True)] if keep else [t] * len(cfg.history_offsets)
@@ -125,9 +133,15 @@ def window_batch(model: LatentVideoModel, cache: LatentCache, texts: dict, windo
         h[-1] = True
         has.append(h)
         text.append(texts[ep])
+        if pm is not None:  # recorded poses of the context; the target's from its chunk, as in a rollout
+            p = poses[ep]
+            target = pm.advance(p[t][None], a[t: t + d][None])[0]
+            pose.append(pm.normalise(np.concatenate([p[idx[:-1]], target[None]])))
     batch = {"z": torch.from_numpy(np.stack(z).astype(np.float32)), "actions": torch.from_numpy(np.stack(acts)),
              "steps_mask": torch.from_numpy(np.stack(masks)), "has_action": torch.tensor(has),
              "text": torch.from_numpy(np.stack(text))}
+    if pm is not None:
+        batch["pose"] = torch.from_numpy(np.stack(pose))
     device = model.device
     return {k: v.to(device) for k, v in batch.items()}
 
@@ -137,7 +151,7 @@ def denoising_loss(model: LatentVideoModel, batch: dict, gen: torch.Generator, a
     """Mean squared error of the objective's target: on every frame at independent levels (diffusion forcing),
     else on the target frame with clean context. ``level``: fixed levels of the noised frames (validation). The
     batch on the model's device, ``gen`` a generator for it."""
-    obj, design = model.objective, model.design
+    obj, design, cfg = model.objective, model.design, model.cfg
     z = batch["z"]
     b, f = z.shape[:2]
     dev = z.device
@@ -148,12 +162,16 @@ def denoising_loss(model: LatentVideoModel, batch: dict, gen: torch.Generator, a
         lv = torch.full((b, f), float(obj.clean_level), device=dev)
         lv[:, -1] = obj.sample_level((b,), gen, dev) if level is None else level.reshape(-1).expand(b)
         noise[:, :-1] = 0.0
+        if level is None and (cfg.current_noise_max or cfg.history_noise_std):  # Ctrl-World's augmentation (EDM σ)
+            lv[:, -2] = torch.rand(b, generator=gen, device=dev) * cfg.current_noise_max
+            lv[:, :-2] = torch.randn((b, f - 2), generator=gen, device=dev).abs() * cfg.history_noise_std
+            noise[:, :-1] = torch.randn((b, f - 1, *z.shape[2:]), generator=gen, device=dev)
     has = batch["has_action"]
     if action_dropout:
         drop = torch.rand(b, generator=gen, device=dev) < action_dropout
         has = has & ~drop[:, None]
     x = obj.corrupt(z, noise, lv)
-    pred = model.predict(x, lv, batch["actions"], batch["steps_mask"], has, batch["text"])
+    pred = model.predict(x, lv, batch["actions"], batch["steps_mask"], has, batch["text"], batch.get("pose"))
     if not design.diffusion_forcing:  # the target alone (a clean frame's target is undefined under EDM)
         return (pred[:, -1] - obj.target(z[:, -1:], noise[:, -1:], lv[:, -1:])[:, 0]).pow(2).mean()
     return (pred - obj.target(z, noise, lv)).pow(2).mean()
@@ -211,6 +229,10 @@ class ActionDiagnostic:
         model.net.eval()
         out = {"step": step, "seconds": round(seconds, 1)}
         shuffled = {**batch, "actions": batch["actions"][self.perm]}
+        if "pose" in batch:  # the target's pose follows its chunk: the other window's pose step from this o_t
+            pose = batch["pose"].clone()
+            pose[:, -1] = pose[:, -2] + (batch["pose"][:, -1] - batch["pose"][:, -2])[self.perm]
+            shuffled["pose"] = pose
         none = {**batch, "has_action": torch.zeros_like(batch["has_action"])}
         for name, b in (("own", batch), ("shuffled", shuffled), ("none", none)):
             out[f"loss_{name}"] = float(self._target_loss(b))
@@ -229,7 +251,7 @@ class ActionDiagnostic:
         lv = torch.full((b, f), float(obj.clean_level), device=z.device)
         lv[:, -1] = self.level
         pred = model.predict(obj.corrupt(z, noise, lv), lv, batch["actions"], batch["steps_mask"],
-                             batch["has_action"], batch["text"])
+                             batch["has_action"], batch["text"], batch.get("pose"))
         return (pred[:, -1] - obj.target(z[:, -1:], noise[:, -1:], lv[:, -1:])[:, 0]).pow(2).mean()
 
 
@@ -268,14 +290,27 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
     episodes = {r.episode_id: reader.load_episode(r, views=()) for r in train_refs + val_refs}
     train_actions = np.concatenate([episodes[r.episode_id].actions for r in train_refs])
     vocabulary = sorted({w for e in episodes.values() for w in words(e.instruction)})
+    pose_model, poses = None, None
+    if design.pose:  # the robot's own columns of the proprio, and the pose step fitted on the training episodes
+        from harness.envs import env_backend_class
+
+        columns = env_backend_class(reader.config["env"]).robot_state_columns(
+            episodes[train_refs[0].episode_id].proprio.shape[1])
+        pose_model = PoseModel.fit([episodes[r.episode_id] for r in train_refs], columns, cfg.chunk_min,
+                                   cfg.chunk_max)
     model = LatentVideoModel(name, cfg, design, reader.views, reader.resolution, vae, vocabulary,
-                             train_actions.mean(0), train_actions.std(0))
+                             train_actions.mean(0), train_actions.std(0), pose_model)
     recorded_change_scale = None
     if resume and (out / MODEL_JSON).exists():  # the recorded statistics and vocabulary win on a resume
         recorded = json.loads((out / MODEL_JSON).read_text())
+        if design.pose and "pose_model" in recorded:
+            pose_model = PoseModel.from_json(recorded["pose_model"])
         model = LatentVideoModel(name, cfg, design, reader.views, reader.resolution, vae, recorded["vocabulary"],
-                                 np.array(recorded["action_mean"]), np.array(recorded["action_std"]))
+                                 np.array(recorded["action_mean"]), np.array(recorded["action_std"]), pose_model)
         recorded_change_scale = recorded.get("change_scale")
+    if pose_model is not None:
+        poses = {ep: pose_model.pose_of(e.proprio) for ep, e in episodes.items()}
+        summary["pose_model"] = {"columns": list(pose_model.columns), "fit_r2": pose_model.fit_r2}
     model.to(device)  # initialised on the CPU (the same weights on every device), trained there
     write_json(out / MODEL_JSON, model.meta())
     t0 = time.time()
@@ -290,7 +325,7 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
     texts = {ep: model.encode_text(e.instruction) for ep, e in episodes.items()}
     fixed = window_batch(model, cache, texts, sample_windows(cfg, val_refs, np.random.default_rng(7),
                                                              DIAGNOSTIC_WINDOWS, chunk=cfg.chunk_max,
-                                                             history_dropout=0.0))
+                                                             history_dropout=0.0), poses)
     diagnostic = ActionDiagnostic(model, fixed)
 
     net = model.net
@@ -318,7 +353,7 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
         if elapsed > cfg.seconds:
             stop = "seconds"
             break
-        batch = window_batch(model, cache, texts, sample_windows(cfg, train_refs, rng, cfg.batch_size))
+        batch = window_batch(model, cache, texts, sample_windows(cfg, train_refs, rng, cfg.batch_size), poses)
         for g in opt.param_groups:
             g["lr"] = warmup_cosine(cfg.lr, step, 200, budget_fraction(step, cfg.steps, elapsed, cfg.seconds))
         stats = training_step(model, opt, batch, gen, cfg.action_dropout)

@@ -96,6 +96,14 @@ class EnvBackend(abc.ABC):
     #: oracle and policy evaluation's real arm are refused by name
     simulates: bool = True
 
+    @classmethod
+    def robot_state_columns(cls, proprio_dim: int) -> tuple[int, ...]:
+        """The columns of a recorded ``proprio`` vector (``proprio_dim`` wide) that are the robot's own pose
+        (end effector, joints, gripper), without the object and goal entries a platform appends for its scripted
+        experts: what a model may condition on as "the arm's pose" (Ctrl-World's pose-conditioned frames).
+        Default: every column (recorded robot data: the policy-facing state is the robot's)."""
+        return tuple(range(proprio_dim))
+
     # ---- tasks and views -------------------------------------------------------------------------------
     @abc.abstractmethod
     def task_names(self) -> list[str]:

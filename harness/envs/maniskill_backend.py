@@ -74,6 +74,16 @@ class ManiSkillBackend(EnvBackend):
     """ManiSkill 3 tabletop tasks (no asset download) with multi-view CPU rendering and exact replay."""
 
     name = "maniskill"
+
+    @classmethod
+    def robot_state_columns(cls, proprio_dim: int) -> tuple[int, ...]:
+        # ``_result``: [qpos of each robot (9), tcp (3), object (3), goal (3)] (+ the right tcp (3) and the goal
+        # region (3) with two robots): the joint positions and the tool centre points are the robots' own
+        if proprio_dim == 9 + 9:
+            return tuple(range(12))
+        if proprio_dim == 2 * 9 + 5 * 3:
+            return tuple(range(21)) + (27, 28, 29)
+        raise ValueError(f"maniskill: a proprio of {proprio_dim} values; expected 18 (one Panda) or 33 (two)")
     third_person_view = "base_camera"
     requirements = ("mani-skill", "sapien", "mplib", "numpy")
     enable_command = 'bash scripts/setup.sh --with maniskill  (pip install -e ".[maniskill]"; pins numpy < 2)'

@@ -113,6 +113,15 @@ class MetaWorldBackend(EnvBackend):
     """
 
     name = "metaworld"
+
+    @classmethod
+    def robot_state_columns(cls, proprio_dim: int) -> tuple[int, ...]:
+        # Meta-World's observation: hand position (3), gripper opening (1), then objects, the previous frame's
+        # copy and the goal
+        if proprio_dim < 4:
+            raise ValueError(f"metaworld: a proprio of {proprio_dim} values; expected Meta-World's observation "
+                             "(hand xyz and gripper opening first)")
+        return (0, 1, 2, 3)
     third_person_view = "corner"
     requirements = ("metaworld", "mujoco", "gymnasium")
     enable_command = "bash scripts/setup.sh  (Meta-World is a core dependency of the harness)"

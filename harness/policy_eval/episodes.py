@@ -41,13 +41,15 @@ class Job:
     ``model`` (``CLOSED_LOOP``), or ``model`` fed the actions the policy took in the simulator (``REPLAY``).
 
     ``start_frames``: ``{view: uint8 (B, H, W, 3)}`` the real o_0 of each episode (imagined kinds);
-    ``actions``: float32 ``(B, K, Δ, A)`` the simulator actions (``REPLAY``)."""
+    ``start_proprio``: float ``(B, P)`` the state vector at o_0 (imagined kinds; None from a store written
+    before it was kept); ``actions``: float32 ``(B, K, Δ, A)`` the simulator actions (``REPLAY``)."""
 
     kind: str
     policy: str
     episodes: tuple[EvalEpisode, ...]
     model: str | None = None
     start_frames: dict[str, np.ndarray] = field(default_factory=dict)
+    start_proprio: np.ndarray | None = None
     actions: np.ndarray | None = None
     #: ``OPEN_LOOP``: the batch of ``harness.suites.base.RolloutRequest`` to imagine, and the views to return
     requests: tuple = ()

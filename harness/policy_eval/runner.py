@@ -415,6 +415,7 @@ def _run_phases(ex, spec, suite, suite_obj, prof, planned, policy_sources, ident
                     continue
                 arrays = [stores[p].arrays(e.key) for e in job.episodes]
                 job.start_frames = {v: np.stack([a[f"start/{v}"] for a in arrays]) for v in reader.views}
+                job.start_proprio = start_proprio(arrays, job.episodes, spec, reader)
                 if kind == REPLAY:
                     K = max(e.n_chunks for e in job.episodes)
                     acts = np.zeros((len(arrays), K) + arrays[0]["actions"].shape[1:], np.float32)
@@ -436,6 +437,26 @@ def _run_phases(ex, spec, suite, suite_obj, prof, planned, policy_sources, ident
                 bar.update(len(records))
             bar.close()
     return ex.describe(), stores, real
+
+
+_START_PROPRIO: dict[tuple, np.ndarray] = {}
+
+
+def start_proprio(arrays: list[dict], episodes, spec: WorkerSpec, reader: DatasetReader) -> np.ndarray:
+    """The state vectors at o_0 (B, P) of ``episodes``: as their real stores kept them, or, for a store written
+    before they were kept, read from a reset of the simulator (deterministic per task and seed)."""
+    if all("start_proprio" in a for a in arrays):
+        return np.stack([a["start_proprio"] for a in arrays])
+    missing = [e for e, a in zip(episodes, arrays) if "start_proprio" not in a
+               and (spec.env, e.task, e.seed) not in _START_PROPRIO]
+    if missing:
+        from harness.envs import make_env
+
+        with make_env(spec.env, resolution=reader.resolution, views=reader.views) as env:
+            for e in missing:
+                _START_PROPRIO[(spec.env, e.task, e.seed)] = np.asarray(env.reset(e.task, e.seed).state, np.float64)
+    return np.stack([a["start_proprio"] if "start_proprio" in a else _START_PROPRIO[(spec.env, e.task, e.seed)]
+                     for e, a in zip(episodes, arrays)])
 
 
 def _episodes(reader, env_name, cfg, chunk) -> list[EvalEpisode]:

@@ -229,7 +229,7 @@ class EvalWorker:
             t0 = time.perf_counter()
             policy.reset(ep.task, ep.seed)
             res = env.reset(ep.task, ep.seed)
-            start = env.render(spec.views)
+            start, start_state = env.render(spec.views), res.state
             frames = {v: start[v] for v in policy_views}
             actions, progress, flags = [], [], []
             for _ in range(ep.n_chunks):
@@ -254,7 +254,8 @@ class EvalWorker:
                             "success": bool(res.success), "success_any": bool(any(flags)),
                             "progress": progress, "seconds": round(time.perf_counter() - t0, 4)})
             arrays.append({"actions": np.stack(actions) if actions else np.zeros((0, chunk, 0), np.float32),
-                           "final_frame": final, **{f"start/{v}": start[v] for v in spec.views}})
+                           "final_frame": final, "start_proprio": np.asarray(start_state, np.float64),
+                           **{f"start/{v}": start[v] for v in spec.views}})
         return records, arrays
 
     def _imagined(self, job: Job) -> tuple[list[dict], list[dict]]:
@@ -268,7 +269,8 @@ class EvalWorker:
         model.start(RolloutStart(
             session_ids=ids, frames={v: job.start_frames[v] for v in views},
             instructions=[e.instruction for e in eps], chunk=chunk,
-            context=[EpisodeContext(e.key, spec.env, e.task, e.seed) for e in eps] if caps.privileged else []))
+            context=[EpisodeContext(e.key, spec.env, e.task, e.seed) for e in eps] if caps.privileged else [],
+            proprio=job.start_proprio))
         policy = self.policy(job.policy) if job.kind == CLOSED_LOOP else None
         policy_views = tuple(getattr(policy, "views", ())) if policy is not None else ()
         current = {v: job.start_frames[v] for v in views}
