@@ -108,6 +108,10 @@ class LpipsNet:
             total = term if total is None else total + term
         return total
 
+    def distance_with_grad(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        """``distance`` with gradients to ``x`` and ``y`` (the trunk stays frozen): LPIPS as a training loss."""
+        return self._distance_scaled(x * self._f_mul + self._f_add, y * self._f_mul + self._f_add)
+
     def distance(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """``d(x, y)`` for float tensors in [-1, 1] units.
 

@@ -579,3 +579,24 @@ def test_the_canvas_places_tokens_by_their_row_and_column_on_the_wide_image(trai
     assert seam < far  # across the seam: neighbours on the canvas
     worldgym = ADAPTERS.get("worldgym").load(trained["worldgym"][0]).model.net.dit
     assert isinstance(worldgym.pos, torch.nn.Parameter)
+
+
+def test_policy_evaluation_gives_imagination_the_start_state_even_from_an_older_real_store(suite_dataset):
+    """A real store written before start states were kept has none: the runner reads them from a reset of the
+    simulator (deterministic per task and seed), the same vector a new store keeps."""
+    from harness.envs import make_env
+    from harness.policy_eval.episodes import EvalEpisode
+    from harness.policy_eval.runner import start_proprio
+    from harness.policy_eval.worker import WorkerSpec
+
+    reader = DatasetReader(suite_dataset)
+    task = reader.episodes(split="test")[0].task
+    eps = [EvalEpisode(task, 3, "x", 2), EvalEpisode(task, 4, "x", 2)]
+    spec = WorkerSpec(env="metaworld", resolution=reader.resolution, views=reader.views,
+                      third_person_view=reader.views[0], chunk=4, policies={})
+    with make_env("metaworld", resolution=reader.resolution, views=reader.views) as env:
+        truth = [env.reset(e.task, e.seed).state for e in eps]
+    kept = {"start_proprio": np.asarray(truth[0]) + 1.0}  # a store's own value wins
+    got = start_proprio([kept, {}], eps, spec, reader)
+    assert got.shape == (2, len(truth[0]))
+    assert np.array_equal(got[0], truth[0] + 1.0) and np.array_equal(got[1], truth[1])

@@ -70,6 +70,11 @@ class ChangeTokenizerConfig:
     # change_coding.md): LPIPS .018 -> .017 but ΔLPIPS .185 -> .229 and the response 55% -> 27% of the oracle's
     # (the changes turn timid), so off
     static_residual: bool = False
+    # perceptual terms (the LPIPS trunk the metrics use, frozen): lpips_weight × LPIPS(reconstruction, next frame);
+    # delta_lpips_weight × LPIPS between the RMS-normalised changes reconstruction − reference and next − reference
+    # (what ΔLPIPS compares). 0: off
+    lpips_weight: float = 0.0
+    delta_lpips_weight: float = 0.0
     lr: float = 1e-3
     batch_size: int = 16
     steps: int = 2000
@@ -226,6 +231,8 @@ class ChangeTokenizer(nn.Module):
             err = rec - target
             recon = (w * (err.abs() + err.pow(2))).sum() / (3 * w.sum()).clamp_min(1.0)
             total = total + recon + c.commitment_weight * losses["commitment"] + c.entropy_weight * losses["entropy"]
+            if c.lpips_weight or c.delta_lpips_weight:
+                total = total + self._perceptual(rec, target, reference)
             if c.pixel_gate:  # which pixels of the coded cells move, against the truth
                 bce = F.binary_cross_entropy_with_logits(self.gate_logit, moved, reduction="none")
                 total = total + c.gate_weight * (gate * bce).sum() / gate.sum().clamp_min(1.0)
@@ -234,6 +241,22 @@ class ChangeTokenizer(nn.Module):
             stats["coded_share"] += float((~null).float().mean()) / (len(frames) - 1)
             reference = to_uint8_grid(rec.detach())  # the next step's reference: this output as a rollout has it
         return total / (len(frames) - 1), stats
+
+    def _perceptual(self, rec: torch.Tensor, target: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        import metrics
+
+        c = self.cfg
+        net = metrics.lpips_net(device=rec.device)
+        out = rec.new_zeros(())
+        if c.lpips_weight:
+            out = out + c.lpips_weight * net.distance_with_grad(rec, target).mean()
+        if c.delta_lpips_weight:
+            def norm(d):
+                return d / torch.sqrt(d.square().mean(dim=(1, 2, 3), keepdim=True) + 1e-8)
+
+            out = out + c.delta_lpips_weight * net.distance_with_grad(norm(rec - reference),
+                                                                      norm(target - reference)).mean()
+        return out
 
     # ---- inference: uint8 in / out ----------------------------------------------------------------------
     def _device(self):
