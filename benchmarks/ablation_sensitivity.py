@@ -64,7 +64,7 @@ def main() -> None:
     out = Path("runs") / "ablation" / f"{args.name}{tag}-sensitivity"
     t0 = time.time()
     run_suite("sensitivity", models=["dworldeval"], profile="quick", out=out, checkpoints={"dworldeval": ckpt},
-              show_progress=False, report=False, overwrite=True)
+              show_progress=False, overwrite=True)
     seconds = time.time() - t0
     m = RunResult.load(out).models["dworldeval"].metrics
     doc = {"name": args.name, "guidance_scale": args.guidance, "decode_steps": args.decode_steps,

@@ -188,6 +188,7 @@ def suite(name: str, change_dir: Path | None, tag: str, models: list[str] | None
           checkpoints: dict[str, str] | None = None) -> dict:
     from harness.results import RunResult
     from harness.runner import run_suite
+    from reports import build_report
 
     models = list(models or ["oracle", "copy-last", "dworldeval", "worldgym"])
     if change_dir:
@@ -196,8 +197,8 @@ def suite(name: str, change_dir: Path | None, tag: str, models: list[str] | None
         models.append("tokenized-oracle")
     out = Path("runs") / "change-coding" / f"{name}{'-' + tag if tag else ''}"
     t0 = time.time()
-    run_suite(name, models=models, profile="quick", out=out, show_progress=False, report=True, overwrite=True,
-              checkpoints=checkpoints)
+    build_report(run_suite(name, models=models, profile="quick", out=out, show_progress=False, overwrite=True,
+                           checkpoints=checkpoints))
     res = RunResult.load(out)
     tokenizer = None
     if change_dir and (change_dir / "change_tokenizer_summary.json").is_file():

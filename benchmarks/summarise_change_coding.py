@@ -34,6 +34,12 @@ VARIANTS = [
     ("G1", "g1unroll1", "tokenized-oracle[change]", "+ single-step windows (unroll 1): the quick recipe"),
     ("G1", "g1static", "tokenized-oracle[change]", "gate fix + residual also trained to 0 on static pixels "
                                                      "(unroll 2)"),
+    ("G1", "g1bits14", "tokenized-oracle[change]", "the quick recipe with 14 LFQ bits (16384 codes), the same "
+                                                     "1385 updates as the 10-bit quick recipe"),
+    ("G1", "g1fsq", "tokenized-oracle[change]", "the quick recipe with FSQ, levels 7·5·5·5 (875 codes) for LFQ "
+                                                "(1109 updates)"),
+    ("G1", "g1fsqdl", "tokenized-oracle[change]", "FSQ + 0.1 × LPIPS of the normalised changes (what ΔLPIPS "
+                                                  "compares), the same 1109 updates"),
     ("G2", "g2", "oracle", "the simulator, in the G2 run"),
     ("G2", "g2", "tokenized-oracle[change]", "the change tokenizer of the G2 model (trained by harness train)"),
     ("G2", "g2", "dworldeval", "dworldeval on change tokens: the quick recipe, harness train"),

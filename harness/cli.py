@@ -135,7 +135,7 @@ def cmd_run(args) -> int:
     envs = list(_csv(args.env) or ())
     common = dict(models=list(_csv(args.models)) if args.models else None, profile=_profile(args), out=args.out,
                   require_pretrained=args.require_pretrained_lpips, overwrite=args.overwrite,
-                  show_progress=not args.quiet, report=not args.no_report, say=_say, device=args.device)
+                  show_progress=not args.quiet, say=_say, device=args.device)
     checkpoints = {}
     for item in args.checkpoint:
         name, sep, path = item.partition("=")
@@ -162,6 +162,8 @@ def cmd_run(args) -> int:
             raise ConfigError(f"suite {args.suite}: one platform at a time (--env {envs[0]})")
         run_dir = run_policy_suite(args.suite, env=envs[0] if envs else None, dataset=args.dataset,
                                    policies=list(_csv(args.policies)) if args.policies else None, **common)
+        if not args.no_report:
+            _build_report(run_dir)
         print(to_markdown(tables_for(RunResult.load(run_dir))[0]))
         return 0
     if args.policies:
@@ -171,12 +173,16 @@ def cmd_run(args) -> int:
         if args.dataset is not None:
             raise ConfigError("--dataset names one platform's dataset; it cannot be combined with several --env")
         run_dir = run_over_platforms(args.suite, envs, **common)
+        if not args.no_report:
+            _build_report(run_dir)
         from reports.build import platform_runs
 
         results = [RunResult.load(d) for d in platform_runs(run_dir)]
         print(to_markdown(tables_over_platforms(results)[0]))
         return 0
     run_dir = run_suite(args.suite, env=envs[0] if envs else None, dataset=args.dataset, **common)
+    if not args.no_report:
+        _build_report(run_dir)
     print(to_markdown(tables_for(RunResult.load(run_dir))[0]))  # the suite's main table, on stdout
     return 0
 
@@ -199,6 +205,26 @@ def _profile(args):
 
 def _say(msg: str) -> None:
     print(f"harness: {msg}", file=sys.stderr)
+
+
+def _build_report(run_dir: str | Path) -> Path:
+    """A run directory's report after its run (the runners build none), each report.html said as it is written;
+    a run over platforms (``platforms.json``): each platform's own report, then the one over all of them."""
+    from harness.results import PLATFORMS
+    from reports import build_report
+    from reports.build import platform_runs
+
+    run_dir = Path(run_dir)
+    if not (run_dir / PLATFORMS).exists():
+        html = build_report(run_dir)
+        _say(f"report: {html}")
+        return html
+    dirs = platform_runs(run_dir)
+    for d in dirs:
+        _say(f"report: {build_report(d)}")
+    html = build_report(run_dir)
+    _say(f"report over platforms {', '.join(d.name for d in dirs)}: {html}")
+    return html
 
 
 def cmd_report(args) -> int:
@@ -301,6 +327,7 @@ def cmd_plan(args) -> int:
 
 def cmd_reproduce(args) -> int:
     from harness.reproduce import reproduce
+    from reports.combined import build_combined_report
 
     _check_device(args)
     html, ok = reproduce(_profile(args), envs=list(_csv(args.env)) if args.env else None, out=args.out,
@@ -309,7 +336,7 @@ def cmd_reproduce(args) -> int:
                          policies=list(_csv(args.policies)) if args.policies else None, executor=args.executor,
                          address=args.address, workers=args.workers,
                          require_pretrained=args.require_pretrained_lpips, show_progress=not args.quiet, say=_say,
-                         device=args.device)
+                         device=args.device, build_report=_build_report, build_combined_report=build_combined_report)
     print(html)
     return 0 if ok else 1
 

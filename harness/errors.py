@@ -28,6 +28,10 @@ class CheckpointError(HarnessError):
     """A checkpoint is missing, corrupt, or was written by an incompatible version of its adapter."""
 
 
+class RolloutFileError(HarnessError):
+    """A rollout file that results.json lists (``rollouts/<model>/<rollout>.npz``) is missing or malformed."""
+
+
 def did_you_mean(name: str, choices, kind: str) -> UnknownNameError:
     """Build an ``UnknownNameError`` with close matches, e.g. ``Unknown task 'pick-plac'. Did you mean: pick-place-v3?``"""
     choices = sorted(choices)

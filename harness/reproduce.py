@@ -14,6 +14,9 @@ step carries on from its last record. ``<out>/reproduce.json`` records each step
 directory as it goes; a step that fails is recorded with its error and the others still run (the exit status
 says so). ``<out>/report/report.html`` then holds every step's tables, each beside its paper reference block,
 and its figures, with a link to the step's full report.
+
+The reports are built by the builders the caller passes (``build_report``, ``build_combined_report``): the
+command (``harness/cli.py``) passes those of ``reports``, which the harness package does not import.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from harness.config import Profile, load_profile
 from harness.errors import ConfigError
@@ -53,10 +57,16 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
               steps: list[str] | None = None, models: list[str] | None = None, policies: list[str] | None = None,
               executor: str = "local", address: str | None = None, workers: int | None = None,
               require_pretrained: bool = False, show_progress: bool = True, say=print,
-              device: str = "auto") -> tuple[Path, bool]:
+              device: str = "auto", *, build_report: Callable[[Path], Path],
+              build_combined_report: Callable[[Path, list[tuple[str, str, Path, dict]]], Path]) -> tuple[Path, bool]:
     """Run the steps (all by default) into ``out`` and build the combined report; returns (report.html, all
     steps succeeded). ``models``: the world models of every step (default: every registered model that can run
-    it, as ``harness run``); ``policies``: those the policy steps rank (default: the profile's learned ones)."""
+    it, as ``harness run``); ``policies``: those the policy steps rank (default: the profile's learned ones).
+
+    ``build_report(run_dir)`` builds a step's own report once it has run (a failure fails the step; a run over
+    platforms: each platform's report and the one over them); ``build_combined_report(out, steps)``, steps as
+    (name, what it regenerates, run directory, its reproduce.json entry), the one report of every step
+    (``reports.combined.build_combined_report``); each returns its report.html."""
     from harness.policy_eval.runner import run_policy_suite
     from harness.runner import run_over_platforms, run_suite
 
@@ -97,6 +107,7 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
                 run_policy_suite(step.suite, policies=policies, **common)
             else:
                 run_suite(step.suite, **common)
+            build_report(run_dir)
             entry["status"] = "done"
         except Exception as e:  # noqa: BLE001 -- one step's failure is recorded; the others still run
             ok = False
@@ -112,8 +123,6 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
         log["steps"][step.name] = entry
         log["last_call_seconds"] = round(time.time() - t_all, 1)
         log_path.write_text(json.dumps(log, indent=1) + "\n")
-    from reports.combined import build_combined_report
-
     html = build_combined_report(out, [(s.name, s.regenerates, out / s.name, log["steps"].get(s.name, {}))
                                        for s in STEPS if s.name in log["steps"]])
     say(f"reproduce: report {html}")

@@ -49,13 +49,21 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from harness.errors import HarnessError
+from harness.errors import HarnessError, RolloutFileError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 SCHEMA_VERSION = 1
+PLATFORMS = "platforms.json"  # a run over several platforms: {"suite": ..., "platforms": [env, ...]}, one run dir each
+#: adapters of the reference rows every table carries (docs/protocols.md#reference-rows-oracle-and-copy-last),
+#: listed before the world models in the tables and the videos
+REFERENCE_ADAPTERS = ("oracle", "copy-last", "tokenized-oracle", "vae-oracle")
 
 
 class ResultsError(HarnessError):
@@ -227,6 +235,65 @@ class RunResult:
         df = df.astype({"value": float, "ci_low": float, "ci_high": float, "n": int, "higher_is_better": bool,
                         "excluded": int})
         return df.astype({shown[k]: object for k in labels})  # H stays 10, not 10.0 beside a None
+
+
+def ordered_keys(result: RunResult) -> list[str]:
+    """Model keys, the reference rows first (oracle, copy-last, ...), then the world models in results.json order."""
+    keys = list(result.models)
+    baseline = [k for k in keys if result.models[k].adapter in REFERENCE_ADAPTERS]
+    return baseline + [k for k in keys if k not in baseline]
+
+
+@dataclass
+class Rollout:
+    """One rollout file results.json lists (``rollouts/<model key>/<rollout>.npz``): ``gt`` uint8 ``(K+1, H, W,
+    3)`` = o_0, o_Δ, ..., o_KΔ; ``pred`` the same shape = ô_0 (= o_0), ô_Δ, ...; ``chunk`` a scalar int (Δ)."""
+
+    model: str  # model key in results.models
+    episode_id: str
+    view: str
+    file: str  # as listed, relative to the run dir
+    gt: np.ndarray  # uint8 (K+1, H, W, 3)
+    pred: np.ndarray  # uint8 (K+1, H, W, 3)
+    chunk: int  # Δ: environment steps between two frames
+    task: str = ""  # as the rollouts entry names it (runs before it was recorded: "")
+    verdict: str = ""  # "D_succ" / "D_fail": the simulator's verdict on the episode ("" when not recorded)
+
+
+def load_rollout(run_dir: str | Path, entry: dict) -> Rollout:
+    """The rollout file of one ``rollouts`` entry, checked; ``RolloutFileError`` names a missing or malformed one."""
+    import numpy as np
+
+    run_dir = Path(run_dir)
+    for key in ("model", "file"):
+        if key not in entry:
+            raise RolloutFileError(f"results.json rollouts entry {entry!r}: missing field {key!r}")
+    rel = str(entry["file"])
+    path = run_dir / rel
+    where = f"rollout file {rel} (model {entry['model']!r}, episode {entry.get('episode_id', '?')!r})"
+    if not path.is_file():
+        raise RolloutFileError(f"{where} is listed in results.json but does not exist: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in ("gt", "pred", "chunk") if k not in z.files]
+            if missing:
+                raise RolloutFileError(f"{where}: missing array(s) {', '.join(missing)} (has: {', '.join(z.files)}); "
+                                       "expected gt, pred, chunk")
+            gt, pred, chunk = z["gt"], z["pred"], z["chunk"]
+    except RolloutFileError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise RolloutFileError(f"{where}: not a readable .npz file ({type(e).__name__}: {e}): {path}") from None
+    for name, a in (("gt", gt), ("pred", pred)):
+        if a.dtype != np.uint8 or a.ndim != 4 or a.shape[-1] != 3 or a.shape[0] < 1:
+            raise RolloutFileError(f"{where}: {name} is {a.dtype} {a.shape}; expected uint8 (K+1, H, W, 3)")
+    if gt.shape != pred.shape:
+        raise RolloutFileError(f"{where}: gt {gt.shape} and pred {pred.shape} differ; expected the same (K+1, H, W, 3)")
+    if chunk.shape != () or chunk.dtype.kind not in "iu":
+        raise RolloutFileError(f"{where}: chunk is {chunk.dtype} {chunk.shape}; expected a scalar int (Δ)")
+    return Rollout(model=str(entry["model"]), episode_id=str(entry.get("episode_id", path.stem)),
+                   view=str(entry.get("view", "?")), file=rel, gt=gt, pred=pred, chunk=int(chunk),
+                   task=str(entry.get("task") or ""), verdict=str(entry.get("verdict") or ""))
 
 
 def read_episodes(run_dir: str | Path):

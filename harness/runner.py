@@ -7,10 +7,11 @@ Run directory (names are constants below)::
     episodes.jsonl    one record per (model, rollout), appended and fsynced batch by batch: a killed run loses at
                       most the batch in flight and recomputes nothing finished
     rollouts/<model>/<rollout>.npz    ground truth and imagined frames of a few rollouts (report strips)
-    videos/<rollout>.webm             per strip rollout, the ground truth beside every model's (``reports.video``)
+    videos/<rollout>.webm             per strip rollout, the ground truth beside every model's (``harness.videos``)
     ground_truth/     what a suite computed from the simulator (e.g. physical round trips), cached
     results.json      the aggregates (``harness.results``), rewritten after every model
-    report/           tables, plots and report.html (``reports.build_report``)
+    report/           tables, plots and report.html, built by the command (``harness/cli.py``) after the run with
+                      ``reports.build_report``: the harness package never imports ``reports``
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD, SuccessJudge
 from harness.models import ADAPTERS
 from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
 from harness.reference_checkpoints import content_check, is_shipped, use_shipped
-from harness.results import ModelResult, RunResult
+from harness.results import PLATFORMS, ModelResult, RunResult
 from harness.policy_eval.episodes import OPEN_LOOP, Job
 from harness.policy_eval.executors import LocalExecutor, make_executor
 from harness.policy_eval.worker import WorkerSpec, model_spec
@@ -356,7 +357,7 @@ def _save_strip(run_dir: Path, key: str, req, output, gt: np.ndarray, view: str,
 
 def run_suite(suite: str, models: list[str] | None = None, profile: str | Profile = "quick", env: str | None = None,
               out: str | Path | None = None, dataset: str | Path | None = None, require_pretrained: bool = False,
-              overwrite: bool = False, show_progress: bool = True, report: bool = True, say=print,
+              overwrite: bool = False, show_progress: bool = True, say=print,
               checkpoints: dict[str, str | Path] | None = None, device: str = "auto", executor="local",
               address: str | None = None, workers: int | None = None) -> Path:
     """Run ``suite`` for ``models`` (default: every registered adapter that can run it); return the run dir.
@@ -521,24 +522,18 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
     _write_videos(run_dir, result, say)
     result.save(run_dir / RESULTS)
     say(f"results: {run_dir / RESULTS}")
-    if report:
-        from reports import build_report
-
-        html = build_report(run_dir)
-        say(f"report: {html}")
     return run_dir
 
 
 def run_over_platforms(suite: str, envs: list[str], profile: str | Profile = "quick", out: str | Path | None = None,
-                       report: bool = True, say=print, **kwargs) -> Path:
-    """``suite`` on each platform of ``envs`` into ``<out>/<env>/``, then one report over all of them.
+                       say=print, **kwargs) -> Path:
+    """``suite`` on each platform of ``envs`` into ``<out>/<env>/``, listed in ``<out>/platforms.json``
+    (``PLATFORMS``); returns ``out`` (``reports.build_report`` of it: the report over all of them).
 
     Only a suite with tables over platforms (``Suite.platform_tables``: fidelity, the paper's Table 4, one row
     group per platform) compares them; each platform's run is an ordinary run directory, resumed and reported
     on its own.
     """
-    from reports.build import PLATFORMS
-
     if not SUITES.get(suite).platform_tables:
         comparing = [n for n in SUITES.names() if SUITES.get(n).platform_tables]
         raise ConfigError(f"suite {suite}: has no table over platforms (suites that compare platforms: "
@@ -556,11 +551,7 @@ def run_over_platforms(suite: str, envs: list[str], profile: str | Profile = "qu
     marker.write_text(json.dumps(doc, indent=1) + "\n")
     for env in envs:
         say(f"platform {env}: suite {suite} into {run_dir / env}")
-        run_suite(suite, profile=prof, env=env, out=run_dir / env, report=report, say=say, **kwargs)
-    if report:
-        from reports import build_report
-
-        say(f"report over platforms {', '.join(envs)}: {build_report(run_dir)}")
+        run_suite(suite, profile=prof, env=env, out=run_dir / env, say=say, **kwargs)
     return run_dir
 
 
@@ -596,14 +587,14 @@ def _write_videos(run_dir: Path, result: RunResult, say) -> None:
     Written once every model is done (a video shows all of them); a failure to encode costs the videos only,
     never the numbers: it is reported and the run goes on.
     """
-    from reports.errors import ReportError
-    from reports.video import write_rollout_videos
+    from harness.errors import RolloutFileError
+    from harness.videos import VideoError, write_rollout_videos
 
     if not result.rollouts:
         return
     try:
         videos = write_rollout_videos(run_dir, result)
-    except ReportError as e:
+    except (RolloutFileError, VideoError) as e:
         say(f"warning: no rollout videos: {e}")
         return
     except ImportError as e:  # opencv is a dependency; a broken install should not cost the run's numbers

@@ -10,13 +10,13 @@ import json
 import os
 from pathlib import Path
 
-from harness.results import RunResult
+from harness.results import PLATFORMS, RunResult
+from reports.errors import ReportError
 from reports.render import to_csv, to_latex, to_markdown
 from reports.table import Table
 from reports.tables import tables_for, tables_over_platforms
 
 REPORT_DIR = "report"  # <run_dir>/report/
-PLATFORMS = "platforms.json"  # a run over several platforms: {"suite": ..., "platforms": [env, ...]}
 REPORT_HTML = "report.html"
 REPORT_MD = "report.md"
 
@@ -54,7 +54,6 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
     from harness.registry import import_target
     from harness.suites import SUITES
     from reports.figures import load_rollouts, write_rollout_strips  # matplotlib: lazy
-    from reports.video import listed_videos
 
     run_dir = Path(run_dir)
     if (run_dir / PLATFORMS).exists():
@@ -91,10 +90,33 @@ def build_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path
     return _write(out / REPORT_HTML, page)
 
 
+def listed_videos(result: RunResult, run_dir: str | Path) -> list[tuple[str, str]]:
+    """(video path relative to ``run_dir``, caption) of every video the rollouts entries name, in their order
+    (the runner writes them: ``harness.videos``). A listed video that is missing raises ``ReportError`` naming it."""
+    from harness.suites.strips import VERDICT_TEXT
+    from harness.videos import GROUND_TRUTH, column_label
+
+    run_dir = Path(run_dir)
+    seen: dict[str, str] = {}
+    models: dict[str, list[str]] = {}
+    for entry in result.rollouts:
+        rel = entry.get("video")
+        if not rel:
+            continue
+        models.setdefault(rel, []).append(column_label(result, str(entry.get("model"))))
+        if rel in seen:
+            continue
+        if not (run_dir / rel).is_file():
+            raise ReportError(f"rollout video {rel} (episode {entry.get('episode_id', '?')!r}) is listed in "
+                              f"results.json but does not exist: {run_dir / rel}")
+        what = ", ".join(p for p in (entry.get("task"), VERDICT_TEXT.get(entry.get("verdict"), entry.get("verdict")))
+                         if p)
+        seen[rel] = f"Episode {entry.get('episode_id', '?')}" + (f" ({what})" if what else "")
+    return [(rel, f"{caption}: {GROUND_TRUTH} beside {', '.join(models[rel])}") for rel, caption in seen.items()]
+
+
 def platform_runs(run_dir: str | Path) -> list[Path]:
     """The per-platform run directories of a run over several platforms (``platforms.json``), in its order."""
-    from reports.errors import ReportError
-
     run_dir = Path(run_dir)
     try:
         doc = json.loads((run_dir / PLATFORMS).read_text())

@@ -11,7 +11,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from reports.build import PLATFORMS, REPORT_DIR, REPORT_HTML, build_report, platform_runs
+from harness.results import PLATFORMS
+from reports.build import REPORT_DIR, REPORT_HTML, build_report, platform_runs
 from reports.html import STYLE, _h, _link, trunk_line
 from reports.render import to_html, to_markdown
 

@@ -3,16 +3,14 @@ rollout strip per model (ground truth above prediction, as the paper's qualitati
 
 A rollout file (``rollouts/<model key>/<episode_id>.npz``, listed in ``results.rollouts``) holds
 ``gt`` uint8 ``(K+1, H, W, 3)`` = o_0, o_Δ, ..., o_KΔ; ``pred`` uint8 ``(K+1, H, W, 3)`` = ô_0 (= o_0), ô_Δ, ...;
-``chunk`` a scalar int (Δ). Every listed file is loaded and checked before anything is drawn, so a missing or
-malformed one fails with its name and nothing half-written.
+``chunk`` a scalar int (Δ); ``harness.results.load_rollout`` reads it. Every listed file is loaded and checked
+before anything is drawn, so a missing or malformed one fails with its name and nothing half-written.
 """
 
 from __future__ import annotations
 
 import math
 import re
-import zipfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -23,7 +21,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from PIL import Image, ImageDraw, ImageFont  # noqa: E402
 
-from harness.results import RunResult  # noqa: E402
+from harness.errors import RolloutFileError  # noqa: E402
+from harness.results import Rollout, RunResult  # noqa: E402
+from harness.results import load_rollout as _load_rollout_file  # noqa: E402
 from harness.suites.strips import VERDICT_TEXT  # noqa: E402
 from reports.errors import ReportError  # noqa: E402
 from reports.tables import is_random_backbone, method_label, ordered_keys, ordered_models  # noqa: E402
@@ -33,49 +33,12 @@ STRIP_MAX_FRAMES = 12  # longer rollouts show evenly spaced steps, first and las
 CORRUPTION_FIGURE = "shuffle_corruption.png"
 
 
-@dataclass
-class Rollout:
-    model: str  # model key in results.models
-    episode_id: str
-    view: str
-    file: str  # as listed, relative to the run dir
-    gt: np.ndarray  # uint8 (K+1, H, W, 3)
-    pred: np.ndarray  # uint8 (K+1, H, W, 3)
-    chunk: int  # Δ: environment steps between two frames
-    task: str = ""  # as the rollouts entry names it (runs before it was recorded: "")
-    verdict: str = ""  # "D_succ" / "D_fail": the simulator's verdict on the episode ("" when not recorded)
-
-
 def load_rollout(run_dir: Path, entry: dict) -> Rollout:
-    for key in ("model", "file"):
-        if key not in entry:
-            raise ReportError(f"results.json rollouts entry {entry!r}: missing field {key!r}")
-    rel = str(entry["file"])
-    path = run_dir / rel
-    where = f"rollout file {rel} (model {entry['model']!r}, episode {entry.get('episode_id', '?')!r})"
-    if not path.is_file():
-        raise ReportError(f"{where} is listed in results.json but does not exist: {path}")
+    """``harness.results.load_rollout``, its ``RolloutFileError`` raised as the report's ``ReportError``."""
     try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in ("gt", "pred", "chunk") if k not in z.files]
-            if missing:
-                raise ReportError(f"{where}: missing array(s) {', '.join(missing)} (has: {', '.join(z.files)}); "
-                                  "expected gt, pred, chunk")
-            gt, pred, chunk = z["gt"], z["pred"], z["chunk"]
-    except ReportError:
-        raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise ReportError(f"{where}: not a readable .npz file ({type(e).__name__}: {e}): {path}") from None
-    for name, a in (("gt", gt), ("pred", pred)):
-        if a.dtype != np.uint8 or a.ndim != 4 or a.shape[-1] != 3 or a.shape[0] < 1:
-            raise ReportError(f"{where}: {name} is {a.dtype} {a.shape}; expected uint8 (K+1, H, W, 3)")
-    if gt.shape != pred.shape:
-        raise ReportError(f"{where}: gt {gt.shape} and pred {pred.shape} differ; expected the same (K+1, H, W, 3)")
-    if chunk.shape != () or chunk.dtype.kind not in "iu":
-        raise ReportError(f"{where}: chunk is {chunk.dtype} {chunk.shape}; expected a scalar int (Δ)")
-    return Rollout(model=str(entry["model"]), episode_id=str(entry.get("episode_id", path.stem)),
-                   view=str(entry.get("view", "?")), file=rel, gt=gt, pred=pred, chunk=int(chunk),
-                   task=str(entry.get("task") or ""), verdict=str(entry.get("verdict") or ""))
+        return _load_rollout_file(run_dir, entry)
+    except RolloutFileError as e:
+        raise ReportError(str(e)) from None
 
 
 def load_rollouts(result: RunResult, run_dir: str | Path) -> list[Rollout]:

@@ -23,15 +23,18 @@ from importlib import resources
 from typing import Any, Callable, Iterable
 
 from harness.judges import PROGRESS_TOKEN_JUDGE
-from harness.results import MetricValue, ModelResult, RunResult
+from harness.results import REFERENCE_ADAPTERS, MetricValue, ModelResult, RunResult
+from harness.results import ordered_keys  # noqa: F401  (re-exported: reference rows first)
 from reports.errors import ReportError
 from reports.render import to_csv, to_html, to_latex, to_markdown  # noqa: F401  (re-exported API)
 from reports.table import Cell, LabelColumn, ReferenceBlock, Row, RowGroup, Table, ValueColumn
 
-# The two reference rows every table carries (docs/protocols.md#reference-rows-oracle-and-copy-last).
+# The reference rows every table carries (docs/protocols.md#reference-rows-oracle-and-copy-last) and their roles;
+# which adapters they are is harness.results.REFERENCE_ADAPTERS (the videos order their columns by it too)
 BASELINE_ROLES = {"oracle": "floor: replays the simulator", "copy-last": "no-dynamics baseline",
                   "tokenized-oracle": "the simulator through the model's own tokens",
                   "vae-oracle": "the simulator through the baselines' VAE"}
+assert tuple(BASELINE_ROLES) == REFERENCE_ADAPTERS, "one role per harness.results.REFERENCE_ADAPTERS entry"
 METHOD = LabelColumn("method", "Method")
 
 
@@ -79,13 +82,6 @@ def measured_row(result: RunResult, key: str, labels: tuple[str, ...], fillers: 
         return None  # the model has none of these entries (e.g. no progress output: no Pearson r)
     return Row(labels, tuple(None if c is None else Cell.measured(c) for c in cells),
                contends=model.adapter not in BASELINE_ROLES, key=key)
-
-
-def ordered_keys(result: RunResult) -> list[str]:
-    """Model keys, baselines first (oracle, copy-last), then the world models in results.json order."""
-    keys = list(result.models)
-    baseline = [k for k in keys if result.models[k].adapter in BASELINE_ROLES]
-    return baseline + [k for k in keys if k not in baseline]
 
 
 def ordered_models(result: RunResult) -> list[ModelResult]:

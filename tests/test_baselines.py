@@ -333,7 +333,7 @@ def test_baselines_sharing_one_vae_give_one_row_of_each_vae_oracle(trained, suit
 
     run_suite("sensitivity", models=["oracle", "worldgym", "ctrlworld"], profile=smoke_profile, dataset=suite_dataset,
               out=tmp_path, checkpoints={n: trained[n][0].checkpoint_dir for n in ("worldgym", "ctrlworld")},
-              show_progress=False, report=False, say=lambda m: None)
+              show_progress=False, say=lambda m: None)
     res = RunResult.load(tmp_path)
     assert set(res.models) == {"oracle", "worldgym", "ctrlworld", "vae-oracle", "vae-oracle[residual]"}
     assert res.models["vae-oracle"].metrics["lpips_own"].value > 1e-3

@@ -8,6 +8,7 @@ from adapters.change_coding import dilate, upsample
 from harness.errors import ConfigError
 from harness.results import RunResult
 from harness.runner import run_suite
+from reports import build_report
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
@@ -18,7 +19,8 @@ def sensitivity_run(tmp_path_factory, dworldeval_smoke, suite_dataset, smoke_pro
     out = tmp_path_factory.mktemp("sens_dw")
     run_suite("sensitivity", models=["oracle", "copy-last", "dworldeval"], profile=smoke_profile,
               dataset=suite_dataset, out=out, checkpoints={"dworldeval": ctx.checkpoint_dir}, show_progress=False,
-              report=True, say=lambda m: None)
+              say=lambda m: None)
+    build_report(out)
     return RunResult.load(out), out
 
 
@@ -83,7 +85,7 @@ def test_tokenized_oracle_frames_are_the_tokenizers_reconstruction_of_the_simula
 
 def test_a_given_checkpoint_is_checked_by_name(dworldeval_smoke, suite_dataset, smoke_profile, tmp_path):
     ctx, _ = dworldeval_smoke
-    kw = dict(profile=smoke_profile, dataset=suite_dataset, out=tmp_path, show_progress=False, report=False,
+    kw = dict(profile=smoke_profile, dataset=suite_dataset, out=tmp_path, show_progress=False,
               say=lambda m: None)
     with pytest.raises(ConfigError, match="not among the models"):
         run_suite("sensitivity", models=["oracle"], checkpoints={"dworldeval": ctx.checkpoint_dir}, **kw)

@@ -16,6 +16,7 @@ from harness.results import RunResult
 from harness.runner import run_suite
 from harness.training import COMPLETE
 from harness.world_model import Capabilities, LoadContext, Prediction, WorldModel
+from reports import build_report
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
@@ -152,11 +153,11 @@ def test_run_trains_a_trainable_model_first_then_reuses_it(tmp_path, monkeypatch
         said = []
         # not named and not trained: the default model set skips it, saying how to include it
         run_suite("controllability", profile=smoke_profile, dataset=suite_dataset, out=tmp_path / "default",
-                  show_progress=False, report=False, say=said.append)
+                  show_progress=False, say=said.append)
         assert MeanMotionAdapter.trained == 0
         assert "harness train --model" in RunResult.load(tmp_path / "default").skipped_models[MeanMotionAdapter.name]
         kw = dict(models=[MeanMotionAdapter.name], profile=smoke_profile, dataset=suite_dataset,
-                  show_progress=False, report=False, say=said.append)
+                  show_progress=False, say=said.append)
         run_suite("controllability", out=tmp_path / "a", **kw)
         assert MeanMotionAdapter.trained == 1
         assert any("no finished checkpoint" in s and "training one first" in s for s in said)
@@ -174,7 +175,7 @@ def test_run_trains_a_trainable_model_first_then_reuses_it(tmp_path, monkeypatch
         assert MeanMotionAdapter.trained == 2
         # once trained, the default model set includes it
         run_suite("controllability", profile=smoke_profile, dataset=suite_dataset, out=tmp_path / "default2",
-                  show_progress=False, report=False, say=said.append)
+                  show_progress=False, say=said.append)
         assert MeanMotionAdapter.name in RunResult.load(tmp_path / "default2").models
         assert main(["train", "--model", "copy-last", "--profile", "smoke", "--dataset", str(suite_dataset)]) == 2
     finally:
@@ -205,9 +206,10 @@ def test_consistency_runs_the_no_memory_variant(tmp_path, suite_dataset, smoke_p
     ADAPTERS.register(_WithMemory.name, _WithMemory)
     try:
         run_suite("consistency", models=[_WithMemory.name], profile=smoke_profile, dataset=suite_dataset,
-                  out=tmp_path, show_progress=False, report=True, say=lambda m: None)
+                  out=tmp_path, show_progress=False, say=lambda m: None)
     finally:
         ADAPTERS.unregister(_WithMemory.name)
+    build_report(tmp_path)
     res = RunResult.load(tmp_path)
     assert set(res.models) == {"with-memory-test", "with-memory-test[no-memory]"}
     ablation = res.models["with-memory-test[no-memory]"]

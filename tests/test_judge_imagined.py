@@ -62,7 +62,7 @@ def judged_run(tmp_path_factory, suite_dataset, smoke_profile):
 
     out = tmp_path_factory.mktemp("judge_imagined")
     run_suite("judge-imagined", models=["oracle", "copy-last"], profile=smoke_profile, dataset=suite_dataset,
-              out=out, show_progress=False, report=False, say=lambda m: None)
+              out=out, show_progress=False, say=lambda m: None)
     return out, RunResult.load(out)
 
 

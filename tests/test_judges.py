@@ -199,7 +199,7 @@ def test_controllability_judges_copy_last_with_the_classifier(tmp_path, suite_da
 
     run_dir = tmp_path / "run"
     run_suite("controllability", models=["copy-last"], profile=smoke_profile, dataset=suite_dataset, out=run_dir,
-              show_progress=False, report=False, say=quiet)
+              show_progress=False, say=quiet)
     records = EpisodeLog(run_dir / EPISODES).records
     assert len(records) == 4
     for r in records:
@@ -224,7 +224,7 @@ def test_controllability_judges_copy_last_with_the_classifier(tmp_path, suite_da
     (run_dir / RUN_CONFIG).write_text(json.dumps(recorded))
     with pytest.raises(ConfigError, match="judged by"):
         run_suite("controllability", models=["copy-last"], profile=smoke_profile, dataset=suite_dataset,
-                  out=run_dir, show_progress=False, report=False, say=quiet)
+                  out=run_dir, show_progress=False, say=quiet)
 
 
 def test_only_suites_that_score_imagined_success_use_the_judge():

@@ -64,6 +64,32 @@ def test_no_import_cycles_between_platforms_policies_suites_and_results():
     assert not _reaches(graph, "harness.policies.maniskill_bimanual_expert", "harness.envs.maniskill_backend")
 
 
+def _reports_imports(path: Path) -> list[str]:
+    """``file:line: module`` of every ``import reports[.x]`` and ``from reports[.x] import ...`` in ``path``."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+        if isinstance(node, ast.Import):
+            modules = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            modules = [node.module]
+        else:
+            continue
+        found += [f"{path.relative_to(ROOT).as_posix()}:{node.lineno}: {m}" for m in modules
+                  if m == "reports" or m.startswith("reports.")]
+    return found
+
+
+def test_only_the_command_layer_imports_reports():
+    """``reports`` builds on ``harness``, so no harness module imports it back (inside functions neither): the
+    runners return the run directory and write the videos, and the command (harness/cli.py) builds the report."""
+    found = {path: _reports_imports(path) for path in sorted((ROOT / "harness").rglob("*.py"))}
+    assert len(found) > 50 and ROOT / "harness" / "runner.py" in found
+    cli = ROOT / "harness" / "cli.py"
+    assert any(line.endswith(": reports") for line in found[cli]), f"the scan missed cli.py's imports: {found[cli]}"
+    offenders = [line for path, lines in found.items() if path != cli for line in lines]
+    assert not offenders, f"harness modules importing reports (only harness/cli.py may): {offenders}"
+
+
 def test_metrics_stands_alone_as_a_library():
     """``metrics`` is usable without the harness: none of its modules imports harness, adapters or reports."""
     graph = _imports()

@@ -476,7 +476,7 @@ def test_suites_run_on_an_imported_dataset_and_the_oracle_is_refused_by_name(imp
     from harness.runner import run_suite
     from harness.world_model import CapabilityError
 
-    kw = dict(profile=smoke_profile, dataset=imported_smoke, report=False, show_progress=False, say=lambda *_: None)
+    kw = dict(profile=smoke_profile, dataset=imported_smoke, show_progress=False, say=lambda *_: None)
     for suite in ("controllability", "consistency", "sensitivity"):
         run = run_suite(suite, models=["copy-last", "dworldeval"], out=tmp_path / suite, **kw)
         res = RunResult.load(run)

@@ -202,6 +202,7 @@ def test_fidelity_runs_over_metaworld_and_libero(models, episodes, tmp_path):
     from harness.config import load_profile
     from harness.results import RunResult
     from harness.runner import run_over_platforms
+    from reports import build_report
     from reports.build import platform_runs
     from reports.tables import fidelity_tables_over
 
@@ -210,6 +211,9 @@ def test_fidelity_runs_over_metaworld_and_libero(models, episodes, tmp_path):
                                                     "libero": {**smoke.platforms["libero"], **episodes}})
     run = run_over_platforms("fidelity", ["metaworld", "libero"], profile=profile, models=list(models),
                              out=tmp_path / "fid", show_progress=False, say=lambda *_: None)
+    for d in platform_runs(run):  # as `harness run` does: each platform's report, then the one over them
+        build_report(d)
+    build_report(run)
     results = [RunResult.load(d) for d in platform_runs(run)]
     assert [r.dataset["env"] for r in results] == ["metaworld", "libero"]
     lib = results[1]

@@ -117,7 +117,7 @@ def test_smoke_datasets_and_table_4_over_maniskill_and_its_bimanual_dataset(tmp_
     from harness.config import load_profile
     from harness.results import RunResult
     from harness.runner import run_over_platforms
-    from reports import to_markdown
+    from reports import build_report, to_markdown
     from reports.build import platform_runs
     from reports.tables import fidelity_tables_over
 
@@ -126,7 +126,10 @@ def test_smoke_datasets_and_table_4_over_maniskill_and_its_bimanual_dataset(tmp_
     profile = dataclasses.replace(smoke, platforms={name: {**table, "max_steps": 24} if name.startswith("maniskill")
                                                     else table for name, table in smoke.platforms.items()})
     run = run_over_platforms("fidelity", ["maniskill", "maniskill-bimanual"], profile=profile, out=tmp_path / "fid",
-                             models=["oracle", "copy-last"], show_progress=False, report=True, say=lambda *_: None)
+                             models=["oracle", "copy-last"], show_progress=False, say=lambda *_: None)
+    for d in platform_runs(run):  # as `harness run` does: each platform's report, then the one over them
+        build_report(d)
+    build_report(run)
     single, bimanual = (RunResult.load(d) for d in platform_runs(run))
     assert single.dataset["env"] == bimanual.dataset["env"] == "maniskill"
     assert single.dataset["views"] == list(VIEWS) and bimanual.dataset["views"] == list(BIMANUAL_VIEWS)

@@ -70,7 +70,7 @@ class FailsAfter:
 def _run(tmp_path, profile, dataset, policies, **kw):
     from harness.policy_eval.runner import run_policy_suite
 
-    return run_policy_suite("policy-eval", profile=profile, dataset=dataset, out=tmp_path / "run", report=False,
+    return run_policy_suite("policy-eval", profile=profile, dataset=dataset, out=tmp_path / "run",
                             show_progress=False, say=lambda *_: None, models=["oracle", "copy-last"],
                             policies=policies, **kw)
 

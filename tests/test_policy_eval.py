@@ -80,7 +80,7 @@ def test_finished_training_is_reused_and_other_settings_refused(trained, smoke_p
 def _run(suite, tmp_path, profile, dataset, **kw):
     from harness.policy_eval.runner import run_policy_suite
 
-    return run_policy_suite(suite, profile=profile, dataset=dataset, out=tmp_path / suite, report=False,
+    return run_policy_suite(suite, profile=profile, dataset=dataset, out=tmp_path / suite,
                             show_progress=False, say=lambda *_: None, **kw)
 
 

@@ -245,7 +245,7 @@ def test_every_open_loop_suite_gives_the_local_results_on_ray(suite, executor, s
 
     ctx, _ = dworldeval_smoke
     kw = dict(models=["oracle", "copy-last", "dworldeval"], profile=smoke_profile, dataset=suite_dataset,
-              report=False, show_progress=False, say=lambda *_: None, checkpoints={"dworldeval": ctx.checkpoint_dir})
+              show_progress=False, say=lambda *_: None, checkpoints={"dworldeval": ctx.checkpoint_dir})
     runs = {name: run_suite(suite, out=tmp_path / name, executor=ex, **kw)
             for name, ex in (("local", "local"), ("ray", executor))}
 

@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from harness.results import RunResult
+from harness import videos as video
 from harness.runner import run_suite
-from reports import video
+from reports import build_report
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 
@@ -32,7 +33,8 @@ VIEWPORT = 1280
 def smoke_run(tmp_path_factory, suite_dataset, smoke_profile) -> Path:
     run_dir = tmp_path_factory.mktemp("browser_run")
     run_suite(SUITE, models=["oracle", "copy-last"], profile=smoke_profile, dataset=suite_dataset, out=run_dir,
-              show_progress=False, report=True, say=lambda m: None)
+              show_progress=False, say=lambda m: None)
+    build_report(run_dir)
     return run_dir
 
 
@@ -57,7 +59,7 @@ def test_one_video_per_strip_episode_shows_ground_truth_and_every_model(smoke_ru
     import cv2
 
     from reports.figures import load_rollout
-    from reports.video import GROUND_TRUTH, compose_frames, video_title
+    from harness.videos import GROUND_TRUTH, compose_frames, video_title
 
     result = RunResult.load(smoke_run)
     by_video: dict[str, list[dict]] = {}

@@ -323,7 +323,8 @@ def test_fidelity_over_platforms_groups_rows_by_platform(tmp_path):
     import dataclasses
     import json
 
-    from reports.build import PLATFORMS, build_report
+    from harness.results import PLATFORMS
+    from reports.build import build_report
     from reports.tables import fidelity_tables_over
 
     mw = write_run(tmp_path / "run" / "metaworld", "fidelity")

@@ -8,6 +8,10 @@ import json
 import pytest
 
 from harness.errors import ConfigError
+from reports import build_report
+from reports.combined import build_combined_report
+
+BUILDERS = dict(build_report=build_report, build_combined_report=build_combined_report)  # as the CLI passes them
 
 
 def test_reproduce_runs_steps_records_them_and_builds_one_report(tmp_path):
@@ -17,7 +21,7 @@ def test_reproduce_runs_steps_records_them_and_builds_one_report(tmp_path):
     said = []
     html, ok = reproduce("smoke", out=out, steps=["controllability", "policy-eval", "policy-replay"],
                          models=["oracle", "copy-last"], policies=["expert", "stall"], show_progress=False,
-                         say=said.append)
+                         say=said.append, **BUILDERS)
     # policy-eval cannot rank state-based policies: that step fails and says why; the others still run
     assert not ok
     log = json.loads((out / "reproduce.json").read_text())
@@ -35,7 +39,7 @@ def test_reproduce_runs_steps_records_them_and_builds_one_report(tmp_path):
     # again: the finished steps resume (nothing recomputed) and keep their longest measured time
     first = log["steps"]["controllability"]["longest_wall_seconds"]
     reproduce("smoke", out=out, steps=["controllability"], models=["oracle", "copy-last"], show_progress=False,
-              say=said.append)
+              say=said.append, **BUILDERS)
     log2 = json.loads((out / "reproduce.json").read_text())
     assert log2["steps"]["controllability"]["status"] == "done"
     assert log2["steps"]["controllability"]["longest_wall_seconds"] == first
@@ -46,7 +50,7 @@ def test_reproduce_refuses_unknown_steps_and_another_profile(tmp_path):
     from harness.reproduce import reproduce
 
     with pytest.raises(ConfigError, match="--steps"):
-        reproduce("smoke", out=tmp_path, steps=["tables"], say=lambda *_: None)
+        reproduce("smoke", out=tmp_path, steps=["tables"], say=lambda *_: None, **BUILDERS)
     (tmp_path / "reproduce.json").write_text(json.dumps({"profile": "quick", "steps": {}}))
     with pytest.raises(ConfigError, match="profile 'quick'"):
-        reproduce("smoke", out=tmp_path, steps=["controllability"], say=lambda *_: None)
+        reproduce("smoke", out=tmp_path, steps=["controllability"], say=lambda *_: None, **BUILDERS)

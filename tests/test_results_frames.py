@@ -188,7 +188,7 @@ def test_listed_video_is_embedded_and_a_missing_one_named(tmp_path):
 
 
 def test_video_frames_are_even_sized_and_hold_the_shorter_column():
-    from reports.video import compose_frames
+    from harness.videos import compose_frames
 
     moving = np.stack([np.full((33, 31, 3), 40 * t, np.uint8) for t in range(5)])
     short = np.full((2, 33, 31, 3), 200, np.uint8)

@@ -18,7 +18,7 @@ def test_a_second_run_reads_the_oracles_rollouts_back(suite_dataset, smoke_profi
     from harness import rollout_cache
     from harness.runner import run_suite
 
-    kw = dict(models=["oracle", "copy-last"], profile=smoke_profile, dataset=suite_dataset, report=False,
+    kw = dict(models=["oracle", "copy-last"], profile=smoke_profile, dataset=suite_dataset,
               show_progress=False, say=lambda *_: None)
     first = run_suite("controllability", out=tmp_path / "first", **kw)
     assert list(rollout_cache.cache_dir("oracle").rglob("*.npz"))

@@ -22,7 +22,7 @@ def run_dirs(tmp_path_factory, suite_dataset, smoke_profile):
     for suite in ("controllability", "consistency", "shuffle", "fidelity", "sensitivity"):
         d = tmp_path_factory.mktemp(suite)
         run_suite(suite, models=["oracle", "copy-last"], profile=smoke_profile, dataset=suite_dataset, out=d,
-                  show_progress=False, report=False, say=lambda m: None)
+                  show_progress=False, say=lambda m: None)
         out[suite] = d
     return out
 
@@ -145,18 +145,18 @@ def test_malformed_adapter_is_rejected_clearly(registered, suite_dataset, smoke_
     registered(_Malformed)
     with pytest.raises(AdapterOutputError, match=r"adapter 'malformed-test'.*frames\['corner'\] has dtype float64"):
         run_suite("controllability", models=["malformed-test"], profile=smoke_profile, dataset=suite_dataset,
-                  out=tmp_path, show_progress=False, report=False, say=lambda m: None)
+                  out=tmp_path, show_progress=False, say=lambda m: None)
 
 
 def test_incapable_model_refused_before_anything_runs(registered, suite_dataset, smoke_profile, tmp_path):
     registered(_TopViewOnly)
     with pytest.raises(CapabilityError, match="topview-only-test: predicts views \\['topview'\\]"):
         run_suite("controllability", models=["copy-last", "topview-only-test"], profile=smoke_profile,
-                  dataset=suite_dataset, out=tmp_path / "r", show_progress=False, report=False, say=lambda m: None)
+                  dataset=suite_dataset, out=tmp_path / "r", show_progress=False, say=lambda m: None)
     assert not (tmp_path / "r" / EPISODES).exists()
     # by default it is skipped with the reason, and the others run
     run_suite("controllability", profile=smoke_profile, dataset=suite_dataset, out=tmp_path / "d",
-              show_progress=False, report=False, say=lambda m: None)
+              show_progress=False, say=lambda m: None)
     res = RunResult.load(tmp_path / "d")
     assert "topview-only-test" in res.skipped_models and "copy-last" in res.models
 
@@ -188,7 +188,7 @@ def test_killed_run_resumes_to_the_same_result(suite, registered, suite_dataset,
     registered(_Interrupting)
     prof = dataclasses.replace(smoke_profile, eval=dataclasses.replace(smoke_profile.eval, batch_size=1))
     kw = dict(models=["oracle", "interrupting-test"], profile=prof, dataset=suite_dataset, show_progress=False,
-              report=False, say=lambda m: None)
+              say=lambda m: None)
     _Interrupting.fail_at, _Interrupting.calls = None, 0
     run_suite(suite, out=tmp_path / "full", **kw)
     _Interrupting.fail_at, _Interrupting.calls = 3, 0
@@ -209,7 +209,7 @@ def test_killed_run_resumes_to_the_same_result(suite, registered, suite_dataset,
 
 
 def test_resumed_run_with_other_settings_is_refused(suite_dataset, smoke_profile, tmp_path):
-    kw = dict(models=["copy-last"], dataset=suite_dataset, out=tmp_path, show_progress=False, report=False,
+    kw = dict(models=["copy-last"], dataset=suite_dataset, out=tmp_path, show_progress=False,
               say=lambda m: None)
     run_suite("controllability", profile=smoke_profile, **kw)
     other = dataclasses.replace(smoke_profile, eval=dataclasses.replace(smoke_profile.eval, chunk=2))

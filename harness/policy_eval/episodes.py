@@ -49,11 +49,11 @@ class Job:
     episodes: tuple[EvalEpisode, ...]
     model: str | None = None
     start_frames: dict[str, np.ndarray] = field(default_factory=dict)
-    start_proprio: np.ndarray | None = None
     actions: np.ndarray | None = None
     #: ``OPEN_LOOP``: the batch of ``harness.suites.base.RolloutRequest`` to imagine, and the views to return
     requests: tuple = ()
     views: tuple[str, ...] = ()
+    start_proprio: np.ndarray | None = None  # after the older fields: callers build jobs positionally
 
     @property
     def key(self) -> str:

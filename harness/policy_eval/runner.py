@@ -10,9 +10,10 @@ Two phases, both cut into jobs (``harness.policy_eval.episodes``) that an execut
 
 Run directory: ``run.json`` (what the run is: a resumed run must match), ``episodes.jsonl`` (one record per model,
 policy and episode, appended as each job's result arrives: a killed run recomputes no finished job),
-``imagined/`` (each imagined rollout's actions and final frame), ``results.json``, ``report/``. Imagined success
-of a model: its own success output, else its progress token at the final step, else the success judge on the final
-imagined third-person frame (the records and tables name it). The same judge also judges every model's rollouts
+``imagined/`` (each imagined rollout's actions and final frame), ``results.json``, ``report/`` (built after the
+run by the command, ``harness/cli.py``). Imagined success of a model: its own success output, else its progress
+token at the final step, else the success judge on the final imagined third-person frame (the records and tables
+name it). The same judge also judges every model's rollouts
 (``common_judge_success``), so that the rankings of all models can be compared under one estimator.
 """
 
@@ -272,7 +273,7 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
                      profile: str | Profile = "quick", env: str | None = None, out: str | Path | None = None,
                      dataset: str | Path | None = None, executor: str | Executor = "local",
                      address: str | None = None, workers: int | None = None, overwrite: bool = False,
-                     show_progress: bool = True, report: bool = True, say=print,
+                     show_progress: bool = True, say=print,
                      checkpoints: dict | None = None, require_pretrained: bool = False,
                      device: str = "auto") -> Path:
     """Run a closed-loop suite; return the run directory."""
@@ -379,10 +380,6 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
                        for p in policy_sources}
     result.save(run_dir / base.RESULTS)
     say(f"results: {run_dir / base.RESULTS}")
-    if report:
-        from reports import build_report
-
-        say(f"report: {build_report(run_dir)}")
     return run_dir
 
 

@@ -2,7 +2,8 @@
 
 ``write_rollout_videos(run_dir, result)`` writes ``<run_dir>/videos/<rollout>.webm`` from the rollout files
 results.json lists (``rollouts/<model>/<rollout>.npz``, the same files as the strips) and returns each
-rollout's video path; the runner records it in the rollouts entries (``"video"``) and report.html embeds it.
+rollout's video path; the runner (``harness.runner``) writes them at the end of a run and records each in the
+rollouts entries (``"video"``) of results.json, which report.html embeds.
 
 Format: WebM with VP8, written by opencv's FFmpeg backend. Of what the opencv-python(-headless) pip wheel can
 write, VP8/VP9 WebM are what Chromium plays: the wheel's FFmpeg has no H.264 encoder (``avc1`` fails to open),
@@ -22,9 +23,9 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from harness.results import RunResult
+from harness.errors import HarnessError
+from harness.results import Rollout, RunResult, load_rollout, ordered_keys
 from harness.suites.strips import VERDICT_TEXT
-from reports.errors import ReportError
 
 VIDEO_DIR = "videos"  # <run_dir>/videos/
 FOURCC = "VP80"
@@ -34,7 +35,7 @@ MIN_SIDE = 128  # px: frames smaller than this are scaled up by a whole factor
 GROUND_TRUTH = "ground truth"
 
 
-class VideoError(ReportError):
+class VideoError(HarnessError):
     """A rollout video that cannot be written (no VP8 encoder in this opencv build, or an unwritable file)."""
 
 
@@ -129,13 +130,14 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float = FPS) -> Path:
     return path
 
 
-def _column_label(result: RunResult, key: str) -> str:
+def column_label(result: RunResult, key: str) -> str:
+    """A model's column label in the videos (and their captions in the report): its display name."""
     model = result.models.get(key)
     return model.display_name if model is not None else key
 
 
-def video_title(entry: dict, rollout) -> str:
-    """The line above a video: episode, task, verdict, view and chunk (``rollout``: a ``figures.Rollout``)."""
+def video_title(entry: dict, rollout: Rollout) -> str:
+    """The line above a video: episode, task, verdict, view and chunk."""
     verdict = entry.get("verdict")
     return " | ".join(p for p in (f"episode {entry.get('episode_id', rollout.episode_id)}", entry.get("task"),
                                   VERDICT_TEXT.get(verdict, verdict), f"view {rollout.view}",
@@ -144,11 +146,8 @@ def video_title(entry: dict, rollout) -> str:
 
 def write_rollout_videos(run_dir: str | Path, result: RunResult) -> dict[str, str]:
     """One video per rollout listed in ``result.rollouts`` (ground truth, then each model in the tables' order);
-    returns rollout key -> video path relative to ``run_dir``. Raises ``ReportError`` for a bad rollout file
-    and ``VideoError`` when the video cannot be written."""
-    from reports.figures import load_rollout  # the strips' loader and checks
-    from reports.tables import ordered_keys
-
+    returns rollout key -> video path relative to ``run_dir``. Raises ``RolloutFileError`` for a bad rollout
+    file and ``VideoError`` when the video cannot be written."""
     run_dir = Path(run_dir)
     by_rollout: dict[str, list[dict]] = {}
     for entry in result.rollouts:
@@ -163,30 +162,9 @@ def write_rollout_videos(run_dir: str | Path, result: RunResult) -> dict[str, st
         if len(sizes) != 1:
             raise VideoError(f"rollout {rollout}: the models' files have frames of sizes {sorted(sizes)}; expected one")
         title = video_title(entries[0], loaded[0])
-        columns = [(GROUND_TRUTH, gt)] + [(_column_label(result, r.model), r.pred) for r in loaded]
+        columns = [(GROUND_TRUTH, gt)] + [(column_label(result, r.model), r.pred) for r in loaded]
         rel = f"{VIDEO_DIR}/{video_file_name(rollout)}"
         write_video(run_dir / rel, compose_frames(title, columns, loaded[0].chunk))
         out[rollout] = rel
     return out
 
-
-def listed_videos(result: RunResult, run_dir: str | Path) -> list[tuple[str, str]]:
-    """(video path relative to ``run_dir``, caption) of every video the rollouts entries name, in their order.
-    A listed video that is missing raises ``ReportError`` naming it."""
-    run_dir = Path(run_dir)
-    seen: dict[str, str] = {}
-    models: dict[str, list[str]] = {}
-    for entry in result.rollouts:
-        rel = entry.get("video")
-        if not rel:
-            continue
-        models.setdefault(rel, []).append(_column_label(result, str(entry.get("model"))))
-        if rel in seen:
-            continue
-        if not (run_dir / rel).is_file():
-            raise ReportError(f"rollout video {rel} (episode {entry.get('episode_id', '?')!r}) is listed in "
-                              f"results.json but does not exist: {run_dir / rel}")
-        what = ", ".join(p for p in (entry.get("task"), VERDICT_TEXT.get(entry.get("verdict"), entry.get("verdict")))
-                         if p)
-        seen[rel] = f"Episode {entry.get('episode_id', '?')}" + (f" ({what})" if what else "")
-    return [(rel, f"{caption}: {GROUND_TRUTH} beside {', '.join(models[rel])}") for rel, caption in seen.items()]
