@@ -75,6 +75,11 @@ class ChangeTokenizerConfig:
     # (what ΔLPIPS compares). 0: off
     lpips_weight: float = 0.0
     delta_lpips_weight: float = 0.0
+    # whether the decoder's reference features cover the coded cells too (True: the reference at every pixel);
+    # False: they are zeroed inside coded cells, so a coded cell's residual comes from its code and the static
+    # surroundings, not from the reference's own pixels there (a test of why changes of different chunks decode
+    # alike: docs/change_coding.md)
+    reference_in_coded_cells: bool = True
     lr: float = 1e-3
     batch_size: int = 16
     steps: int = 2000
@@ -188,6 +193,8 @@ class ChangeTokenizer(nn.Module):
         they are: the output a rollout sees is then what training optimised, not a soft blend of the two."""
         feats = self._reference_pyramid(reference)
         coded = (~null).to(q.dtype)[:, None]
+        if not self.cfg.reference_in_coded_cells:  # the reference's features only where the code says "copy"
+            feats = [f * (1 - F.interpolate(coded, size=f.shape[-2:], mode="nearest")) for f in feats]
         x = self.dec_in(torch.cat([q * coded, coded], 1)) + feats[-1]
         for i in reversed(range(len(self.cfg.channels))):
             x = self.dec_blocks[i](x)
