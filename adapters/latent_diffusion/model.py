@@ -313,7 +313,9 @@ class LatentVideoModel:
         if meta.get("format") != FORMAT:
             raise CheckpointError(f"{path}: format {meta.get('format')!r}, this harness reads {FORMAT}")
         if meta.get("design") != asdict(design):
-            raise CheckpointError(f"{path}: trained with design {meta.get('design')}, this adapter is {asdict(design)}")
+            raise CheckpointError(f"{path}: trained with design {meta.get('design')}, this adapter is {asdict(design)}; "
+                                  f"train this design (`harness train --model {meta.get('model', '?')} --restart`, "
+                                  "or delete the directory)")
         cfg = config_from_table(config_class, meta["config"], f"{path}: config")
         vae = ConvVAE.load(directory / VAE_DIR)
         if design.pose and "pose_model" not in meta:
