@@ -118,10 +118,13 @@ def test_the_shipped_quick_baseline_checkpoints_verify_load_and_are_the_quick_re
     prov = rc.verify(shipped)
     assert prov["recipe_hash"] == shipped.name.split("-", 1)[1] and prov["bytes"] <= 12e6
     assert prov["command"] == f"harness train --model {name} --profile quick"
-    assert prov["git_hash"] and 0 < prov["minutes"] <= 30 and prov["machine"]
+    quick = load_profile("quick").model_config(name)
+    # within the quick profile's wall-clock caps: its denoiser's and a third of the shared VAE's (a baseline
+    # bounded by updates, as ctrlworld, may take up to its cap on a shared machine)
+    cap_minutes = (quick.seconds + quick.vae_seconds / 3) / 60 + 1
+    assert prov["git_hash"] and 0 < prov["minutes"] <= cap_minutes and prov["machine"]
     cls = ADAPTERS.get(name)
     model = LatentVideoModel.load(shipped, cls.config_class, cls.design)
-    quick = load_profile("quick").model_config(name)
     differs = {f.name for f in dataclasses.fields(quick) if getattr(quick, f.name) != getattr(model.cfg, f.name)}
     assert differs <= RESUMABLE_KEYS, differs
     vae = {rc.sha256(d / "vae" / "vae.safetensors") for d in (rc.shipped_for(n, "quick")[0]

@@ -39,6 +39,7 @@ MODEL_JSON = "model.json"
 DENOISER = "denoiser"
 DENOISER_EMA = "denoiser_ema"  # the weight EMA (``ema_decay`` > 0): what sampling loads"
 FORMAT = 1
+DESIGN_LATER_KEYS = {"pose": False}
 _WORD = re.compile(r"[^\W_]+")
 
 
@@ -312,7 +313,8 @@ class LatentVideoModel:
             raise CheckpointError(f"{path}: not valid JSON ({e})") from None
         if meta.get("format") != FORMAT:
             raise CheckpointError(f"{path}: format {meta.get('format')!r}, this harness reads {FORMAT}")
-        if meta.get("design") != asdict(design):
+        # a design key added later reads, in a checkpoint recorded without it, as the value it was trained under
+        if {**DESIGN_LATER_KEYS, **(meta.get("design") or {})} != asdict(design):
             raise CheckpointError(f"{path}: trained with design {meta.get('design')}, this adapter is {asdict(design)}; "
                                   f"train this design (`harness train --model {meta.get('model', '?')} --restart`, "
                                   "or delete the directory)")
