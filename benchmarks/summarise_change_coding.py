@@ -40,6 +40,8 @@ VARIANTS = [
                                                 "(1109 updates)"),
     ("G1", "g1fsqdl", "tokenized-oracle[change]", "FSQ + 0.1 × LPIPS of the normalised changes (what ΔLPIPS "
                                                   "compares), the same 1109 updates"),
+    ("G1", "g1fsqrefmask", "tokenized-oracle[change]", "FSQ, the decoder without the reference's features inside "
+                                                       "coded cells (reference_in_coded_cells = false), 1109 updates"),
     ("G2", "g2", "oracle", "the simulator, in the G2 run"),
     ("G2", "g2", "tokenized-oracle[change]", "the change tokenizer of the G2 model (trained by harness train)"),
     ("G2", "g2", "dworldeval", "dworldeval on change tokens: the quick recipe, harness train"),
