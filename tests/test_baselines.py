@@ -600,3 +600,19 @@ def test_policy_evaluation_gives_imagination_the_start_state_even_from_an_older_
     got = start_proprio([kept, {}], eps, spec, reader)
     assert got.shape == (2, len(truth[0]))
     assert np.array_equal(got[0], truth[0] + 1.0) and np.array_equal(got[1], truth[1])
+
+
+def test_each_platform_names_the_robots_own_columns_of_its_state_vector():
+    """What a pose-conditioned model may read of the recorded state: the arm, never the objects or the goal."""
+    from harness.envs import env_backend_class
+
+    assert env_backend_class("metaworld").robot_state_columns(39) == (0, 1, 2, 3)
+    assert env_backend_class("libero").robot_state_columns(15) == tuple(range(9))
+    maniskill = env_backend_class("maniskill")
+    assert maniskill.robot_state_columns(18) == tuple(range(12))
+    assert maniskill.robot_state_columns(33) == tuple(range(21)) + (27, 28, 29)
+    assert env_backend_class("lerobot").robot_state_columns(6) == tuple(range(6))
+    with pytest.raises(ValueError, match="maniskill: a proprio of 20 values"):
+        maniskill.robot_state_columns(20)
+    with pytest.raises(ValueError, match="metaworld"):
+        env_backend_class("metaworld").robot_state_columns(3)
