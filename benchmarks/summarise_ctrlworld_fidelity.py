@@ -8,9 +8,9 @@ After: ctrlworld with every frame conditioned on the robot's pose, the context n
 under 2-D positions, at the same 6308 updates, scored by ``benchmarks/change_coding.py suite --suite S --models
 oracle,copy-last,ctrlworld --tag ctrlpose`` into ``results/change_coding/*_ctrlpose.json``. Both on this
 machine's quick dataset (recipe e548c6d002748133, content cc3915ba2c1fcdaf), ``lpips[alex]``, 95% bootstrap
-intervals. The earlier checkpoint was trained on another machine's dataset of the same recipe whose frames and
-actions are identical to this one's (its progress labels differ in 27 of 300 episodes; the baselines do not read
-them), so the two rows differ by the design alone, at equal updates.
+intervals. The earlier checkpoint was trained on another machine's dataset of the same recipe whose frames,
+actions and proprio are identical to this one's (the run's content check; its first-frame record and 27 of 300
+episodes' progress labels differ, which the baselines do not train on), so the two rows differ by the design alone, at equal updates.
 """
 
 from __future__ import annotations
