@@ -442,8 +442,6 @@ _START_PROPRIO: dict[tuple, np.ndarray] = {}
 def start_proprio(arrays: list[dict], episodes, spec: WorkerSpec, reader: DatasetReader) -> np.ndarray:
     """The state vectors at o_0 (B, P) of ``episodes``: as their real stores kept them, or, for a store written
     before they were kept, read from a reset of the simulator (deterministic per task and seed)."""
-    if all("start_proprio" in a for a in arrays):
-        return np.stack([a["start_proprio"] for a in arrays])
     missing = [e for e, a in zip(episodes, arrays) if "start_proprio" not in a
                and (spec.env, e.task, e.seed) not in _START_PROPRIO]
     if missing:
