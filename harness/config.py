@@ -123,12 +123,20 @@ class EvalConfig:
         return dataclasses.asdict(self)
 
 
+#: what a success judge can learn from frames (``JudgeConfig.target``)
+JUDGE_TARGETS = ("success", "goal-distance")
+
+
 @dataclass(frozen=True)
 class JudgeConfig:
     """The success judge (``harness.judges.classifier``): a frame classifier of the third-person view that decides
     imagined success for world models without a progress output (``docs/protocols.md#success-judge``). Every
     field has a default, so a profile without a ``[judge]`` table still reads."""
 
+    # what the network learns from each frame: "success", the simulator's flag (a classifier); or
+    # "goal-distance", the predicate judge: log(d / r) of the distance d the task's success predicate thresholds
+    # at radius r (EnvBackend.goal_distances), regressed, success read as d <= r (Meta-World only)
+    target: str = "success"
     channels: tuple[int, ...] = (16, 32, 64, 64)  # conv stages, each halving the frame (then pooled to 4x4)
     embedding_dim: int = 32  # the learned instruction embedding that modulates every stage (FiLM)
     hidden: int = 128  # width of the classifier head
@@ -149,6 +157,7 @@ class JudgeConfig:
 
     def __post_init__(self) -> None:
         checks = [
+            (self.target in JUDGE_TARGETS, "target", f"one of {', '.join(map(repr, JUDGE_TARGETS))}"),
             (len(self.channels) >= 1 and all(c >= 1 for c in self.channels), "channels",
              "a non-empty list of integers >= 1"),
             (self.embedding_dim >= 1, "embedding_dim", ">= 1"),

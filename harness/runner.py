@@ -153,7 +153,7 @@ def splits_to_generate(suite: Suite, models: list[str] | None, profile: Profile,
     """The splits a run of ``suite`` must generate: only the test split when nothing has to be trained first
     (every trainable model it runs has a finished or shipped checkpoint for this recipe, or is left out because
     it has none, and so has the success judge when the suite needs one); else all (None)."""
-    from harness.judges.classifier import JUDGE_MODEL
+    from harness.judges.classifier import judge_model_key
 
     if suite.reads_train_split:
         return None
@@ -165,7 +165,7 @@ def splits_to_generate(suite: Suite, models: list[str] | None, profile: Profile,
     named = [m for m in (models or ()) if ADAPTERS.get(m).trainable and m not in (checkpoints or {})]
     if any(not available(m) for m in named):  # a model named in --models without a checkpoint is trained
         return None
-    if suite.uses_imagined_success and not available(JUDGE_MODEL):  # the judge is trained when missing
+    if suite.uses_imagined_success and not available(judge_model_key(profile.judge)):  # the judge is trained when missing
         return None
     return ("test",)
 

@@ -262,3 +262,67 @@ def test_the_judge_command_writes_held_out_accuracy_and_calibration_per_task(tmp
     assert overall["final_frames"]["n"] == 4 and {"accuracy", "brier", "ece"} <= set(overall["all_frames"])
     for task, scopes in doc["test"]["per_task"].items():  # two test episodes a task: two final frames
         assert scopes["final_frames"]["n"] == 2 and {"accuracy", "brier", "ece"} <= set(scopes["all_frames"]), task
+
+
+# ---- the predicate judge ------------------------------------------------------------------------------------
+def test_the_goal_distance_is_under_the_radius_exactly_where_the_simulator_says_success(reader):
+    """Every frame of the suite dataset: the task's own goal distance at the recorded state is within its success
+    radius exactly where the recorded flag is set; a flag that disagrees is refused by episode and frame."""
+    from harness.envs import make_env
+    from harness.judges.evaluation import goal_log_ratios
+
+    refs = sorted(reader.episodes(), key=lambda r: r.episode_id)
+    with make_env("metaworld", resolution=reader.resolution, views=reader.views) as env:
+        for ref in refs:
+            ep = reader.load_episode(ref, views=())
+            d, r = env.goal_distances(ref.task, ref.seed, ep.states)
+            assert d.shape == ep.sim_success.shape and r == env.task_spec(ref.task).success_radius
+            np.testing.assert_array_equal(d <= r, ep.sim_success.astype(bool))
+            ratio = goal_log_ratios(env, ref, ep.states, ep.sim_success.astype(bool), clip=3.0)
+            np.testing.assert_array_equal(ratio <= 0, ep.sim_success.astype(bool))
+            assert np.abs(ratio).max() <= 3.0
+        assert any(reader.load_episode(r, views=()).sim_success.any() for r in refs)  # both kinds occur
+        ep = reader.load_episode(refs[0], views=())
+        wrong = ep.sim_success.astype(bool).copy()
+        wrong[0] = not wrong[0]
+        with pytest.raises(JudgeError, match=f"episode {refs[0].episode_id} .*frame 0 has goal distance"):
+            goal_log_ratios(env, refs[0], ep.states, wrong, clip=3.0)
+        with pytest.raises(ValueError, match=r"states of .* have shape \(3,\)"):
+            env.goal_distances(refs[0].task, refs[0].seed, np.zeros(3))
+
+
+@pytest.fixture(scope="module")
+def predicate_profile(smoke_profile):
+    return dataclasses.replace(smoke_profile, judge=dataclasses.replace(smoke_profile.judge, target="goal-distance"))
+
+
+def test_the_predicate_judge_reads_the_distance_and_applies_the_radius(reader, predicate_profile, judge, test_frames):
+    """Trained like the classifier on the smoke data, in a checkpoint of its own; its probability is >= 0.5
+    exactly where the log(d / r) it reads is <= 0, and it separates the held-out frames."""
+    from harness.judges import classifier
+
+    pj = classifier.ensure_success_judge(predicate_profile, reader, VIEW, show_progress=False, say=quiet)
+    assert pj.name == "predicate (corner)" and pj.identity()["kind"] == "frame-goal-distance-regressor"
+    assert pj.directory.parent.name == "success-judge-goal-distance" and pj.directory != judge.directory
+    frames = {VIEW: test_frames.frames}
+    log_ratio = pj.network_outputs(test_frames.frames, test_frames.instructions)
+    p = pj.success_probability(frames, test_frames.instructions)
+    np.testing.assert_array_equal(p >= 0.5, log_ratio <= 0)
+    ev = evaluate_judge(pj, reader, "test", VIEW)["overall"]["all_frames"]
+    assert ev["balanced_accuracy"] >= 0.75, ev
+    again = classifier.FrameSuccessClassifier.load(pj.directory)
+    assert again.identity() == pj.identity() and again.target == "goal-distance"
+    np.testing.assert_array_equal(again.success_probability(frames, test_frames.instructions), p)
+
+
+def test_a_judge_trained_before_the_target_existed_is_a_classifier(tmp_path):
+    from harness.judges import classifier
+
+    cfg = load_profile("smoke").judge
+    recorded = {k: v for k, v in json.loads(json.dumps(cfg.to_json())).items() if k != "target"}
+    (tmp_path / classifier.TRAIN_CONFIG).write_text(json.dumps(recorded))
+    classifier.check_recorded_config(cfg, tmp_path)  # accepted: it classified
+    with pytest.raises(CheckpointError, match="target: 'success' -> 'goal-distance'"):
+        classifier.check_recorded_config(dataclasses.replace(cfg, target="goal-distance"), tmp_path)
+    with pytest.raises(ConfigError, match="target must be one of 'success', 'goal-distance', got 'vibes'"):
+        dataclasses.replace(cfg, target="vibes")

@@ -166,6 +166,15 @@ class EnvBackend(abc.ABC):
     def set_state(self, state: SimState) -> None:
         """Restore a snapshot exactly (resetting to its ``(task, seed)`` first if needed)."""
 
+    def goal_distances(self, task: str, seed: int, states: np.ndarray) -> tuple[np.ndarray, float]:
+        """The quantity the task's success predicate thresholds, at each of ``states`` (recorded integration
+        states ``(N, S)`` of one episode reset with ``(task, seed)``), and the threshold: the simulator reports
+        success exactly where ``distance <= threshold``. The predicate judge (``[judge] target = "goal-distance"``)
+        learns to read this distance from frames. Default: refused by name (a platform whose success is a
+        compound predicate has no single distance)."""
+        raise ConfigError(f"{self.name}: its tasks' success is not one distance under a threshold, so the predicate "
+                          "judge cannot be trained on it; use [judge] target = \"success\" (the frame classifier)")
+
     # ---- actions -----------------------------------------------------------------------------------------
     @abc.abstractmethod
     def action_bounds(self, task: str | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -27,7 +27,7 @@ import numpy as np
 
 from harness.envs import rendering  # sets MUJOCO_GL before mujoco is imported
 from harness.envs.base import EnvBackend, SimState, StepResult, TaskSpec
-from harness.envs.metaworld_progress import ProgressLabeller
+from harness.envs.metaworld_progress import ProgressLabeller, goal_distance
 from harness.errors import ConfigError, did_you_mean
 
 import mujoco  # noqa: E402  (after harness.envs.rendering)
@@ -239,6 +239,26 @@ class MetaWorldBackend(EnvBackend):
         lso = state.extra["last_stable_obs"]
         env._last_stable_obs = None if lso is None else np.array(lso, copy=True)
         env._did_see_sim_exception = state.extra["did_see_sim_exception"]
+
+    def goal_distances(self, task: str, seed: int, states: np.ndarray) -> tuple[np.ndarray, float]:
+        # the task's own evaluate_state on each restored state: its goal distance (``goal_distance``, the value its
+        # success flag thresholds) and the task's success radius; every quick dataset frame's flag equals
+        # ``distance <= radius`` (tests/test_judges.py)
+        self.reset(task, seed)
+        env = self.raw_env
+        expected = mujoco.mj_stateSize(env.model, _STATE_SPEC)
+        states = np.asarray(states, dtype=np.float64)
+        if states.ndim != 2 or states.shape[1] != expected:
+            raise ValueError(f"metaworld: states of {task} have shape {states.shape}, expected (N, {expected})")
+        out = np.empty(len(states))
+        for i, physics in enumerate(states):
+            mujoco.mj_setState(env.model, env.data, physics, _STATE_SPEC)
+            _forward_keeping_state(env)
+            obs = env._get_obs()
+            _, info = env.evaluate_state(obs, np.zeros(4, dtype=np.float32))
+            out[i] = goal_distance(env, obs, info)
+        self.reset(task, seed)  # leave the simulator at a clean reset, not at the last restored state
+        return out, float(self.task_spec(task).success_radius)
 
     # ---- actions -----------------------------------------------------------------------------------------
     def action_bounds(self, task: str | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -42,8 +42,12 @@ from harness.judges import JudgeError, SuccessJudge
 from harness.judges.evaluation import SplitFrames, binary_summary, fit_temperature, load_split_frames
 from harness.training import config_changes
 
-#: the checkpoint directory's model key: ``checkpoint_dir(JUDGE_MODEL, profile, recipe_hash)``
+#: the checkpoint directory's model key: ``checkpoint_dir(JUDGE_MODEL, profile, recipe_hash)`` (the predicate
+#: judge's is ``judge_model_key``'s, so both can be kept and compared)
 JUDGE_MODEL = "success-judge"
+#: the predicate judge regresses log(d / r), clipped to this many e-folds either side of the success radius: far
+#: from the boundary only the sign matters
+LOG_RATIO_CLIP = 3.0
 WEIGHTS = "judge"  # the checkpoint stem (harness.checkpoints)
 TRAIN_CONFIG = "train_config.json"
 CALIBRATION = "calibration.json"
@@ -69,25 +73,42 @@ def torch_threads(n: int):
         torch.set_num_threads(before)
 
 
+def judge_model_key(cfg: JudgeConfig) -> str:
+    """The checkpoint key of the judge ``cfg`` trains: ``success-judge`` for the classifier, with the target
+    appended for any other (``success-judge-goal-distance``)."""
+    return JUDGE_MODEL if cfg.target == "success" else f"{JUDGE_MODEL}-{cfg.target}"
+
+
 def judge_checkpoint_dir(profile: Profile, reader: DatasetReader) -> Path:
     from harness.paths import checkpoint_dir
 
-    return checkpoint_dir(JUDGE_MODEL, profile.name, reader.recipe_hash)
+    return checkpoint_dir(judge_model_key(profile.judge), profile.name, reader.recipe_hash)
+
+
+def judge_name(target: str, view: str) -> str:
+    """What tables call the judge: ``classifier (corner)``, or ``predicate (corner)`` for the goal-distance one."""
+    return f"{'classifier' if target == 'success' else 'predicate'} ({view})"
 
 
 class FrameSuccessClassifier(SuccessJudge):
-    """A trained success classifier of one view (load it with ``FrameSuccessClassifier.load(directory)``)."""
+    """A trained success judge of one view (load it with ``FrameSuccessClassifier.load(directory)``): the
+    classifier, or with ``target = "goal-distance"`` the predicate judge, whose network regresses log(d / r) and
+    whose logit is its negation (so ``p >= 0.5`` is exactly the predicate ``d <= r`` on the distance it reads)."""
 
     kind = "frame-success-classifier"
 
     def __init__(self, net, vocabulary: list[str], view: str, resolution: int, temperature: float,
-                 weights_sha256: str = "", directory: Path | None = None, threads: int = 0) -> None:
+                 weights_sha256: str = "", directory: Path | None = None, threads: int = 0,
+                 target: str = "success") -> None:
         self.net = net.eval()
         self.vocabulary = list(vocabulary)
         self._index = {s: i for i, s in enumerate(self.vocabulary)}
         self.view = view
         self.views = (view,)
-        self.name = f"classifier ({view})"
+        self.target = target
+        if target != "success":
+            self.kind = "frame-goal-distance-regressor"
+        self.name = judge_name(target, view)
         self.resolution = int(resolution)
         self.temperature = float(temperature)
         self.weights_sha256 = weights_sha256
@@ -117,7 +138,7 @@ class FrameSuccessClassifier(SuccessJudge):
             raise CheckpointError(f"{directory / CALIBRATION}: expected a positive 'temperature', got "
                                   f"{calibration.get('temperature')!r}")
         return cls(net, meta["vocabulary"], meta["view"], meta["resolution"], calibration["temperature"],
-                   sha256_file(directory / (WEIGHTS + ".safetensors")), directory, cfg.threads)
+                   sha256_file(directory / (WEIGHTS + ".safetensors")), directory, cfg.threads, cfg.target)
 
     # ---- judging ---------------------------------------------------------------------------------------------
     def instruction_ids(self, instructions: list[str]) -> np.ndarray:
@@ -129,7 +150,12 @@ class FrameSuccessClassifier(SuccessJudge):
         return np.array([self._index[s] for s in instructions], dtype=np.int64)
 
     def logits(self, frames: np.ndarray, instructions: list[str]) -> np.ndarray:
-        """Uncalibrated logits float64 ``(B,)`` of uint8 frames ``(B, H, W, 3)`` of the judge's view."""
+        """Uncalibrated logits float64 ``(B,)`` of uint8 frames ``(B, H, W, 3)`` of the judge's view (the predicate
+        judge's: −log(d / r) as it reads it, positive inside the success radius)."""
+        return self.network_outputs(frames, instructions) * (1.0 if self.target == "success" else -1.0)
+
+    def network_outputs(self, frames: np.ndarray, instructions: list[str]) -> np.ndarray:
+        """The network's own outputs float64 ``(B,)``: the classifier's logits, the predicate judge's log(d / r)."""
         import torch
 
         if frames.shape[1:3] != (self.resolution, self.resolution):
@@ -184,7 +210,7 @@ def _read_json(path: Path) -> dict:
 def check_recorded_config(cfg: JudgeConfig, directory: Path) -> None:
     """Refuse, by key, a checkpoint trained under other ``[judge]`` values than ``cfg`` (outside the budgets)."""
     path = Path(directory) / TRAIN_CONFIG
-    recorded = _read_json(path)
+    recorded = {"target": "success", **_read_json(path)}  # judges trained before there was a choice classify
     current = json.loads(json.dumps(cfg.to_json()))  # as JSON reads it back (tuples become lists)
     detail = config_changes(current, recorded, RESUMABLE_KEYS)
     if detail:
@@ -238,6 +264,21 @@ def random_shift(frames: np.ndarray, pixels: int, rng: np.random.Generator) -> n
     return np.stack([padded[i, dy[i]:dy[i] + h, dx[i]:dx[i] + w] for i in range(n)])
 
 
+def _predicate_env(cfg: JudgeConfig, reader: DatasetReader):
+    """The dataset's simulator, for the predicate judge's targets (None for the classifier); refused by name on a
+    dataset without one."""
+    if cfg.target == "success":
+        return None
+    from harness.envs import make_env
+
+    env = make_env(reader.config["env"], resolution=reader.resolution, views=reader.views)
+    if not env.simulates:
+        env.close()
+        raise JudgeError(f"{reader.root}: the predicate judge reads its targets from the simulator, and this "
+                         f"dataset's platform {reader.config['env']!r} has none; use [judge] target = \"success\"")
+    return env
+
+
 def train_success_judge(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume: bool = True,
                         show_progress: bool = True, say=print, device: str = "cpu") -> dict:
     """Train (or resume) the judge into ``out`` on ``device`` and fit its temperature; returns a summary. Does
@@ -269,7 +310,12 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
     if stride > 1:
         say(f"success judge: the train split's frames exceed the frame cache; keeping one frame in {stride} and "
             "every final frame")
-    data = load_split_frames(reader, train_refs, view, stride)
+    env = _predicate_env(cfg, reader)
+    try:
+        data = load_split_frames(reader, train_refs, view, stride, env=env, clip=LOG_RATIO_CLIP)
+    finally:
+        if env is not None:
+            env.close()
     if not data.success.any() or data.success.all():
         which = "no successful" if not data.success.any() else "only successful"
         raise JudgeError(f"{reader.root}: the train split's {view!r} frames are {which} frames (simulator flag); "
@@ -312,10 +358,15 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
             break
         pick = sampler.draw(rng, cfg.batch_size)
         x = torch.from_numpy(random_shift(data.frames[pick], cfg.shift_pixels, rng)).to(device)
-        y = torch.from_numpy(data.success[pick].astype(np.float32)).to(device)
         for g in opt.param_groups:
             g["lr"] = warmup_cosine(cfg.lr, step, warmup, budget_fraction(step, cfg.steps, elapsed, cfg.seconds))
-        loss = torch.nn.functional.binary_cross_entropy_with_logits(net(x, torch.from_numpy(ids[pick]).to(device)), y)
+        out_ = net(x, torch.from_numpy(ids[pick]).to(device))
+        if cfg.target == "success":
+            y = torch.from_numpy(data.success[pick].astype(np.float32)).to(device)
+            loss = torch.nn.functional.binary_cross_entropy_with_logits(out_, y)
+        else:  # the predicate judge: the distance to the goal, in units of the success radius, on a log scale
+            y = torch.from_numpy(data.goal_log_ratio[pick].astype(np.float32)).to(device)
+            loss = torch.nn.functional.smooth_l1_loss(out_, y)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -333,7 +384,8 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
     # temperature on the val split, its frames weighted as a training batch draws them (class-balanced, final
     # frames at final_frame_share): the network's 50/50 prior is kept, which is the judging setting (final frames
     # of D_succ and D_fail), and only its over- or under-confidence is corrected
-    judge = FrameSuccessClassifier(net, vocabulary, view, reader.resolution, 1.0, threads=cfg.threads)
+    judge = FrameSuccessClassifier(net, vocabulary, view, reader.resolution, 1.0, threads=cfg.threads,
+                                   target=cfg.target)
     val_refs = sorted(reader.episodes(split="val"), key=lambda r: r.episode_id)
     calibration: dict = {"temperature": 1.0, "fitted_on": None, "val_episodes": len(val_refs)}
     val = load_split_frames(reader, val_refs, view) if val_refs else None
@@ -377,7 +429,7 @@ def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, sho
 
         shutil.rmtree(out)
     if not is_trained(out) and not restart:  # a fresh machine: the repository's own judge for this dataset, if any
-        use_shipped(JUDGE_MODEL, profile.name, reader.recipe_hash, out, say)
+        use_shipped(judge_model_key(profile.judge), profile.name, reader.recipe_hash, out, say)
     if not is_trained(out):
         say(f"success judge: no finished checkpoint for profile {profile.name} and dataset recipe {reader.recipe_hash}; "
             f"training one into {out} (at most {profile.judge.steps} updates or {profile.judge.seconds:.0f} s)")
@@ -385,7 +437,7 @@ def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, sho
         t0 = time.time()
         summary = train_success_judge(profile.judge, reader, view, out, resume=True, show_progress=show_progress,
                                       say=say, device=device)
-        write_json(out / COMPLETE, {"model": JUDGE_MODEL, "profile": profile.name,
+        write_json(out / COMPLETE, {"model": judge_model_key(profile.judge), "profile": profile.name,
                                     "recipe_hash": reader.recipe_hash,
                                     "seconds_this_call": round(time.time() - t0, 2), **summary})
         say(f"success judge: trained in {time.time() - t0:.0f} s ({summary['steps']} updates, stopped by "

@@ -97,13 +97,33 @@ class SplitFrames:
     instructions: list[str]  # one per frame
     tasks: list[str]  # one per frame
     episodes: int
+    #: float64 (N,): log(d / r) of the distance d the task's success predicate thresholds at radius r, read from
+    #: the simulator at each frame's recorded state (``load_split_frames(..., env=...)``); None when not asked for
+    goal_log_ratio: np.ndarray | None = None
 
 
-def load_split_frames(reader: DatasetReader, refs: list[EpisodeRef], view: str, stride: int = 1) -> SplitFrames:
+def goal_log_ratios(env, ref: EpisodeRef, states: np.ndarray, success: np.ndarray, clip: float) -> np.ndarray:
+    """log(d / r) at each of an episode's recorded ``states`` (``env.goal_distances``), clipped to ±``clip``; a
+    ``JudgeError`` where ``d <= r`` disagrees with the recorded success flag (the predicate would not be the
+    simulator's)."""
+    from harness.judges import JudgeError
+
+    d, r = env.goal_distances(ref.task, ref.seed, states)
+    inside = d <= r
+    if not np.array_equal(inside, np.asarray(success, bool)):
+        t = int(np.flatnonzero(inside != success)[0])
+        raise JudgeError(f"episode {ref.episode_id} ({ref.task}): frame {t} has goal distance {d[t]:.4f} against "
+                         f"radius {r:.4f} but success flag {bool(success[t])}; expected the distance under the "
+                         "radius exactly where the simulator reports success")
+    return np.clip(np.log(np.maximum(d, r * np.exp(-clip)) / r), -clip, clip)
+
+
+def load_split_frames(reader: DatasetReader, refs: list[EpisodeRef], view: str, stride: int = 1, env=None,
+                      clip: float = 3.0) -> SplitFrames:
     """Every frame of ``view`` of the episodes ``refs``, in order, with their labels; with ``stride`` k, every
     k-th frame of each episode and always its final one (the frame a rollout is judged on), thinned as each
-    episode is read."""
-    frames, success, final, instructions, tasks = [], [], [], [], []
+    episode is read. With ``env`` (the dataset's simulator backend), also each frame's ``goal_log_ratio``."""
+    frames, success, final, instructions, tasks, ratios = [], [], [], [], [], []
     for ref in refs:
         ep = reader.load_episode(ref, views=(view,))
         n = len(ep.sim_success)
@@ -113,11 +133,14 @@ def load_split_frames(reader: DatasetReader, refs: list[EpisodeRef], view: str, 
         final.append(keep == n - 1)
         instructions += [ep.instruction] * len(keep)
         tasks += [ref.task] * len(keep)
+        if env is not None:
+            ratios.append(goal_log_ratios(env, ref, ep.states[keep], success[-1], clip))
     res = reader.resolution
     return SplitFrames(frames=np.concatenate(frames) if frames else np.zeros((0, res, res, 3), np.uint8),
                        success=np.concatenate(success) if success else np.zeros(0, bool),
                        final=np.concatenate(final) if final else np.zeros(0, bool),
-                       instructions=instructions, tasks=tasks, episodes=len(refs))
+                       instructions=instructions, tasks=tasks, episodes=len(refs),
+                       goal_log_ratio=(np.concatenate(ratios) if ratios else np.zeros(0)) if env is not None else None)
 
 
 def evaluate_judge(judge, reader: DatasetReader, split: str, view: str, batch_size: int = 256) -> dict:
