@@ -1,12 +1,12 @@
 """Where the success judges fail on the learned policies' real final frames: the distance they would have to read.
 
-    .venv/bin/python benchmarks/judge_on_policy_finals.py --profile-file TOML [--out NAME]
+    .venv/bin/python benchmarks/judge_on_policy_finals.py --judge KEY=VALUE ... [--out NAME]
 
 The policies' real episodes (the policy-evaluation cache: actions and final third-person frame per episode) are
 replayed in the simulator to their final state, where the task's goal distance d and radius r give the truth of
-the success predicate. Both judges read the kept final frame: the classifier of the quick profile and the judge
-the profile file names (the predicate judge, ``[judge] target = "goal-distance"``), whose log(d / r) reading is
-compared with the true one. Per task: real success, each judge's success calls and accuracy, the share of
+the success predicate. Both judges read the kept final frame: the quick profile's (``quick``) and the quick profile's
+with the ``--judge`` changes (``this``, ``benchmarks/judge_variants.py``); where that one is a predicate judge (``[judge] target = "goal-distance"``), its
+log(d / r) reading is compared with the true one. Per task: real success, each judge's success calls and accuracy, the share of
 near misses (r < d <= 2r) and the predicate judge's error in log(d / r). Writes benchmarks/results/NAME.json.
 """
 
@@ -27,21 +27,23 @@ from harness.judges.classifier import LOG_RATIO_CLIP, ensure_success_judge
 from harness.paths import default_cache
 from harness.runner import ensure_dataset, third_person_view
 
+from judge_variants import quick_with_judge
+
 RESULTS = Path(__file__).resolve().parent / "results"
 EPISODE = re.compile(r"(?P<task>.+)__seed-(?P<seed>\d+)\.npz")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile-file", type=Path, required=True)
+    ap.add_argument("--judge", action="append", default=[], metavar="KEY=VALUE", help="a [judge] key of 'this' judge")
     ap.add_argument("--out", default="judge_on_policy_finals_quick")
     args = ap.parse_args()
-    classifier_profile = load_profile("quick")
-    predicate_profile = load_profile("quick", args.profile_file)
-    reader = DatasetReader(ensure_dataset(classifier_profile, None, None, False, print))
+    quick_profile = load_profile("quick")
+    this_profile = quick_with_judge(args.judge)
+    reader = DatasetReader(ensure_dataset(quick_profile, None, None, False, print))
     view = third_person_view(reader)
-    judges = {"classifier": ensure_success_judge(classifier_profile, reader, view, show_progress=False),
-              "predicate": ensure_success_judge(predicate_profile, reader, view, show_progress=False)}
+    judges = {"quick": ensure_success_judge(quick_profile, reader, view, show_progress=False),
+              "this": ensure_success_judge(this_profile, reader, view, show_progress=False)}
     root = default_cache() / "policy-real" / reader.recipe_hash
     instruction = {ref.task: reader.load_episode(ref, views=()).instruction for ref in reader.episodes(split="test")}
     rows = []
@@ -68,7 +70,8 @@ def main() -> None:
         p = judge.success_probability(frames, instr)
         for r, q in zip(rows, p):
             r[f"{name}_success"] = bool(q >= 0.5)
-    read = judges["predicate"].network_outputs(frames[view], instr)
+    predicate = judges["this"].target != "success"
+    read = judges["this"].network_outputs(frames[view], instr) if predicate else np.full(len(rows), np.nan)
     for r, y in zip(rows, read):
         r["predicate_log_ratio"] = float(y)
         r["true_log_ratio"] = float(np.clip(np.log(max(r["d_over_r"], np.exp(-LOG_RATIO_CLIP))), -LOG_RATIO_CLIP,
@@ -93,13 +96,14 @@ def main() -> None:
                          "false_positives": int(np.sum(said & ~y)), "false_negatives": int(np.sum(~said & y))}
         return out
 
-    doc = {"judges": {k: j.identity() for k, j in judges.items()}, "dataset": reader.recipe_hash,
+    doc = {"judges": {k: {**j.identity(), "judge_overrides": args.judge if k == "this" else []}
+                      for k, j in judges.items()}, "dataset": reader.recipe_hash,
            "per_task": {t: stats(rs) for t, rs in sorted(by_task.items())}}
     (RESULTS / f"{args.out}.json").write_text(json.dumps(doc, indent=1) + "\n")
     for t, s in doc["per_task"].items():
-        print(f"{t:26s} real {s['real_success']:.2f} near {s['near_miss_share']:.2f} | classifier "
-              f"{s['classifier']['called_success']:.2f} acc {s['classifier']['accuracy']:.2f} | predicate "
-              f"{s['predicate']['called_success']:.2f} acc {s['predicate']['accuracy']:.2f}, log-ratio error "
+        print(f"{t:26s} real {s['real_success']:.2f} near {s['near_miss_share']:.2f} | quick "
+              f"{s['quick']['called_success']:.2f} acc {s['quick']['accuracy']:.2f} | this "
+              f"{s['this']['called_success']:.2f} acc {s['this']['accuracy']:.2f}, log-ratio error "
               f"{s['predicate_log_ratio_error_mean']:+.2f} (|median| {s['predicate_log_ratio_error_abs_median']:.2f})"
               f" | frames match {s['frames_match_replay']:.2f}")
 

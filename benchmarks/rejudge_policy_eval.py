@@ -1,10 +1,10 @@
 """The rankings of a finished policy-eval run under another common judge, from the final frames it kept.
 
-    .venv/bin/python benchmarks/rejudge_policy_eval.py RUN_DIR --profile-file TOML --out NAME
+    .venv/bin/python benchmarks/rejudge_policy_eval.py RUN_DIR --judge KEY=VALUE ... --out NAME
 
 A policy-eval run keeps every imagined rollout's final third-person frame (``imagined/<model>/<policy>/...npz``),
 so a second judge can be compared with the run's own common judge without imagining anything again. The judge
-is the one the profile file's ``[judge]`` table names (trained by ``harness judge --profile-file TOML`` first);
+is the quick profile's with the ``--judge`` changes (``benchmarks/judge_variants.py``; trained on first use);
 each record's ``common_judge_*`` fields are replaced by its verdicts and the ranking entries are computed by the
 suite's own ``ranking_metrics``, for the run's judge and for this one. Writes
 ``benchmarks/results/NAME.json``: per model, both judges' r (Fisher-z interval), permutation p, Spearman ρ,
@@ -21,12 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.config import load_profile
 from harness.data.reader import DatasetReader
 from harness.judges.classifier import ensure_success_judge
 from harness.policy_eval.runner import imagined_dir, read_episode_npz
 from harness.runner import EPISODES, EpisodeLog, ensure_dataset, third_person_view
 from harness.suites.policy_eval import COMMON_JUDGE, policy_order, ranking_metrics
+
+from judge_variants import quick_with_judge
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SHOWN = ("pearson_r", "pearson_r_fisher_z", "permutation_p", "spearman_rho", "kendall_tau", "mmrv", "mmrv_sign",
@@ -48,12 +49,11 @@ def summary(entries: dict, policies: list[str]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
-    ap.add_argument("--profile-file", type=Path, required=True, help="a profile whose [judge] table names the judge")
-    ap.add_argument("--profile", default="quick")
+    ap.add_argument("--judge", action="append", default=[], metavar="KEY=VALUE", help="a [judge] key of the judge")
     ap.add_argument("--out", required=True, help="results file stem under benchmarks/results/")
     args = ap.parse_args()
 
-    prof = load_profile(args.profile, args.profile_file)
+    prof = quick_with_judge(args.judge)
     reader = DatasetReader(ensure_dataset(prof, None, None, False, print))
     view = third_person_view(reader)
     judge = ensure_success_judge(prof, reader, view, show_progress=False)
@@ -61,7 +61,7 @@ def main() -> None:
     by_model: dict[str, list[dict]] = defaultdict(list)
     for r in records:
         by_model[r["model"]].append(r)
-    doc = {"run_dir": str(args.run_dir), "judge": judge.identity(),
+    doc = {"run_dir": str(args.run_dir), "judge": judge.identity(), "judge_overrides": args.judge,
            "run_judge": next((r["common_judge"] for r in records if "common_judge" in r), None),
            "git_hash": subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip(),
            "models": {}}

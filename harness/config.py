@@ -149,6 +149,10 @@ class JudgeConfig:
     # rollout is judged on its final frame, so those frames weigh more than their count in the data
     final_frame_share: float = 0.25
     shift_pixels: int = 2  # random translation of training frames, up to this many pixels
+    # simulator rollouts of each of the profile's learned policies on this many train-split seeds a task, added to
+    # the training frames at every chunk boundary (harness/judges/policy_frames.py: the policies' own near misses
+    # and shortcuts, which the dataset's experts and scripted failures lack); 0: the dataset's frames only
+    policy_episodes: int = 0
     checkpoint_every: int = 200  # updates between resumable checkpoints
     seed: int = 0
     # torch CPU threads while the judge trains or judges (0: torch's default). Its convolutions are small: on a
@@ -169,6 +173,7 @@ class JudgeConfig:
             (self.seconds > 0, "seconds", "> 0"),
             (0.0 <= self.final_frame_share <= 1.0, "final_frame_share", "in [0, 1]"),
             (self.shift_pixels >= 0, "shift_pixels", ">= 0"),
+            (self.policy_episodes >= 0, "policy_episodes", ">= 0 (0: the dataset's frames only)"),
             (self.checkpoint_every >= 1, "checkpoint_every", ">= 1"),
             (self.threads >= 0, "threads", ">= 0 (0: torch's default)"),
         ]

@@ -319,7 +319,8 @@ def test_a_judge_trained_before_the_target_existed_is_a_classifier(tmp_path):
     from harness.judges import classifier
 
     cfg = load_profile("smoke").judge
-    recorded = {k: v for k, v in json.loads(json.dumps(cfg.to_json())).items() if k != "target"}
+    recorded = {k: v for k, v in json.loads(json.dumps(cfg.to_json())).items()
+                if k not in ("target", "policy_episodes")}
     (tmp_path / classifier.TRAIN_CONFIG).write_text(json.dumps(recorded))
     classifier.check_recorded_config(cfg, tmp_path)  # accepted: it classified
     with pytest.raises(CheckpointError, match="target: 'success' -> 'goal-distance'"):

@@ -304,3 +304,34 @@ def test_a_run_directory_gains_models_but_keeps_the_ones_it_has(tmp_path):
         _check_run_dir(tmp_path, retrained, overwrite=False)
     with pytest.raises(ConfigError, match="different suite"):
         _check_run_dir(tmp_path, {**fp, "suite": "policy-replay"}, overwrite=False)
+
+
+def test_the_judge_learns_from_the_policies_rollouts_on_train_seeds(trained, smoke_profile):
+    """[judge] policy_episodes: each learned policy rolled out on train-split seeds (never the test seeds it is
+    evaluated on), a frame at every chunk boundary, labelled by the simulator; the judge keeps its own checkpoint."""
+    import dataclasses
+
+    from harness.envs import make_env
+    from harness.judges import JudgeError
+    from harness.judges.classifier import ensure_success_judge
+    from harness.judges.policy_frames import policy_rollout_frames, train_seeds
+
+    reader, root, ids, _ = trained
+    seeds = train_seeds(reader, 1)
+    test_seeds = {(r.task, r.seed) for r in reader.episodes(split="test")}
+    assert set(seeds) == {r.task for r in reader.episodes()} and all(len(s) == 1 for s in seeds.values())
+    assert not {(t, s) for t, ss in seeds.items() for s in ss} & test_seeds
+    with make_env("metaworld", resolution=reader.resolution, views=reader.views) as env:
+        got = policy_rollout_frames(reader, [root / ids[0], root / ids[1]], 1, 40, "corner", env, goal=True,
+                                    clip=3.0, say=lambda *_: None)
+        with pytest.raises(JudgeError, match="no policy is trained"):
+            policy_rollout_frames(reader, [], 1, 40, "corner", env, goal=False, clip=3.0)
+    episodes = 2 * len(seeds)  # two policies, one seed a task
+    assert got.episodes == episodes and got.final.sum() == episodes
+    assert len(got.success) == episodes * (40 // 4 + 1)  # o_0 and every chunk boundary up to 40 steps
+    assert got.frames.shape[1:] == (reader.resolution, reader.resolution, 3)
+    np.testing.assert_array_equal(got.goal_log_ratio <= 0, got.success)
+
+    profile = dataclasses.replace(smoke_profile, judge=dataclasses.replace(smoke_profile.judge, policy_episodes=1))
+    judge = ensure_success_judge(profile, reader, "corner", show_progress=False, say=lambda *_: None)
+    assert judge.name == "classifier (corner)" and judge.directory.parent.name == "success-judge-with-policies"

@@ -54,6 +54,8 @@ CALIBRATION = "calibration.json"
 SUMMARY = "train_summary.json"
 #: ``[judge]`` keys a resumed (or reused) training may differ in: budgets only; every other key shapes the weights
 RESUMABLE_KEYS = frozenset({"steps", "seconds", "checkpoint_every", "threads"})
+#: ``[judge]`` keys added after judges were trained and shipped, with the value such a judge was trained under
+ADDED_KEYS = {"target": "success", "policy_episodes": 0}
 LOGIT_BATCH = 256  # frames per forward pass at inference
 
 
@@ -74,9 +76,11 @@ def torch_threads(n: int):
 
 
 def judge_model_key(cfg: JudgeConfig) -> str:
-    """The checkpoint key of the judge ``cfg`` trains: ``success-judge`` for the classifier, with the target
-    appended for any other (``success-judge-goal-distance``)."""
-    return JUDGE_MODEL if cfg.target == "success" else f"{JUDGE_MODEL}-{cfg.target}"
+    """The checkpoint key of the judge ``cfg`` trains: ``success-judge`` for the classifier of the dataset's frames,
+    with the target appended for another (``success-judge-goal-distance``) and ``-with-policies`` when it also
+    learns from the policies' rollouts, so that each kind keeps its own checkpoint and they can be compared."""
+    return (JUDGE_MODEL + ("" if cfg.target == "success" else f"-{cfg.target}")
+            + ("-with-policies" if cfg.policy_episodes else ""))
 
 
 def judge_checkpoint_dir(profile: Profile, reader: DatasetReader) -> Path:
@@ -210,7 +214,7 @@ def _read_json(path: Path) -> dict:
 def check_recorded_config(cfg: JudgeConfig, directory: Path) -> None:
     """Refuse, by key, a checkpoint trained under other ``[judge]`` values than ``cfg`` (outside the budgets)."""
     path = Path(directory) / TRAIN_CONFIG
-    recorded = {"target": "success", **_read_json(path)}  # judges trained before there was a choice classify
+    recorded = {**ADDED_KEYS, **_read_json(path)}
     current = json.loads(json.dumps(cfg.to_json()))  # as JSON reads it back (tuples become lists)
     detail = config_changes(current, recorded, RESUMABLE_KEYS)
     if detail:
@@ -264,31 +268,46 @@ def random_shift(frames: np.ndarray, pixels: int, rng: np.random.Generator) -> n
     return np.stack([padded[i, dy[i]:dy[i] + h, dx[i]:dx[i] + w] for i in range(n)])
 
 
-def _predicate_env(cfg: JudgeConfig, reader: DatasetReader):
-    """The dataset's simulator, for the predicate judge's targets (None for the classifier); refused by name on a
-    dataset without one."""
-    if cfg.target == "success":
+def _simulator(cfg: JudgeConfig, reader: DatasetReader):
+    """The dataset's simulator, for the predicate judge's targets and the policies' rollouts (None when the judge
+    needs neither); refused by name on a dataset without one."""
+    if cfg.target == "success" and not cfg.policy_episodes:
         return None
     from harness.envs import make_env
 
     env = make_env(reader.config["env"], resolution=reader.resolution, views=reader.views)
     if not env.simulates:
         env.close()
-        raise JudgeError(f"{reader.root}: the predicate judge reads its targets from the simulator, and this "
-                         f"dataset's platform {reader.config['env']!r} has none; use [judge] target = \"success\"")
+        raise JudgeError(f"{reader.root}: the judge's goal distances and policy rollouts come from the simulator, and "
+                         f"this dataset's platform {reader.config['env']!r} has none; use [judge] target = "
+                         "\"success\" and policy_episodes = 0")
     return env
 
 
+def _policy_dirs(profile: Profile, reader: DatasetReader) -> list[Path]:
+    """The checkpoint folders of the profile's trained learned policies, when its judge learns from their
+    rollouts (``[judge] policy_episodes``); else none."""
+    if not profile.judge.policy_episodes:
+        return []
+    from harness.policies.learned import policy_root, trained_policy_ids
+
+    root = policy_root(profile.name, reader.recipe_hash)
+    return [root / p for p in trained_policy_ids(root)]
+
+
 def train_success_judge(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume: bool = True,
-                        show_progress: bool = True, say=print, device: str = "cpu") -> dict:
+                        show_progress: bool = True, say=print, device: str = "cpu", policy_dirs=(),
+                        policy_max_steps: int = 0) -> dict:
     """Train (or resume) the judge into ``out`` on ``device`` and fit its temperature; returns a summary. Does
-    not write ``complete.json`` (``ensure_success_judge`` does, once this returns)."""
+    not write ``complete.json`` (``ensure_success_judge`` does, once this returns). With ``[judge]
+    policy_episodes``, the policies in ``policy_dirs`` are rolled out for up to ``policy_max_steps`` steps."""
     with torch_threads(cfg.threads):
-        return _train(cfg, reader, view, out, resume, show_progress, say, device)
+        return _train(cfg, reader, view, out, resume, show_progress, say, device, list(policy_dirs),
+                      policy_max_steps)
 
 
 def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume: bool, show_progress: bool,
-           say, device: str = "cpu") -> dict:
+           say, device: str = "cpu", policy_dirs: list | None = None, policy_max_steps: int = 0) -> dict:
     import torch
     from tqdm import tqdm
 
@@ -310,9 +329,18 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
     if stride > 1:
         say(f"success judge: the train split's frames exceed the frame cache; keeping one frame in {stride} and "
             "every final frame")
-    env = _predicate_env(cfg, reader)
+    env = _simulator(cfg, reader)
     try:
-        data = load_split_frames(reader, train_refs, view, stride, env=env, clip=LOG_RATIO_CLIP)
+        data = load_split_frames(reader, train_refs, view, stride, env=env if cfg.target != "success" else None,
+                                 clip=LOG_RATIO_CLIP)
+        if cfg.policy_episodes:
+            from harness.judges.policy_frames import joined, policy_rollout_frames
+
+            extra = policy_rollout_frames(reader, list(policy_dirs or ()), cfg.policy_episodes, policy_max_steps,
+                                          view, env, cfg.target != "success", LOG_RATIO_CLIP, say)
+            say(f"success judge: {len(extra.success)} frames of {extra.episodes} policy rollouts added to the "
+                f"{len(data.success)} dataset frames")
+            data = joined(data, extra)
     finally:
         if env is not None:
             env.close()
@@ -436,7 +464,8 @@ def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, sho
         (out / COMPLETE).unlink(missing_ok=True)
         t0 = time.time()
         summary = train_success_judge(profile.judge, reader, view, out, resume=True, show_progress=show_progress,
-                                      say=say, device=device)
+                                      say=say, device=device, policy_dirs=_policy_dirs(profile, reader),
+                                      policy_max_steps=profile.policies.max_steps)
         write_json(out / COMPLETE, {"model": judge_model_key(profile.judge), "profile": profile.name,
                                     "recipe_hash": reader.recipe_hash,
                                     "seconds_this_call": round(time.time() - t0, 2), **summary})
