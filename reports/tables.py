@@ -264,10 +264,16 @@ def controllability_tables(result: RunResult) -> list[Table]:
 
 def judge_description(name: str) -> str:
     """What a success judge named ``name`` is, for a table's note (results.json records only its name)."""
+    rollouts = (" and on the learned policies' own simulator rollouts on train-split seeds"
+                if "; policy rollouts)" in name else "")
     if name.startswith("classifier ("):  # harness.judges.classifier.FrameSuccessClassifier
         return ("the harness's success judge, a classifier trained on this dataset's train-split frames of that view "
-                "with the simulator's success flag, applied to the final imagined frame (its held-out accuracy and "
-                "calibration: `harness judge`).")
+                f"with the simulator's success flag{rollouts}, applied to the final imagined frame (its held-out "
+                "accuracy and calibration: `harness judge`).")
+    if name.startswith("predicate ("):  # the same class with [judge] target = "goal-distance"
+        return ("the harness's predicate judge: it reads the task's goal distance from the final imagined frame "
+                f"(trained on this dataset's train-split frames{rollouts}, the distances from the simulator's states) "
+                "and applies the task's success radius.")
     return "a success judge applied to the final imagined frame, for a model without a progress output."
 
 

@@ -334,4 +334,5 @@ def test_the_judge_learns_from_the_policies_rollouts_on_train_seeds(trained, smo
 
     profile = dataclasses.replace(smoke_profile, judge=dataclasses.replace(smoke_profile.judge, policy_episodes=1))
     judge = ensure_success_judge(profile, reader, "corner", show_progress=False, say=lambda *_: None)
-    assert judge.name == "classifier (corner)" and judge.directory.parent.name == "success-judge-with-policies"
+    assert judge.name == "classifier (corner; policy rollouts)"
+    assert judge.directory.parent.name == "success-judge-with-policies"

@@ -135,11 +135,15 @@ def test_the_shipped_quick_baseline_checkpoints_verify_load_and_are_the_quick_re
 def test_the_shipped_quick_success_judge_verifies_and_loads():
     from harness.judges.classifier import FrameSuccessClassifier
 
-    (shipped,) = rc.shipped_for("success-judge", "quick")
+    from harness.config import load_profile
+    from harness.judges.classifier import judge_model_key
+
+    key = judge_model_key(load_profile("quick").judge)  # the quick profile's judge is the shipped one
+    (shipped,) = rc.shipped_for(key, "quick")
     prov = rc.verify(shipped)
     assert prov["command"] == "harness judge --profile quick" and prov["git_hash"] and prov["minutes"] > 0
     judge = FrameSuccessClassifier.load(shipped)
-    assert judge.name
+    assert judge.name == "classifier (corner; policy rollouts)"
 
 
 def test_every_shipped_quick_checkpoint_is_of_the_quick_recipe_with_its_dataset_record():
@@ -154,7 +158,7 @@ def test_every_shipped_quick_checkpoint_is_of_the_quick_recipe_with_its_dataset_
     for content, record in records.items():
         assert len(record["episodes"]) == 300 and content_hash(record["episodes"]) == content
     used = set()
-    for model in ("dworldeval", "worldgym", "ctrlworld", "worldeval", "success-judge"):
+    for model in ("dworldeval", "worldgym", "ctrlworld", "worldeval", "success-judge-with-policies"):
         (shipped,) = rc.shipped_for(model, "quick")
         prov = rc.verify(shipped, recipe)
         assert prov["dataset_content_hash"] in records, model

@@ -15,12 +15,13 @@ the ground-truth frames of the dataset's **train** split, labelled with the simu
   final frames the suites judge, D_succ beside D_fail) and only over- or under-confidence is corrected. Without
   val episodes of both kinds T = 1, and ``calibration.json`` says it was not fitted.
 
-Checkpoint directory ``harness.paths.checkpoint_dir("success-judge", profile, dataset recipe hash)``:
+Checkpoint directory ``harness.paths.checkpoint_dir(judge_model_key(cfg), profile, dataset recipe hash)``
+(``success-judge``, with ``-goal-distance`` and ``-with-policies`` for the other kinds):
 ``judge.safetensors`` / ``judge.optim.safetensors`` / ``judge.json`` (``harness.checkpoints``: weights, AdamW
 state, vocabulary, view, resolution, progress), ``train_config.json`` (the ``[judge]`` table it was trained
 under), ``calibration.json`` (T and the val numbers), and ``complete.json`` written last, only when training
 finished (``harness.training.COMPLETE``): a killed training is resumed, never mistaken for a finished one. A
-checkpoint shipped in ``adapters/reference_checkpoints/success-judge/`` for the dataset is installed first
+checkpoint shipped in ``adapters/reference_checkpoints/<that key>/`` for the dataset is installed first
 (``harness.reference_checkpoints.use_shipped``), as for the world models.
 
 torch is imported where a network is built, so importing this module stays cheap.
@@ -89,9 +90,11 @@ def judge_checkpoint_dir(profile: Profile, reader: DatasetReader) -> Path:
     return checkpoint_dir(judge_model_key(profile.judge), profile.name, reader.recipe_hash)
 
 
-def judge_name(target: str, view: str) -> str:
-    """What tables call the judge: ``classifier (corner)``, or ``predicate (corner)`` for the goal-distance one."""
-    return f"{'classifier' if target == 'success' else 'predicate'} ({view})"
+def judge_name(target: str, view: str, policy_episodes: int = 0) -> str:
+    """What tables call the judge: ``classifier (corner)``, or ``predicate (corner)`` for the goal-distance one;
+    ``classifier (corner; policy rollouts)`` when it also learned from the policies' rollouts."""
+    kind = "classifier" if target == "success" else "predicate"
+    return f"{kind} ({view}{'; policy rollouts' if policy_episodes else ''})"
 
 
 class FrameSuccessClassifier(SuccessJudge):
@@ -103,7 +106,7 @@ class FrameSuccessClassifier(SuccessJudge):
 
     def __init__(self, net, vocabulary: list[str], view: str, resolution: int, temperature: float,
                  weights_sha256: str = "", directory: Path | None = None, threads: int = 0,
-                 target: str = "success") -> None:
+                 target: str = "success", policy_episodes: int = 0) -> None:
         self.net = net.eval()
         self.vocabulary = list(vocabulary)
         self._index = {s: i for i, s in enumerate(self.vocabulary)}
@@ -112,7 +115,7 @@ class FrameSuccessClassifier(SuccessJudge):
         self.target = target
         if target != "success":
             self.kind = "frame-goal-distance-regressor"
-        self.name = judge_name(target, view)
+        self.name = judge_name(target, view, policy_episodes)
         self.resolution = int(resolution)
         self.temperature = float(temperature)
         self.weights_sha256 = weights_sha256
@@ -142,7 +145,8 @@ class FrameSuccessClassifier(SuccessJudge):
             raise CheckpointError(f"{directory / CALIBRATION}: expected a positive 'temperature', got "
                                   f"{calibration.get('temperature')!r}")
         return cls(net, meta["vocabulary"], meta["view"], meta["resolution"], calibration["temperature"],
-                   sha256_file(directory / (WEIGHTS + ".safetensors")), directory, cfg.threads, cfg.target)
+                   sha256_file(directory / (WEIGHTS + ".safetensors")), directory, cfg.threads, cfg.target,
+                   cfg.policy_episodes)
 
     # ---- judging ---------------------------------------------------------------------------------------------
     def instruction_ids(self, instructions: list[str]) -> np.ndarray:
@@ -284,14 +288,20 @@ def _simulator(cfg: JudgeConfig, reader: DatasetReader):
     return env
 
 
-def _policy_dirs(profile: Profile, reader: DatasetReader) -> list[Path]:
-    """The checkpoint folders of the profile's trained learned policies, when its judge learns from their
-    rollouts (``[judge] policy_episodes``); else none."""
+def _policy_dirs(profile: Profile, reader: DatasetReader, show_progress: bool = True, say=print) -> list[Path]:
+    """The checkpoint folders of the profile's learned policies, when its judge learns from their rollouts
+    (``[judge] policy_episodes``), trained first when there are none (as the policy suites do); else none."""
     if not profile.judge.policy_episodes:
         return []
     from harness.policies.learned import policy_root, trained_policy_ids
 
     root = policy_root(profile.name, reader.recipe_hash)
+    if not trained_policy_ids(root):
+        from harness.policies.training import train_policies
+
+        say(f"success judge: [judge] policy_episodes = {profile.judge.policy_episodes} learns from the learned "
+            f"policies' rollouts, and none is trained for profile {profile.name}; training them first")
+        train_policies(profile, reader, show_progress=show_progress, say=say)
     return [root / p for p in trained_policy_ids(root)]
 
 
@@ -413,7 +423,7 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
     # frames at final_frame_share): the network's 50/50 prior is kept, which is the judging setting (final frames
     # of D_succ and D_fail), and only its over- or under-confidence is corrected
     judge = FrameSuccessClassifier(net, vocabulary, view, reader.resolution, 1.0, threads=cfg.threads,
-                                   target=cfg.target)
+                                   target=cfg.target, policy_episodes=cfg.policy_episodes)
     val_refs = sorted(reader.episodes(split="val"), key=lambda r: r.episode_id)
     calibration: dict = {"temperature": 1.0, "fitted_on": None, "val_episodes": len(val_refs)}
     val = load_split_frames(reader, val_refs, view) if val_refs else None
@@ -464,7 +474,7 @@ def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, sho
         (out / COMPLETE).unlink(missing_ok=True)
         t0 = time.time()
         summary = train_success_judge(profile.judge, reader, view, out, resume=True, show_progress=show_progress,
-                                      say=say, device=device, policy_dirs=_policy_dirs(profile, reader),
+                                      say=say, device=device, policy_dirs=_policy_dirs(profile, reader, show_progress, say),
                                       policy_max_steps=profile.policies.max_steps)
         write_json(out / COMPLETE, {"model": judge_model_key(profile.judge), "profile": profile.name,
                                     "recipe_hash": reader.recipe_hash,
