@@ -48,6 +48,10 @@ VARIANTS = [
     ("G2", "g2", "worldgym", "shipped worldgym (frames)"),
     ("G2", "g2", "ctrlworld", "shipped ctrlworld (frames)"),
     ("G2", "g2", "worldeval", "shipped worldeval (frames)"),
+    ("G2", "g2seed1", "oracle", "the simulator, in the seed-1 run"),
+    ("G2", "g2seed1", "tokenized-oracle[change]", "the change tokenizer of the seed-1 model"),
+    ("G2", "g2seed1", "dworldeval", "dworldeval on change tokens, the quick recipe from seed 1 (each stage given "
+     "the updates seed 0 made in its time caps)"),
     ("baselines", "g2wg", "vae-oracle[residual]", "its ceiling (the same VAE)"),
     ("baselines", "g2wg", "worldgym", "worldgym with change prediction, its usual 1200 s"),
     ("baselines", "g2bl", "ctrlworld", "ctrlworld with change prediction, its usual 1200 s (3680 updates: the "

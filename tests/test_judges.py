@@ -327,3 +327,16 @@ def test_a_judge_trained_before_the_target_existed_is_a_classifier(tmp_path):
         classifier.check_recorded_config(dataclasses.replace(cfg, target="goal-distance"), tmp_path)
     with pytest.raises(ConfigError, match="target must be one of 'success', 'goal-distance', got 'vibes'"):
         dataclasses.replace(cfg, target="vibes")
+
+
+def test_a_judge_that_learns_from_policies_trains_them_first_when_there_are_none(reader, smoke_profile, monkeypatch):
+    from harness.judges import classifier
+    from harness.policies import training
+
+    calls, said = [], []
+    monkeypatch.setattr(training, "train_policies", lambda profile, rd, **kw: calls.append((profile.name, rd.root)))
+    profile = dataclasses.replace(smoke_profile, name="smoke-no-policies",
+                                  judge=dataclasses.replace(smoke_profile.judge, policy_episodes=1))
+    assert classifier._policy_dirs(profile, reader, False, said.append) == []  # (the stub trained nothing)
+    assert calls == [("smoke-no-policies", reader.root)] and "training them first" in said[0]
+    assert classifier._policy_dirs(smoke_profile, reader, False, said.append) == [] and len(calls) == 1

@@ -340,6 +340,7 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
         say(f"success judge: the train split's frames exceed the frame cache; keeping one frame in {stride} and "
             "every final frame")
     env = _simulator(cfg, reader)
+    rollouts: dict = {}
     try:
         data = load_split_frames(reader, train_refs, view, stride, env=env if cfg.target != "success" else None,
                                  clip=LOG_RATIO_CLIP)
@@ -350,6 +351,8 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
                                           view, env, cfg.target != "success", LOG_RATIO_CLIP, say)
             say(f"success judge: {len(extra.success)} frames of {extra.episodes} policy rollouts added to the "
                 f"{len(data.success)} dataset frames")
+            rollouts = {"policies": [Path(d).name for d in policy_dirs or ()], "episodes": extra.episodes,
+                        "frames": int(len(extra.success)), "successful_episodes": int(extra.success[extra.final].sum())}
             data = joined(data, extra)
     finally:
         if env is not None:
@@ -447,7 +450,7 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
                "train_seconds": round(final["seconds"], 1), "load_seconds": round(load_seconds, 1),
                "final_train_loss": float(np.mean(losses[-50:])) if losses else None,
                "parameters": int(sum(p.numel() for p in net.parameters())), "calibration": calibration,
-               "total_seconds_this_call": round(time.time() - t_all, 1)}
+               "policy_rollouts": rollouts or None, "total_seconds_this_call": round(time.time() - t_all, 1)}
     write_json(out / SUMMARY, summary)
     return summary
 
