@@ -1,11 +1,12 @@
 """Where the success judges fail on the learned policies' real final frames: the distance they would have to read.
 
-    .venv/bin/python benchmarks/judge_on_policy_finals.py --judge KEY=VALUE ... [--out NAME]
+    .venv/bin/python benchmarks/judge_on_policy_finals.py --judge KEY=VALUE ... [--against KEY=VALUE ...] [--out NAME]
 
 The policies' real episodes (the policy-evaluation cache: actions and final third-person frame per episode) are
 replayed in the simulator to their final state, where the task's goal distance d and radius r give the truth of
-the success predicate. Both judges read the kept final frame: the quick profile's (``quick``) and the quick profile's
-with the ``--judge`` changes (``this``, ``benchmarks/judge_variants.py``); where that one is a predicate judge (``[judge] target = "goal-distance"``), its
+the success predicate. Both judges read the kept final frame: the quick profile's with the ``--against`` changes
+(``quick``; default ``policy_episodes=0``, the classifier of the dataset's frames alone) and with the ``--judge``
+changes (``this``; ``benchmarks/judge_variants.py``), each recorded with its whole config; where that one is a predicate judge (``[judge] target = "goal-distance"``), its
 log(d / r) reading is compared with the true one. Per task: real success, each judge's success calls and accuracy, the share of
 near misses (r < d <= 2r) and the predicate judge's error in log(d / r). Writes benchmarks/results/NAME.json.
 """
@@ -20,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.config import load_profile
 from harness.data.reader import DatasetReader
 from harness.envs import make_env
 from harness.judges.classifier import LOG_RATIO_CLIP, ensure_success_judge
@@ -36,9 +36,12 @@ EPISODE = re.compile(r"(?P<task>.+)__seed-(?P<seed>\d+)\.npz")
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--judge", action="append", default=[], metavar="KEY=VALUE", help="a [judge] key of 'this' judge")
+    ap.add_argument("--against", action="append", default=None, metavar="KEY=VALUE",
+                    help="a [judge] key of the judge compared with (default: policy_episodes=0)")
     ap.add_argument("--out", default="judge_on_policy_finals_quick")
     args = ap.parse_args()
-    quick_profile = load_profile("quick")
+    against = ["policy_episodes=0"] if args.against is None else args.against
+    quick_profile = quick_with_judge(against)
     this_profile = quick_with_judge(args.judge)
     reader = DatasetReader(ensure_dataset(quick_profile, None, None, False, print))
     view = third_person_view(reader)
@@ -96,8 +99,9 @@ def main() -> None:
                          "false_positives": int(np.sum(said & ~y)), "false_negatives": int(np.sum(~said & y))}
         return out
 
-    doc = {"judges": {k: {**j.identity(), "judge_overrides": args.judge if k == "this" else []}
-                      for k, j in judges.items()}, "dataset": reader.recipe_hash,
+    profiles = {"quick": quick_profile, "this": this_profile}
+    doc = {"judges": {k: {**j.identity(), "judge_overrides": args.judge if k == "this" else against,
+                          "judge_config": profiles[k].judge.to_json()} for k, j in judges.items()}, "dataset": reader.recipe_hash,
            "per_task": {t: stats(rs) for t, rs in sorted(by_task.items())}}
     (RESULTS / f"{args.out}.json").write_text(json.dumps(doc, indent=1) + "\n")
     for t, s in doc["per_task"].items():

@@ -55,9 +55,10 @@ def main() -> None:
                    "denoiser": round(summary["denoiser_seconds"] / 60, 2)}
         total = minutes["shared_vae_share"] + minutes["latents"] + minutes["denoiser"]
         updates = {"denoiser_updates": summary.get("denoiser_steps")}
-    elif "train_seconds" in summary:  # the success judge
-        minutes = {"judge": round(summary["train_seconds"] / 60, 2)}
-        total = minutes["judge"]
+    elif "train_seconds" in summary:  # the success judge: reading its frames (and rolling out policies), then updates
+        minutes = {"frames": round(summary.get("load_seconds", 0.0) / 60, 2),
+                   "judge": round(summary["train_seconds"] / 60, 2)}
+        total = sum(minutes.values())
         updates = {"judge_updates": summary.get("steps")}
     else:
         tok = summary.get("image_tokenizer", {})

@@ -338,5 +338,19 @@ def test_a_judge_that_learns_from_policies_trains_them_first_when_there_are_none
     profile = dataclasses.replace(smoke_profile, name="smoke-no-policies",
                                   judge=dataclasses.replace(smoke_profile.judge, policy_episodes=1))
     assert classifier._policy_dirs(profile, reader, False, said.append) == []  # (the stub trained nothing)
-    assert calls == [("smoke-no-policies", reader.root)] and "training them first" in said[0]
+    assert calls == [("smoke-no-policies", reader.root)]  # every unfinished family is trained (resumed) first
     assert classifier._policy_dirs(smoke_profile, reader, False, said.append) == [] and len(calls) == 1
+
+
+def test_policy_rollouts_apply_only_where_the_policies_can_run(smoke_profile):
+    """A dataset without the policies' view, or without a simulator, gets the judge of its own frames."""
+    from harness.judges.classifier import judge_config_for, judge_model_key
+
+    profile = dataclasses.replace(smoke_profile, judge=dataclasses.replace(smoke_profile.judge, policy_episodes=3))
+    here = types.SimpleNamespace(views=("corner", "gripperPOV"), config={"env": "metaworld"})
+    assert judge_config_for(profile, here).policy_episodes == 3
+    said = []
+    for other, why in ((types.SimpleNamespace(views=("agentview",), config={"env": "libero"}), "no 'corner' view"),
+                       (types.SimpleNamespace(views=("corner",), config={"env": "lerobot"}), "has no simulator")):
+        cfg = judge_config_for(profile, other, said.append)
+        assert cfg.policy_episodes == 0 and judge_model_key(cfg) == "success-judge" and why in said[-1], said

@@ -324,7 +324,7 @@ def test_the_judge_learns_from_the_policies_rollouts_on_train_seeds(trained, smo
     with make_env("metaworld", resolution=reader.resolution, views=reader.views) as env:
         got = policy_rollout_frames(reader, [root / ids[0], root / ids[1]], 1, 40, "corner", env, goal=True,
                                     clip=3.0, say=lambda *_: None)
-        with pytest.raises(JudgeError, match="no policy is trained"):
+        with pytest.raises(JudgeError, match="given no policy to roll out"):
             policy_rollout_frames(reader, [], 1, 40, "corner", env, goal=False, clip=3.0)
     episodes = 2 * len(seeds)  # two policies, one seed a task
     assert got.episodes == episodes and got.final.sum() == episodes

@@ -30,6 +30,7 @@ torch is imported where a network is built, so importing this module stays cheap
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -288,21 +289,47 @@ def _simulator(cfg: JudgeConfig, reader: DatasetReader):
     return env
 
 
+def judge_config_for(profile: Profile, reader: DatasetReader, say=None) -> JudgeConfig:
+    """The profile's ``[judge]`` as it applies to this dataset: ``policy_episodes`` only where the learned policies
+    can run (a platform with a simulator, every ``[policies]`` view in the dataset); elsewhere 0, so that a
+    recorded dataset or another platform's gets the judge of its own frames (said when ``say`` is given)."""
+    cfg = profile.judge
+    if cfg.policy_episodes:
+        from harness.envs import env_backend_class
+
+        missing = sorted(set(profile.policies.views) - set(reader.views))
+        if missing or not env_backend_class(reader.config["env"]).simulates:
+            if say is not None:
+                why = (f"the dataset has no {', '.join(map(repr, missing))} view for them" if missing
+                       else f"platform {reader.config['env']!r} has no simulator")
+                say(f"success judge: [judge] policy_episodes = {cfg.policy_episodes} does not apply here ({why}); "
+                    "the judge learns from the dataset's frames alone")
+            return dataclasses.replace(cfg, policy_episodes=0)
+    return cfg
+
+
 def _policy_dirs(profile: Profile, reader: DatasetReader, show_progress: bool = True, say=print) -> list[Path]:
     """The checkpoint folders of the profile's learned policies, when its judge learns from their rollouts
-    (``[judge] policy_episodes``), trained first when there are none (as the policy suites do); else none."""
+    (``[judge] policy_episodes``), every family trained first where it is not finished (as the policy suites do:
+    a family killed mid-training is resumed, so the judge never learns from part of the family); else none."""
     if not profile.judge.policy_episodes:
         return []
     from harness.policies.learned import policy_root, trained_policy_ids
+    from harness.policies.training import train_policies
 
     root = policy_root(profile.name, reader.recipe_hash)
-    if not trained_policy_ids(root):
-        from harness.policies.training import train_policies
-
-        say(f"success judge: [judge] policy_episodes = {profile.judge.policy_episodes} learns from the learned "
-            f"policies' rollouts, and none is trained for profile {profile.name}; training them first")
-        train_policies(profile, reader, show_progress=show_progress, say=say)
+    train_policies(profile, reader, show_progress=show_progress, say=say)
     return [root / p for p in trained_policy_ids(root)]
+
+
+def policy_rollout_source(policy_dirs, max_steps: int) -> dict:
+    """What the policy rollouts a judge learns from depend on: each policy's weights digest and the horizon.
+    Recorded in the judge's checkpoint, so that a resumed training refuses rollouts of other policies."""
+    from harness.data.shards import sha256_file
+    from harness.policies.learned import WEIGHTS as POLICY_WEIGHTS
+
+    return {"policies": {Path(d).name: sha256_file(Path(d) / f"{POLICY_WEIGHTS}.safetensors")
+                         for d in policy_dirs}, "max_steps": int(max_steps)}
 
 
 def train_success_judge(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume: bool = True,
@@ -328,8 +355,14 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
     out.mkdir(parents=True, exist_ok=True)
     t_all = time.time()
     resuming = resume and exists(out, WEIGHTS)
+    source = policy_rollout_source(policy_dirs or (), policy_max_steps) if cfg.policy_episodes else None
     if resuming:
         check_recorded_config(cfg, out)
+        recorded_source = read_meta(out, WEIGHTS).get("policy_rollouts_source")
+        if recorded_source != source:
+            raise CheckpointError(f"{out}: the unfinished judge learned from rollouts of other policies or another "
+                                  f"horizon ({recorded_source} now {source}); train it again with `harness judge "
+                                  "--restart`")
     else:
         write_json(out / TRAIN_CONFIG, cfg.to_json())
     from harness.data.reader import frame_stride
@@ -387,6 +420,7 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
 
     def meta() -> dict:
         return {"vocabulary": vocabulary, "view": view, "resolution": reader.resolution, "config": cfg.to_json(),
+                "policy_rollouts_source": source,
                 "recipe_hash": reader.recipe_hash, "seconds": seconds_before + time.time() - t0,
                 "losses": losses[-200:]}
 
@@ -464,6 +498,7 @@ def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, sho
     from harness.reference_checkpoints import use_shipped
     from harness.training import COMPLETE, is_trained
 
+    profile = dataclasses.replace(profile, judge=judge_config_for(profile, reader, say))
     out = judge_checkpoint_dir(profile, reader)
     if restart and out.exists():
         import shutil

@@ -43,9 +43,9 @@ def policy_rollout_frames(reader: DatasetReader, policy_dirs: list[Path], per_ta
     from harness.policies.learned import load_policy
 
     if not policy_dirs:
-        raise JudgeError("[judge] policy_episodes > 0: the judge trains on the learned policies' rollouts, but no "
-                         "policy is trained for this profile and dataset; train them first (`harness policies "
-                         "train`) or set [judge] policy_episodes = 0")
+        raise JudgeError("[judge] policy_episodes > 0: the judge trains on the learned policies' rollouts, but it "
+                         "was given no policy to roll out (ensure_success_judge trains the profile's policies first; "
+                         "or set [judge] policy_episodes = 0)")
     seeds = train_seeds(reader, per_task)
     frames, success, final, instructions, tasks, ratios = [], [], [], [], [], []
     for directory in policy_dirs:

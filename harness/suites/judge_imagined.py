@@ -1,7 +1,7 @@
 """``judge-imagined`` (not in the paper): the success judge measured on each model's imagined frames, calibrated
 for them, and the success rate it implies with and without the Rogan–Gladen correction.
 
-The judge is trained on real frames (``harness judge``: accuracy .90 on the final real frames at quick), but a
+The judge is trained on real frames (``harness judge``: accuracy .95 on the final real test frames at quick), but a
 model's imagined frames are another distribution: blurred, shifted, with ghosts. Here every model imagines the
 dataset's episodes open loop from the real o_0 on their ground-truth chunks, and the judge reads the final
 imagined third-person frame of each; the truth of each rollout is the simulator's flag at its last imagined step.

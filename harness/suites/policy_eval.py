@@ -170,7 +170,7 @@ def judge_on_imagined_frames(records: list[dict], labels: dict, resamples: int, 
     replay the rollout took the simulator run's actions, so its truth is the real verdict): accuracy, precision
     (real success among the rollouts it calls successful), recall or sensitivity (called successful among the real
     successes) and specificity (called failed among the real failures), each with a bootstrap interval over the
-    rollouts it averages. The judge's .90 on real frames says nothing about imagined ones; these numbers do."""
+    rollouts it averages. The judge's accuracy on real frames says nothing about imagined ones; these numbers do."""
     from metrics.judging import confusion_masks
 
     real = [bool(r["success"]) for r in records]
