@@ -165,7 +165,8 @@ def splits_to_generate(suite: Suite, models: list[str] | None, profile: Profile,
     named = [m for m in (models or ()) if ADAPTERS.get(m).trainable and m not in (checkpoints or {})]
     if any(not available(m) for m in named):  # a model named in --models without a checkpoint is trained
         return None
-    if suite.uses_imagined_success and not available(judge_model_key(profile.judge)):  # the judge is trained when missing
+    # the judge is trained when missing
+    if suite.uses_imagined_success and not available(judge_model_key(profile.judge)):
         return None
     return ("test",)
 

@@ -278,7 +278,8 @@ def test_the_goal_distance_is_under_the_radius_exactly_where_the_simulator_says_
             d, r = env.goal_distances(ref.task, ref.seed, ep.states)
             assert d.shape == ep.sim_success.shape and r == env.task_spec(ref.task).success_radius
             np.testing.assert_array_equal(d <= r, ep.sim_success.astype(bool))
-            ratio = goal_log_ratios(env, ref, ep.states, ep.sim_success.astype(bool), clip=3.0)
+            ratio = goal_log_ratios(env, ref.episode_id, ref.task, ref.seed, ep.states, ep.sim_success.astype(bool),
+                                    clip=3.0)
             np.testing.assert_array_equal(ratio <= 0, ep.sim_success.astype(bool))
             assert np.abs(ratio).max() <= 3.0
         assert any(reader.load_episode(r, views=()).sim_success.any() for r in refs)  # both kinds occur
@@ -286,7 +287,7 @@ def test_the_goal_distance_is_under_the_radius_exactly_where_the_simulator_says_
         wrong = ep.sim_success.astype(bool).copy()
         wrong[0] = not wrong[0]
         with pytest.raises(JudgeError, match=f"episode {refs[0].episode_id} .*frame 0 has goal distance"):
-            goal_log_ratios(env, refs[0], ep.states, wrong, clip=3.0)
+            goal_log_ratios(env, refs[0].episode_id, refs[0].task, refs[0].seed, ep.states, wrong, clip=3.0)
         with pytest.raises(ValueError, match=r"states of .* have shape \(3,\)"):
             env.goal_distances(refs[0].task, refs[0].seed, np.zeros(3))
 

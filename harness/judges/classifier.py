@@ -322,14 +322,14 @@ def _policy_dirs(profile: Profile, reader: DatasetReader, show_progress: bool = 
     return [root / p for p in trained_policy_ids(root)]
 
 
-def policy_rollout_source(policy_dirs, max_steps: int) -> dict:
+def policy_rollout_source(policy_dirs: list[Path], max_steps: int) -> dict:
     """What the policy rollouts a judge learns from depend on: each policy's weights digest and the horizon.
     Recorded in the judge's checkpoint, so that a resumed training refuses rollouts of other policies."""
     from harness.data.shards import sha256_file
     from harness.policies.learned import WEIGHTS as POLICY_WEIGHTS
 
-    return {"policies": {Path(d).name: sha256_file(Path(d) / f"{POLICY_WEIGHTS}.safetensors")
-                         for d in policy_dirs}, "max_steps": int(max_steps)}
+    return {"policies": {d.name: sha256_file(d / f"{POLICY_WEIGHTS}.safetensors") for d in policy_dirs},
+            "max_steps": int(max_steps)}
 
 
 def train_success_judge(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume: bool = True,
@@ -339,12 +339,12 @@ def train_success_judge(cfg: JudgeConfig, reader: DatasetReader, view: str, out:
     not write ``complete.json`` (``ensure_success_judge`` does, once this returns). With ``[judge]
     policy_episodes``, the policies in ``policy_dirs`` are rolled out for up to ``policy_max_steps`` steps."""
     with torch_threads(cfg.threads):
-        return _train(cfg, reader, view, out, resume, show_progress, say, device, list(policy_dirs),
+        return _train(cfg, reader, view, out, resume, show_progress, say, device, [Path(d) for d in policy_dirs],
                       policy_max_steps)
 
 
 def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume: bool, show_progress: bool,
-           say, device: str = "cpu", policy_dirs: list | None = None, policy_max_steps: int = 0) -> dict:
+           say, device: str, policy_dirs: list[Path], policy_max_steps: int) -> dict:
     import torch
     from tqdm import tqdm
 
@@ -355,7 +355,7 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
     out.mkdir(parents=True, exist_ok=True)
     t_all = time.time()
     resuming = resume and exists(out, WEIGHTS)
-    source = policy_rollout_source(policy_dirs or (), policy_max_steps) if cfg.policy_episodes else None
+    source = policy_rollout_source(policy_dirs, policy_max_steps) if cfg.policy_episodes else None
     if resuming:
         check_recorded_config(cfg, out)
         recorded_source = read_meta(out, WEIGHTS).get("policy_rollouts_source")
@@ -380,11 +380,11 @@ def _train(cfg: JudgeConfig, reader: DatasetReader, view: str, out: Path, resume
         if cfg.policy_episodes:
             from harness.judges.policy_frames import joined, policy_rollout_frames
 
-            extra = policy_rollout_frames(reader, list(policy_dirs or ()), cfg.policy_episodes, policy_max_steps,
+            extra = policy_rollout_frames(reader, policy_dirs, cfg.policy_episodes, policy_max_steps,
                                           view, env, cfg.target != "success", LOG_RATIO_CLIP, say)
             say(f"success judge: {len(extra.success)} frames of {extra.episodes} policy rollouts added to the "
                 f"{len(data.success)} dataset frames")
-            rollouts = {"policies": [Path(d).name for d in policy_dirs or ()], "episodes": extra.episodes,
+            rollouts = {"policies": list(source["policies"]), "episodes": extra.episodes,
                         "frames": int(len(extra.success)), "successful_episodes": int(extra.success[extra.final].sum())}
             data = joined(data, extra)
     finally:
@@ -512,7 +512,8 @@ def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, sho
         (out / COMPLETE).unlink(missing_ok=True)
         t0 = time.time()
         summary = train_success_judge(profile.judge, reader, view, out, resume=True, show_progress=show_progress,
-                                      say=say, device=device, policy_dirs=_policy_dirs(profile, reader, show_progress, say),
+                                      say=say, device=device,
+                                      policy_dirs=_policy_dirs(profile, reader, show_progress, say),
                                       policy_max_steps=profile.policies.max_steps)
         write_json(out / COMPLETE, {"model": judge_model_key(profile.judge), "profile": profile.name,
                                     "recipe_hash": reader.recipe_hash,

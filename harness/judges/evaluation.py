@@ -102,17 +102,18 @@ class SplitFrames:
     goal_log_ratio: np.ndarray | None = None
 
 
-def goal_log_ratios(env, ref: EpisodeRef, states: np.ndarray, success: np.ndarray, clip: float) -> np.ndarray:
-    """log(d / r) at each of an episode's recorded ``states`` (``env.goal_distances``), clipped to ±``clip``; a
-    ``JudgeError`` where ``d <= r`` disagrees with the recorded success flag (the predicate would not be the
-    simulator's)."""
+def goal_log_ratios(env, episode: str, task: str, seed: int, states: np.ndarray, success: np.ndarray,
+                    clip: float) -> np.ndarray:
+    """log(d / r) at each recorded ``states`` of an episode reset with ``(task, seed)`` (``env.goal_distances``),
+    clipped to ±``clip``; a ``JudgeError`` naming ``episode`` where ``d <= r`` disagrees with the recorded success
+    flag (the predicate would not be the simulator's)."""
     from harness.judges import JudgeError
 
-    d, r = env.goal_distances(ref.task, ref.seed, states)
+    d, r = env.goal_distances(task, seed, states)
     inside = d <= r
     if not np.array_equal(inside, np.asarray(success, bool)):
         t = int(np.flatnonzero(inside != success)[0])
-        raise JudgeError(f"episode {ref.episode_id} ({ref.task}): frame {t} has goal distance {d[t]:.4f} against "
+        raise JudgeError(f"episode {episode} ({task}): frame {t} has goal distance {d[t]:.4f} against "
                          f"radius {r:.4f} but success flag {bool(success[t])}; expected the distance under the "
                          "radius exactly where the simulator reports success")
     return np.clip(np.log(np.maximum(d, r * np.exp(-clip)) / r), -clip, clip)
@@ -134,7 +135,7 @@ def load_split_frames(reader: DatasetReader, refs: list[EpisodeRef], view: str, 
         instructions += [ep.instruction] * len(keep)
         tasks += [ref.task] * len(keep)
         if env is not None:
-            ratios.append(goal_log_ratios(env, ref, ep.states[keep], success[-1], clip))
+            ratios.append(goal_log_ratios(env, ref.episode_id, ref.task, ref.seed, ep.states[keep], success[-1], clip))
     res = reader.resolution
     return SplitFrames(frames=np.concatenate(frames) if frames else np.zeros((0, res, res, 3), np.uint8),
                        success=np.concatenate(success) if success else np.zeros(0, bool),

@@ -76,19 +76,12 @@ def policy_rollout_frames(reader: DatasetReader, policy_dirs: list[Path], per_ta
                 instructions += [spec.instruction] * len(flags)
                 tasks += [task] * len(flags)
                 if goal:
-                    ref = _Ref(f"{policy.name}/{task}/seed-{seed}", task, seed)
-                    ratios.append(goal_log_ratios(env, ref, np.stack(ep_states), flags, clip))
+                    ratios.append(goal_log_ratios(env, f"{policy.name}/{task}/seed-{seed}", task, seed,
+                                                  np.stack(ep_states), flags, clip))
         say(f"success judge: {policy.name} on {sum(map(len, seeds.values()))} train seeds: {succeeded} succeed")
     return SplitFrames(frames=np.concatenate(frames), success=np.concatenate(success), final=np.concatenate(final),
                        instructions=instructions, tasks=tasks, episodes=len(final),
                        goal_log_ratio=np.concatenate(ratios) if goal else None)
-
-
-class _Ref:
-    """What ``goal_log_ratios`` reads of an episode reference (its name in errors, task and seed)."""
-
-    def __init__(self, episode_id: str, task: str, seed: int) -> None:
-        self.episode_id, self.task, self.seed = episode_id, task, seed
 
 
 def joined(a: SplitFrames, b: SplitFrames) -> SplitFrames:
