@@ -100,6 +100,9 @@ class EvalConfig:
     # the sensitivity suite's one-chunk windows (test windows where the ground truth moves); has a default so
     # a profile written before the suite existed still reads
     sensitivity_windows: int = 64
+    # the judge-imagined suite's episodes: the first this many of every task in each split (0: all); a cap that
+    # keeps every task, where ``max_episodes`` (first by id) would keep the first few tasks
+    judge_episodes_per_task: int = 0
 
     def __post_init__(self) -> None:
         checks = [
@@ -114,6 +117,7 @@ class EvalConfig:
             (self.bootstrap_resamples >= 1, "bootstrap_resamples", ">= 1"),
             (self.rollout_strips >= 0, "rollout_strips", ">= 0"),
             (self.sensitivity_windows >= 2, "sensitivity_windows", ">= 2 (the other-chunk condition needs two)"),
+            (self.judge_episodes_per_task >= 0, "judge_episodes_per_task", ">= 0 (0: every episode)"),
         ]
         for ok, key, expected in checks:
             if not ok:

@@ -10,8 +10,9 @@
 
 Each step is an ordinary run directory under ``<out>/<step>/`` (``harness run`` could have made it), so the
 whole command resumes: a finished step's run directory is resumed in seconds (nothing is recomputed), a killed
-step carries on from its last record. ``<out>/reproduce.json`` records each step's wall time, status and run
-directory as it goes; a step that fails is recorded with its error and the others still run (the exit status
+step carries on from its last record. ``<out>/reproduce.json`` records each step's status, run directory and
+time as it goes: ``work_seconds``, the calls that computed the step summed (a killed call counted from its start
+to the newest file it wrote), so a reproduction spread over several calls still says what each step cost; a step that fails is recorded with its error and the others still run (the exit status
 says so). ``<out>/report/report.html`` then holds every step's tables, each beside its paper reference block,
 and its figures, with a link to the step's full report.
 
@@ -93,8 +94,13 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
             continue
         run_dir = out / step.name
         say(f"reproduce: {step.name} ({step.regenerates}) into {run_dir}")
+        previous = log["steps"].get(step.name, {})
+        work_before = _work_seconds_before(previous, run_dir)
         entry = {"suite": step.suite, "regenerates": step.regenerates, "run_dir": str(run_dir),
-                 "started": _now()}
+                 "started": _now(), "started_epoch": round(time.time(), 1)}
+        # recorded before the step runs, so that a call killed inside it leaves its start for the next call to count
+        log["steps"][step.name] = {**previous, **entry, "status": "running", "work_seconds": work_before}
+        log_path.write_text(json.dumps(log, indent=1) + "\n")
         t0 = time.time()
         try:
             common = dict(profile=prof, out=run_dir, show_progress=show_progress, say=say, models=models,
@@ -116,17 +122,37 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
             entry["traceback"] = traceback.format_exc(limit=8)
             say(f"reproduce: {step.name} failed: {entry['error']}")
         entry["wall_seconds"] = round(time.time() - t0, 1)
-        previous = log["steps"].get(step.name, {})
-        # the time of the call that did the work: a resumed, already finished step takes seconds, which is not
-        # what the step costs; keep the longest measured call beside the latest
+        # what the step cost: the calls that computed it, summed (a call that found it done recomputed nothing,
+        # and a killed one counts to its last record); the longest call beside it, as earlier logs had only that
+        finished_before = previous.get("status") == "done"
+        entry["work_seconds"] = round(work_before + (0.0 if finished_before else entry["wall_seconds"]), 1)
         entry["longest_wall_seconds"] = max(entry["wall_seconds"], previous.get("longest_wall_seconds", 0.0))
         log["steps"][step.name] = entry
         log["last_call_seconds"] = round(time.time() - t_all, 1)
+        log["work_seconds"] = round(sum(step_work_seconds(e) for e in log["steps"].values()), 1)
         log_path.write_text(json.dumps(log, indent=1) + "\n")
     html = build_combined_report(out, [(s.name, s.regenerates, out / s.name, log["steps"].get(s.name, {}))
                                        for s in STEPS if s.name in log["steps"]])
     say(f"reproduce: report {html}")
     return html, ok
+
+
+def step_work_seconds(entry: dict) -> float:
+    """A step's cost in a reproduce.json entry: its calls summed, or (a log written before that was kept) its
+    longest call."""
+    return float(entry.get("work_seconds", entry.get("longest_wall_seconds", 0.0)))
+
+
+def _work_seconds_before(previous: dict, run_dir: Path) -> float:
+    """The work recorded for a step before this call. A call killed inside the step left it "running": its time
+    counts from its start to the newest file it wrote in the run directory (its last record)."""
+    if not previous:
+        return 0.0
+    if previous.get("status") != "running":
+        return step_work_seconds(previous)
+    started = float(previous.get("started_epoch", 0.0))
+    newest = max((p.stat().st_mtime for p in run_dir.rglob("*") if p.is_file()), default=started)
+    return float(previous.get("work_seconds", 0.0)) + max(0.0, newest - started)
 
 
 def _now() -> str:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from harness.reproduce import step_work_seconds
 from harness.results import PLATFORMS
 from reports.build import REPORT_DIR, REPORT_HTML, build_report, platform_runs
 from reports.html import STYLE, _h, _link, trunk_line
@@ -37,16 +38,16 @@ def build_combined_report(out: Path, steps: list[tuple[str, str, Path, dict]]) -
     page = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">', f"<title>{_h(title)}</title>",
             f"<style>{STYLE}</style>", "</head>", "<body>", f"<h1>{_h(title)}</h1>", "<ul>"]
     md = [f"# {title}", ""]
-    total = sum(float(e.get("longest_wall_seconds", 0.0)) for _, _, _, e in steps)
-    page.append(f"<li>steps: {len(steps)}; measured wall time, the longest call of each step summed: "
+    total = sum(step_work_seconds(e) for _, _, _, e in steps)
+    page.append(f"<li>steps: {len(steps)}; measured wall time, each step's calls that computed it, summed: "
                 f"{total / 60:.1f} min</li>")
     page.append("</ul>")
     page.append("<table class=\"report-table\"><thead><tr><th>step</th><th>regenerates</th><th>status</th>"
-                "<th>wall time (longest call)</th><th>report</th></tr></thead><tbody>")
+                "<th>wall time</th><th>report</th></tr></thead><tbody>")
     sections = []
     for name, regenerates, run_dir, entry in steps:
         status = entry.get("status", "not run")
-        minutes = float(entry.get("longest_wall_seconds", 0.0)) / 60
+        minutes = step_work_seconds(entry) / 60
         own = run_dir / REPORT_DIR / REPORT_HTML
         link = _link(Path(os.path.relpath(own, report_dir)).as_posix(), "full report") if own.exists() else "–"
         page.append(f"<tr><td>{_h(name)}</td><td>{_h(regenerates)}</td><td>{_h(status)}</td>"

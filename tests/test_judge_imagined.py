@@ -105,3 +105,16 @@ def test_judge_imagined_report_table(judged_run):
     assert keys[-4:] == ["rate_simulator", "rate_judge", "rate_judge, calibrated", "rate_judge, Rogan-Gladen"]
     md = to_markdown(t)
     assert "| oracle" in md and "| copy-last" in md and "Rogan" in md
+
+
+def test_the_per_task_cap_keeps_every_task():
+    """``[eval] judge_episodes_per_task``: the first k episodes by id of every task, where a cap on the sorted
+    list would keep the first tasks only."""
+    import types
+
+    from harness.suites.judge_imagined import per_task
+
+    refs = [types.SimpleNamespace(task=t, episode_id=f"{t}/seed-{i:04d}") for t in ("reach", "push") for i in (3, 1, 2)]
+    assert [r.episode_id for r in per_task(refs, 2)] == ["push/seed-0001", "push/seed-0002", "reach/seed-0001",
+                                                          "reach/seed-0002"]
+    assert per_task(refs, 0) is refs

@@ -355,3 +355,26 @@ def test_policy_rollouts_apply_only_where_the_policies_can_run(smoke_profile):
                        (types.SimpleNamespace(views=("corner",), config={"env": "lerobot"}), "has no simulator")):
         cfg = judge_config_for(profile, other, said.append)
         assert cfg.policy_episodes == 0 and judge_model_key(cfg) == "success-judge" and why in said[-1], said
+
+
+def test_a_finished_judge_of_another_policy_family_is_refused(tmp_path, smoke_profile):
+    """The judge's policy ids must be the profile's family (its [policies] table, or what a finished training
+    saved); the weights digests may differ (another machine's kernels)."""
+    from harness.judges import classifier
+    from harness.policies.training import families
+
+    profile = dataclasses.replace(smoke_profile, judge=dataclasses.replace(smoke_profile.judge, policy_episodes=1))
+    here = types.SimpleNamespace(recipe_hash="no-policies-trained-here")
+    ids = [f"{fam.name}@{at}" for fam in families(profile.policies) for at in fam.snapshots]
+
+    def judge_learned_from(policy_ids):
+        source = {"policies": {p: "digest of another machine" for p in policy_ids}, "max_steps": 100}
+        (tmp_path / f"{classifier.WEIGHTS}.json").write_text(json.dumps({"policy_rollouts_source": source}))
+        (tmp_path / f"{classifier.WEIGHTS}.safetensors").write_bytes(b"")
+
+    judge_learned_from(ids)
+    classifier.check_policy_family(profile, here, tmp_path)
+    judge_learned_from(ids[:-1] + ["bc-cnn@7"])
+    with pytest.raises(CheckpointError, match=rf"without \['{ids[-1]}'\]; with \['bc-cnn@7'\].*--restart"):
+        classifier.check_policy_family(profile, here, tmp_path)
+    classifier.check_policy_family(smoke_profile, here, tmp_path)  # a judge of the dataset's frames: not concerned

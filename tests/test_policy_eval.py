@@ -336,3 +336,22 @@ def test_the_judge_learns_from_the_policies_rollouts_on_train_seeds(trained, smo
     judge = ensure_success_judge(profile, reader, "corner", show_progress=False, say=lambda *_: None)
     assert judge.name == "classifier (corner; policy rollouts)"
     assert judge.directory.parent.name == "success-judge-with-policies"
+
+
+def test_a_seed_family_is_refused_only_when_its_own_snapshots_change(tmp_path):
+    """seed_snapshots gaining an early count adds a snapshot to bc-cnn-seed<s> (trained again) but not to
+    alexnet-mlp-seed<s>, which saves only the last count: that family stays valid."""
+    import json
+
+    from harness.config import PolicyConfig
+    from harness.errors import CheckpointError
+    from harness.policies.training import _check_recorded, families
+
+    before = PolicyConfig(cnn_seeds=(1,), mlp_seeds=(1,), seed_snapshots=(1200,))
+    after = PolicyConfig(cnn_seeds=(1,), mlp_seeds=(1,), seed_snapshots=(10, 1200))
+    (tmp_path / "train_config.json").write_text(json.dumps(before.to_json()))
+    by_name = {f.name: f for f in families(after)}
+    _check_recorded(after, tmp_path, by_name["alexnet-mlp-seed1"])  # its snapshots: (1200,) both times
+    with pytest.raises(CheckpointError, match=r"seed_snapshots: \[1200\] -> \[10, 1200\]"):
+        _check_recorded(after, tmp_path, by_name["bc-cnn-seed1"])
+    _check_recorded(after, tmp_path, by_name["bc-cnn"])  # the seed-0 families do not read seed_snapshots

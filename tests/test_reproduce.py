@@ -44,6 +44,30 @@ def test_reproduce_runs_steps_records_them_and_builds_one_report(tmp_path):
     assert log2["steps"]["controllability"]["status"] == "done"
     assert log2["steps"]["controllability"]["longest_wall_seconds"] == first
     assert log2["steps"]["controllability"]["wall_seconds"] < first
+    # the call that found it done recomputed nothing: the step's cost is still the first call's
+    assert log2["steps"]["controllability"]["work_seconds"] == log["steps"]["controllability"]["work_seconds"]
+    assert log2["work_seconds"] == pytest.approx(sum(e["work_seconds"] for e in log2["steps"].values()), abs=0.2)
+
+
+def test_a_killed_step_counts_to_its_last_record(tmp_path):
+    """A call killed inside a step leaves it "running"; the next call adds the killed call's time, from its start
+    to the newest file it wrote, to what the step cost."""
+    import os
+    import time
+
+    from harness.reproduce import _work_seconds_before
+
+    run_dir = tmp_path / "shuffle"
+    run_dir.mkdir()
+    record = run_dir / "episodes.jsonl"
+    record.write_text("{}\n")
+    started = time.time() - 600
+    os.utime(record, (started + 420, started + 420))  # its last record, 7 min after the killed call began
+    killed = {"status": "running", "started_epoch": started, "work_seconds": 100.0}
+    assert _work_seconds_before(killed, run_dir) == pytest.approx(520.0, abs=0.01)
+    assert _work_seconds_before({"status": "done", "work_seconds": 30.0}, run_dir) == 30.0
+    assert _work_seconds_before({"status": "done", "longest_wall_seconds": 12.0}, run_dir) == 12.0  # an older log
+    assert _work_seconds_before({}, run_dir) == 0.0
 
 
 def test_reproduce_refuses_unknown_steps_and_another_profile(tmp_path):

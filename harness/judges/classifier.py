@@ -322,6 +322,26 @@ def _policy_dirs(profile: Profile, reader: DatasetReader, show_progress: bool = 
     return [root / p for p in trained_policy_ids(root)]
 
 
+def check_policy_family(profile: Profile, reader: DatasetReader, out: Path) -> None:
+    """A finished judge that learned from policy rollouts must have learned from this profile's family: the policy
+    ids it recorded against those the [policies] table defines (or, for a family whose training finished here,
+    those it saved: a clock-bound one names its last update). Weights digests are not compared: the same family
+    trained on another machine's kernels differs in its last bits, and the shipped judge is meant for it."""
+    if not profile.judge.policy_episodes:
+        return
+    from harness.checkpoints import read_meta
+    from harness.policies.learned import policy_root
+    from harness.policies.training import family_policy_ids
+
+    recorded = sorted((read_meta(out, WEIGHTS).get("policy_rollouts_source") or {}).get("policies", {}))
+    expected = sorted(family_policy_ids(profile.policies, policy_root(profile.name, reader.recipe_hash)))
+    if recorded != expected:
+        missing, extra = sorted(set(expected) - set(recorded)), sorted(set(recorded) - set(expected))
+        raise CheckpointError(f"{out}: this success judge learned from the rollouts of another policy family "
+                              f"(without {missing or 'none'}; with {extra or 'none'} that this profile does not "
+                              "have); train it again with `harness judge --restart`")
+
+
 def policy_rollout_source(policy_dirs: list[Path], max_steps: int) -> dict:
     """What the policy rollouts a judge learns from depend on: each policy's weights digest and the horizon.
     Recorded in the judge's checkpoint, so that a resumed training refuses rollouts of other policies."""
@@ -521,6 +541,7 @@ def ensure_success_judge(profile: Profile, reader: DatasetReader, view: str, sho
         say(f"success judge: trained in {time.time() - t0:.0f} s ({summary['steps']} updates, stopped by "
             f"{summary['stopped_by']}; temperature {summary['calibration']['temperature']:.3g}): {out}")
     check_recorded_config(profile.judge, out)
+    check_policy_family(profile, reader, out)
     judge = FrameSuccessClassifier.load(out, device)
     judge.threads = profile.judge.threads  # a runtime setting: this profile's, not the one it was trained under
     if judge.view != view:

@@ -25,6 +25,7 @@ finished one, which is never retrained (``--restart`` discards them).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import time
@@ -47,7 +48,7 @@ SUMMARY = "summary.json"
 
 
 #: [policies] keys that only add families: a family already trained stays valid when they change (but a seed family
-#: checks ``seed_snapshots``, its own snapshots: ``_check_recorded``)
+#: checks its own snapshots, which ``seed_snapshots`` defines: ``_check_recorded``)
 FAMILY_LIST_KEYS = frozenset({"cnn_seeds", "mlp_seeds", "seed_snapshots"})
 
 
@@ -88,6 +89,19 @@ class Demonstration:
     instruction: str
     frames: dict[str, np.ndarray]  # view -> uint8 (T + 1, H, W, 3)
     actions: np.ndarray  # float32 (T, A)
+
+
+def family_policy_ids(cfg: PolicyConfig, root: Path) -> list[str]:
+    """The policy ids of the family ``cfg`` defines: those a finished training under ``root`` saved (a clock-bound
+    family names its last update), else one per configured snapshot."""
+    out = []
+    for fam in families(cfg):
+        summary = root / TRAIN_DIR / fam.name / SUMMARY
+        if (root / TRAIN_DIR / fam.name / COMPLETE).is_file() and summary.is_file():
+            out += json.loads(summary.read_text())["policies"]
+        else:
+            out += [f"{fam.name}@{at}" for at in fam.snapshots]
+    return out
 
 
 def dataset_demonstrations(reader: DatasetReader, views: tuple[str, ...]) -> list[Demonstration]:
@@ -230,13 +244,26 @@ def _check_recorded(cfg: PolicyConfig, state_dir: Path, fam: Family) -> None:
     path = state_dir / "train_config.json"
     if not path.is_file():
         return
-    ignored = EVALUATION_KEYS | FAMILY_LIST_KEYS | {"seconds", "threads"}
-    if fam.seed != cfg.seed:  # a seed family's snapshots are seed_snapshots (the others' predate the key)
-        ignored -= {"seed_snapshots"}
-    detail = config_changes(json.loads(json.dumps(cfg.to_json())), json.loads(path.read_text()), ignored)
+    recorded = json.loads(path.read_text())
+    detail = config_changes(json.loads(json.dumps(cfg.to_json())), recorded,
+                            EVALUATION_KEYS | FAMILY_LIST_KEYS | {"seconds", "threads"})
+    # a seed family's snapshots come from seed_snapshots (the others' predate the key): it is refused when its own
+    # snapshots change, not when the list gains a count it does not save (alexnet-mlp-seed<s> saves only the last)
+    if fam.seed != cfg.seed and "seed_snapshots" in recorded:
+        before = _family_named(fam.name, recorded)
+        if before is not None and before.snapshots != fam.snapshots:
+            change = f"seed_snapshots: {recorded['seed_snapshots']!r} -> {list(cfg.seed_snapshots)!r}"
+            detail = f"{detail}, {change}" if detail else change
     if detail:
         raise CheckpointError(f"{state_dir}: these policies were trained under other [policies] values ({detail}); "
                               "train them again with `harness policies train --restart`")
+
+
+def _family_named(name: str, recorded_config: dict) -> Family | None:
+    """The family ``name`` as a recorded [policies] config defined it."""
+    cfg = PolicyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in recorded_config.items()
+                          if k in {f.name for f in dataclasses.fields(PolicyConfig)}})
+    return next((f for f in families(cfg) if f.name == name), None)
 
 
 def _train_family(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demos: Demonstrations, chunk: int,

@@ -6,6 +6,8 @@ model's imagined frames are another distribution: blurred, shifted, with ghosts.
 dataset's episodes open loop from the real o_0 on their ground-truth chunks, and the judge reads the final
 imagined third-person frame of each; the truth of each rollout is the simulator's flag at its last imagined step.
 
+At most ``[eval] judge_episodes_per_task`` episodes of every task in each split (the first by id; 0: all).
+
 - **train** split: where the judge is calibrated for the model: Platt scaling of its probability,
   ``sigmoid(a · logit(p) + b)`` fitted by maximum likelihood (so the prior is the data's), and its sensitivity and
   specificity at the 0.5 threshold, which the Rogan–Gladen correction uses;
@@ -44,7 +46,8 @@ class JudgeImaginedSuite(Suite):
     def requests(self, ctx):
         out = []
         for split in SPLITS:
-            for ref in capped(ctx.reader.episodes(split=split), ctx.eval.max_episodes):
+            for ref in per_task(capped(ctx.reader.episodes(split=split), ctx.eval.max_episodes),
+                                ctx.eval.judge_episodes_per_task):
                 chunks = ground_truth_chunks(ctx.reader.load_episode(ref, views=()), ctx.eval.chunk)
                 if len(chunks):
                     out.append(RolloutRequest(key=f"{split}/{ref.episode_id}", ref=ref, chunks=chunks,
@@ -56,6 +59,19 @@ class JudgeImaginedSuite(Suite):
 
     def aggregate(self, ctx, records, has_imagined_success):
         return judge_on_imagined(records, ctx.eval.bootstrap_resamples, ctx.eval.seed)
+
+
+def per_task(refs: list, k: int) -> list:
+    """The first ``k`` episodes (by id) of every task of ``refs``, all when ``k`` is 0."""
+    if k == 0:
+        return refs
+    kept: dict[str, int] = {}
+    out = []
+    for ref in sorted(refs, key=lambda r: r.episode_id):
+        if kept.get(ref.task, 0) < k:
+            kept[ref.task] = kept.get(ref.task, 0) + 1
+            out.append(ref)
+    return out
 
 
 def judge_on_imagined(records: list[dict], resamples: int, seed: int) -> dict[str, MetricValue]:
