@@ -12,7 +12,9 @@ Each step is an ordinary run directory under ``<out>/<step>/`` (``harness run`` 
 whole command resumes: a finished step's run directory is resumed in seconds (nothing is recomputed), a killed
 step carries on from its last record. ``<out>/reproduce.json`` records each step's status, run directory and
 time as it goes: ``work_seconds``, the calls that computed the step summed (a killed call counted from its start
-to the newest file it wrote), so a reproduction spread over several calls still says what each step cost; a step that fails is recorded with its error and the others still run (the exit status
+to the newest file it wrote), so a reproduction spread over several calls still says what each step cost. Calls
+on other steps may share the folder at once (each updates the log under a lock; a step another live call is
+running is left to it); a step that fails is recorded with its error and the others still run (the exit status
 says so). ``<out>/report/report.html`` then holds every step's tables, each beside its paper reference block,
 and its figures, with a link to the step's full report.
 
@@ -24,6 +26,8 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import os
+import socket
 import time
 import traceback
 from dataclasses import dataclass
@@ -83,7 +87,7 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
     out = Path(out) if out is not None else Path("runs") / f"reproduce-{prof.name}"
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / LOG
-    log = json.loads(log_path.read_text()) if log_path.exists() else {"profile": prof.name, "steps": {}}
+    log = _read_log(log_path, prof.name)
     if log.get("profile") != prof.name:
         raise ConfigError(f"{out} holds a reproduction at profile {log.get('profile')!r}, not {prof.name!r}; "
                           "use another --out")
@@ -93,14 +97,29 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
         if step.name not in chosen:
             continue
         run_dir = out / step.name
-        say(f"reproduce: {step.name} ({step.regenerates}) into {run_dir}")
-        previous = log["steps"].get(step.name, {})
-        work_before = _work_seconds_before(previous, run_dir)
         entry = {"suite": step.suite, "regenerates": step.regenerates, "run_dir": str(run_dir),
                  "started": _now(), "started_epoch": round(time.time(), 1)}
-        # recorded before the step runs, so that a call killed inside it leaves its start for the next call to count
-        log["steps"][step.name] = {**previous, **entry, "status": "running", "work_seconds": work_before}
-        log_path.write_text(json.dumps(log, indent=1) + "\n")
+        claimed: dict = {}
+
+        def claim(log: dict) -> None:
+            # recorded before the step runs, so that a call killed inside it leaves its start for the next call to
+            # count; a step another live call is running is left to it (two calls on other steps share the folder)
+            previous = log["steps"].get(step.name, {})
+            if previous.get("status") == "running" and _alive(previous):
+                claimed["busy"] = previous
+                return
+            claimed["previous"], claimed["work_before"] = previous, _work_seconds_before(previous, run_dir)
+            log["steps"][step.name] = {**previous, **entry, "status": "running", "pid": os.getpid(),
+                                       "host": socket.gethostname(), "work_seconds": claimed["work_before"]}
+
+        _update_log(log_path, prof.name, claim)
+        if "busy" in claimed:
+            ok = False
+            say(f"reproduce: {step.name} is being run by another call (pid {claimed['busy'].get('pid')} on "
+                f"{claimed['busy'].get('host')}, since {claimed['busy'].get('started')}); left to it")
+            continue
+        previous, work_before = claimed["previous"], claimed["work_before"]
+        say(f"reproduce: {step.name} ({step.regenerates}) into {run_dir}")
         t0 = time.time()
         try:
             common = dict(profile=prof, out=run_dir, show_progress=show_progress, say=say, models=models,
@@ -127,14 +146,49 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
         finished_before = previous.get("status") == "done"
         entry["work_seconds"] = round(work_before + (0.0 if finished_before else entry["wall_seconds"]), 1)
         entry["longest_wall_seconds"] = max(entry["wall_seconds"], previous.get("longest_wall_seconds", 0.0))
-        log["steps"][step.name] = entry
-        log["last_call_seconds"] = round(time.time() - t_all, 1)
-        log["work_seconds"] = round(sum(step_work_seconds(e) for e in log["steps"].values()), 1)
-        log_path.write_text(json.dumps(log, indent=1) + "\n")
+
+        def finish(log: dict, entry=entry) -> None:
+            log["steps"][step.name] = entry
+            log["last_call_seconds"] = round(time.time() - t_all, 1)
+            log["work_seconds"] = round(sum(step_work_seconds(e) for e in log["steps"].values()), 1)
+
+        _update_log(log_path, prof.name, finish)
+    log = _read_log(log_path, prof.name)
     html = build_combined_report(out, [(s.name, s.regenerates, out / s.name, log["steps"].get(s.name, {}))
                                        for s in STEPS if s.name in log["steps"]])
     say(f"reproduce: report {html}")
     return html, ok
+
+
+def _read_log(path: Path, profile: str) -> dict:
+    return json.loads(path.read_text()) if path.exists() else {"profile": profile, "steps": {}}
+
+
+def _update_log(path: Path, profile: str, change: Callable[[dict], None]) -> None:
+    """Apply ``change`` to the log as it is on disk now, under a lock, and write it atomically: calls running other
+    steps into the same folder each keep the others' entries."""
+    import fcntl
+
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        log = _read_log(path, profile)
+        change(log)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(log, indent=1) + "\n")
+        os.replace(tmp, path)
+
+
+def _alive(entry: dict) -> bool:
+    """Whether the call that marked a step running is still running (a process of this host)."""
+    if entry.get("host") != socket.gethostname() or not entry.get("pid"):
+        return False
+    try:
+        os.kill(int(entry["pid"]), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def step_work_seconds(entry: dict) -> float:

@@ -78,3 +78,25 @@ def test_reproduce_refuses_unknown_steps_and_another_profile(tmp_path):
     (tmp_path / "reproduce.json").write_text(json.dumps({"profile": "quick", "steps": {}}))
     with pytest.raises(ConfigError, match="profile 'quick'"):
         reproduce("smoke", out=tmp_path, steps=["controllability"], say=lambda *_: None, **BUILDERS)
+
+
+def test_a_step_another_live_call_runs_is_left_to_it(tmp_path):
+    """Calls on other steps share the folder; a step marked running by a live process is not run twice, and a
+    step whose call has died counts as killed."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    from harness.reproduce import _alive, reproduce
+
+    mine = {"status": "running", "pid": os.getpid(), "host": socket.gethostname(), "started": "now"}
+    (tmp_path / "reproduce.json").write_text(json.dumps({"profile": "smoke", "steps": {"controllability": mine}}))
+    said = []
+    _, ok = reproduce("smoke", out=tmp_path, steps=["controllability"], models=["oracle"], show_progress=False,
+                      say=said.append, **BUILDERS)
+    assert not ok and "being run by another call" in said[0]
+    assert json.loads((tmp_path / "reproduce.json").read_text())["steps"]["controllability"] == mine
+    assert not (tmp_path / "controllability").exists()
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    assert not _alive({**mine, "pid": int(gone.stdout)}) and not _alive({**mine, "host": "another-host"})
