@@ -110,7 +110,7 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
                 return
             claimed["previous"], claimed["work_before"] = previous, _work_seconds_before(previous, run_dir)
             log["steps"][step.name] = {**previous, **entry, "status": "running", "pid": os.getpid(),
-                                       "host": socket.gethostname(), "work_seconds": claimed["work_before"]}
+                                       "host": socket.gethostname(), "work_seconds": round(claimed["work_before"], 1)}
 
         _update_log(log_path, prof.name, claim)
         if "busy" in claimed:
