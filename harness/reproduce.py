@@ -14,7 +14,7 @@ step carries on from its last record. ``<out>/reproduce.json`` records each step
 time as it goes: ``work_seconds``, the calls that computed the step summed (a killed call counted from its start
 to the newest file it wrote), so a reproduction spread over several calls still says what each step cost. Calls
 on other steps may share the folder at once (each updates the log under a lock; a step another live call is
-running is left to it); a step that fails is recorded with its error and the others still run (the exit status
+running is left to it, and the exit status says that not every step ran); a step that fails is recorded with its error and the others still run (the exit status
 says so). ``<out>/report/report.html`` then holds every step's tables, each beside its paper reference block,
 and its figures, with a link to the step's full report.
 
@@ -109,8 +109,8 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
                 claimed["busy"] = previous
                 return
             claimed["previous"], claimed["work_before"] = previous, _work_seconds_before(previous, run_dir)
-            log["steps"][step.name] = {**previous, **entry, "status": "running", "pid": os.getpid(),
-                                       "host": socket.gethostname(), "work_seconds": round(claimed["work_before"], 1)}
+            log["steps"][step.name] = {**previous, **entry, "status": "running", **_this_process(),
+                                       "work_seconds": round(claimed["work_before"], 1)}
 
         _update_log(log_path, prof.name, claim)
         if "busy" in claimed:
@@ -141,10 +141,10 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
             entry["traceback"] = traceback.format_exc(limit=8)
             say(f"reproduce: {step.name} failed: {entry['error']}")
         entry["wall_seconds"] = round(time.time() - t0, 1)
-        # what the step cost: the calls that computed it, summed (a call that found it done recomputed nothing,
-        # and a killed one counts to its last record); the longest call beside it, as earlier logs had only that
-        finished_before = previous.get("status") == "done"
-        entry["work_seconds"] = round(work_before + (0.0 if finished_before else entry["wall_seconds"]), 1)
+        # what the step cost: its calls summed (one that found it done costs the seconds of its resume, one that
+        # added models their time, a killed one counts to its last record); the longest call beside it, as
+        # earlier logs had only that
+        entry["work_seconds"] = round(work_before + entry["wall_seconds"], 1)
         entry["longest_wall_seconds"] = max(entry["wall_seconds"], previous.get("longest_wall_seconds", 0.0))
 
         def finish(log: dict, entry=entry) -> None:
@@ -178,17 +178,35 @@ def _update_log(path: Path, profile: str, change: Callable[[dict], None]) -> Non
         os.replace(tmp, path)
 
 
+def _this_process() -> dict:
+    return {"pid": os.getpid(), "host": socket.gethostname(), "pid_started": _process_start(os.getpid())}
+
+
+def _process_start(pid: int) -> str | None:
+    """When process ``pid`` started (clock ticks since boot, and the boot): with the pid, what tells it from a
+    later process that reuses the number. None where /proc cannot say."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        return None
+    return f"{boot}:{stat.rsplit(')', 1)[1].split()[19]}"  # field 22 of stat, counted after the command name
+
+
 def _alive(entry: dict) -> bool:
-    """Whether the call that marked a step running is still running (a process of this host)."""
-    if entry.get("host") != socket.gethostname() or not entry.get("pid"):
+    """Whether the call that marked a step running is still running: a process of this host with that pid, not
+    this one (a call of this process that was interrupted), and started when the recorded one did."""
+    pid = entry.get("pid")
+    if entry.get("host") != socket.gethostname() or not pid or int(pid) == os.getpid():
         return False
     try:
-        os.kill(int(entry["pid"]), 0)
+        os.kill(int(pid), 0)
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True
-    return True
+        pass
+    recorded = entry.get("pid_started")
+    return recorded is None or recorded == _process_start(int(pid))
 
 
 def step_work_seconds(entry: dict) -> float:

@@ -49,6 +49,8 @@ from harness.world_model import CapabilityError, LoadContext, WorldModel
 
 RUN_CONFIG = "run.json"
 EPISODES = "episodes.jsonl"
+#: [eval] keys that one suite alone reads
+SUITE_EVAL_KEYS = {"sensitivity_windows": "sensitivity", "judge_episodes_per_task": "judge-imagined"}
 RESULTS = "results.json"
 ROLLOUTS = "rollouts"
 
@@ -401,9 +403,12 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
         say(f"imagined success of {', '.join(sorted(judged))}: judged by {judge.name} on the final imagined frame")
 
     run_dir = Path(out) if out is not None else default_run_dir(suite, label, prof.name)
-    # what changes the numbers (not the batch size or how many strips are saved), JSON-normalised
-    # (sensitivity_windows only changes the sensitivity suite's, so older runs of the other suites still resume)
-    ignored = {"batch_size", "rollout_strips"} | ({"sensitivity_windows"} if suite != "sensitivity" else set())
+    # what changes the numbers (not the batch size or how many strips are saved), JSON-normalised; a key that
+    # only one suite reads is left out of the others' (so their runs from before the key existed still resume)
+    # and, at its default, out of that suite's own where the key came after the suite (the judge-imagined cap)
+    ignored = {"batch_size", "rollout_strips"} | {k for k, owner in SUITE_EVAL_KEYS.items() if owner != suite}
+    if prof.eval.judge_episodes_per_task == 0:
+        ignored.add("judge_episodes_per_task")
     scoring = {k: v for k, v in prof.eval.to_json().items() if k not in ignored}
     fingerprint = json.loads(json.dumps({"suite": suite, "profile": prof.name, "eval": scoring,
                                          **({"checkpoints": {k: str(v) for k, v in sorted(checkpoints.items())}}

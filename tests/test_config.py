@@ -143,3 +143,14 @@ def test_a_third_party_model_declares_its_own_config_class(tmp_path):
         type("NeedsWidth", (WorldModel,), {"name": "needs-width", "config_class": Required})
     with pytest.raises(TypeError, match="config_class must be None"):
         type("DictOptions", (WorldModel,), {"name": "dict-options", "config_class": dict})
+
+
+def test_the_judge_imagined_cap_must_be_a_count():
+    import dataclasses
+
+    from harness.config import load_profile
+
+    ev = load_profile("smoke").eval
+    assert ev.judge_episodes_per_task == 0  # every episode, by default
+    with pytest.raises(ConfigError, match=r"eval config: judge_episodes_per_task must be >= 0 \(0: every episode\)"):
+        dataclasses.replace(ev, judge_episodes_per_task=-1)

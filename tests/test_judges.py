@@ -375,6 +375,9 @@ def test_a_finished_judge_of_another_policy_family_is_refused(tmp_path, smoke_pr
     judge_learned_from(ids)
     classifier.check_policy_family(profile, here, tmp_path)
     judge_learned_from(ids[:-1] + ["bc-cnn@7"])
-    with pytest.raises(CheckpointError, match=rf"without \['{ids[-1]}'\]; with \['bc-cnn@7'\].*--restart"):
+    with pytest.raises(CheckpointError, match=rf"without {ids[-1]} of the expected; with bc-cnn@7 beyond.*--restart"):
+        classifier.check_policy_family(profile, here, tmp_path)
+    (tmp_path / f"{classifier.WEIGHTS}.json").write_text("{}")  # a judge that learned from no rollouts at all
+    with pytest.raises(CheckpointError, match=r"records no policy rollouts; expected the family .*bc-cnn@20"):
         classifier.check_policy_family(profile, here, tmp_path)
     classifier.check_policy_family(smoke_profile, here, tmp_path)  # a judge of the dataset's frames: not concerned

@@ -355,3 +355,21 @@ def test_a_seed_family_is_refused_only_when_its_own_snapshots_change(tmp_path):
     with pytest.raises(CheckpointError, match=r"seed_snapshots: \[1200\] -> \[10, 1200\]"):
         _check_recorded(after, tmp_path, by_name["bc-cnn-seed1"])
     _check_recorded(after, tmp_path, by_name["bc-cnn"])  # the seed-0 families do not read seed_snapshots
+
+
+def test_the_family_ids_are_those_a_finished_training_saved(tmp_path):
+    """A family that finished here names what it saved (a clock-bound one its last update); the others, and
+    every family before training, one id per configured snapshot."""
+    import json
+
+    from harness.config import PolicyConfig
+    from harness.policies.training import COMPLETE, SUMMARY, TRAIN_DIR, family_policy_ids
+
+    cfg = PolicyConfig(cnn_snapshots=(150, 600), mlp_snapshots=(300,), small_data_fraction=0.0)
+    assert family_policy_ids(cfg, tmp_path) == ["bc-cnn@150", "bc-cnn@600", "alexnet-mlp@300"]
+    done = tmp_path / TRAIN_DIR / "bc-cnn"
+    done.mkdir(parents=True)
+    (done / SUMMARY).write_text(json.dumps({"policies": ["bc-cnn@150", "bc-cnn@517"]}))  # the clock bound at 517
+    assert family_policy_ids(cfg, tmp_path)[:2] == ["bc-cnn@150", "bc-cnn@600"]  # not finished: no complete.json
+    (done / COMPLETE).write_text("{}")
+    assert family_policy_ids(cfg, tmp_path) == ["bc-cnn@150", "bc-cnn@517", "alexnet-mlp@300"]

@@ -44,8 +44,9 @@ def test_reproduce_runs_steps_records_them_and_builds_one_report(tmp_path):
     assert log2["steps"]["controllability"]["status"] == "done"
     assert log2["steps"]["controllability"]["longest_wall_seconds"] == first
     assert log2["steps"]["controllability"]["wall_seconds"] < first
-    # the call that found it done recomputed nothing: the step's cost is still the first call's
-    assert log2["steps"]["controllability"]["work_seconds"] == log["steps"]["controllability"]["work_seconds"]
+    # the step's cost: its calls summed (the second one only resumed, in seconds)
+    assert log2["steps"]["controllability"]["work_seconds"] == pytest.approx(
+        log["steps"]["controllability"]["work_seconds"] + log2["steps"]["controllability"]["wall_seconds"], abs=0.2)
     assert log2["work_seconds"] == pytest.approx(sum(e["work_seconds"] for e in log2["steps"].values()), abs=0.2)
 
 
@@ -81,22 +82,31 @@ def test_reproduce_refuses_unknown_steps_and_another_profile(tmp_path):
 
 
 def test_a_step_another_live_call_runs_is_left_to_it(tmp_path):
-    """Calls on other steps share the folder; a step marked running by a live process is not run twice, and a
-    step whose call has died counts as killed."""
+    """Calls on other steps share the folder; a step marked running by another live process is not run twice,
+    and a step whose call has died, or was this process's own interrupted call, counts as killed."""
     import os
     import socket
     import subprocess
     import sys
 
-    from harness.reproduce import _alive, reproduce
+    from harness.reproduce import _alive, _process_start, reproduce
 
-    mine = {"status": "running", "pid": os.getpid(), "host": socket.gethostname(), "started": "now"}
-    (tmp_path / "reproduce.json").write_text(json.dumps({"profile": "smoke", "steps": {"controllability": mine}}))
-    said = []
-    _, ok = reproduce("smoke", out=tmp_path, steps=["controllability"], models=["oracle"], show_progress=False,
-                      say=said.append, **BUILDERS)
-    assert not ok and "being run by another call" in said[0]
-    assert json.loads((tmp_path / "reproduce.json").read_text())["steps"]["controllability"] == mine
-    assert not (tmp_path / "controllability").exists()
-    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
-    assert not _alive({**mine, "pid": int(gone.stdout)}) and not _alive({**mine, "host": "another-host"})
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        live = {"status": "running", "pid": other.pid, "host": socket.gethostname(), "started": "now",
+                "pid_started": _process_start(other.pid)}
+        (tmp_path / "reproduce.json").write_text(json.dumps({"profile": "smoke", "steps": {"controllability": live}}))
+        said = []
+        _, ok = reproduce("smoke", out=tmp_path, steps=["controllability"], models=["oracle"], show_progress=False,
+                          say=said.append, **BUILDERS)
+        assert not ok and "being run by another call" in said[0]
+        assert json.loads((tmp_path / "reproduce.json").read_text())["steps"]["controllability"] == live
+        assert not (tmp_path / "controllability").exists()
+        assert _alive(live)
+        assert not _alive({**live, "pid_started": "another boot:1"})  # the number reused by a later process
+        assert not _alive({**live, "host": "another-host"})
+        assert not _alive({**live, "pid": os.getpid()})  # this process's own interrupted call
+    finally:
+        other.kill()
+        other.wait()
+    assert not _alive(live)  # it has died

@@ -215,6 +215,12 @@ def test_resumed_run_with_other_settings_is_refused(suite_dataset, smoke_profile
     other = dataclasses.replace(smoke_profile, eval=dataclasses.replace(smoke_profile.eval, chunk=2))
     with pytest.raises(HarnessError, match="different eval"):
         run_suite("controllability", profile=other, **kw)
+    # a key that another suite alone reads changes nothing here, and a run recorded before it existed resumes
+    only_elsewhere = dataclasses.replace(smoke_profile, eval=dataclasses.replace(smoke_profile.eval,
+                                                                                 judge_episodes_per_task=3,
+                                                                                 sensitivity_windows=9))
+    run_suite("controllability", profile=only_elsewhere, **kw)
+    assert "judge_episodes_per_task" not in json.loads((tmp_path / "run.json").read_text())["eval"]
 
 
 def test_every_suite_lists_strips_of_both_verdicts_for_every_model(runs):

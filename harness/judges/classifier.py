@@ -314,12 +314,13 @@ def _policy_dirs(profile: Profile, reader: DatasetReader, show_progress: bool = 
     a family killed mid-training is resumed, so the judge never learns from part of the family); else none."""
     if not profile.judge.policy_episodes:
         return []
-    from harness.policies.learned import policy_root, trained_policy_ids
-    from harness.policies.training import train_policies
+    from harness.policies.learned import policy_root
+    from harness.policies.training import family_policy_ids, train_policies
 
     root = policy_root(profile.name, reader.recipe_hash)
     train_policies(profile, reader, show_progress=show_progress, say=say)
-    return [root / p for p in trained_policy_ids(root)]
+    # the family the [policies] table defines, not every folder under the root (a dropped run's stay there)
+    return [root / p for p in family_policy_ids(profile.policies, root)]
 
 
 def check_policy_family(profile: Profile, reader: DatasetReader, out: Path) -> None:
@@ -333,13 +334,18 @@ def check_policy_family(profile: Profile, reader: DatasetReader, out: Path) -> N
     from harness.policies.learned import policy_root
     from harness.policies.training import family_policy_ids
 
-    recorded = sorted((read_meta(out, WEIGHTS).get("policy_rollouts_source") or {}).get("policies", {}))
-    expected = sorted(family_policy_ids(profile.policies, policy_root(profile.name, reader.recipe_hash)))
+    root = policy_root(profile.name, reader.recipe_hash)
+    source = read_meta(out, WEIGHTS).get("policy_rollouts_source")
+    recorded = sorted((source or {}).get("policies", {}))
+    expected = sorted(family_policy_ids(profile.policies, root))
     if recorded != expected:
-        missing, extra = sorted(set(expected) - set(recorded)), sorted(set(recorded) - set(expected))
-        raise CheckpointError(f"{out}: this success judge learned from the rollouts of another policy family "
-                              f"(without {missing or 'none'}; with {extra or 'none'} that this profile does not "
-                              "have); train it again with `harness judge --restart`")
+        what = ("records no policy rollouts" if source is None else
+                f"learned from the rollouts of {', '.join(recorded) or 'no policy'} (without "
+                f"{', '.join(sorted(set(expected) - set(recorded))) or 'none'} of the expected; with "
+                f"{', '.join(sorted(set(recorded) - set(expected))) or 'none'} beyond them)")
+        raise CheckpointError(f"{out}: this success judge {what}; expected the family {', '.join(expected)} "
+                              f"(the profile's [policies] table, with the ids finished trainings saved in {root}); "
+                              "train it again with `harness judge --restart`")
 
 
 def policy_rollout_source(policy_dirs: list[Path], max_steps: int) -> dict:

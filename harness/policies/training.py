@@ -250,7 +250,7 @@ def _check_recorded(cfg: PolicyConfig, state_dir: Path, fam: Family) -> None:
     # a seed family's snapshots come from seed_snapshots (the others' predate the key): it is refused when its own
     # snapshots change, not when the list gains a count it does not save (alexnet-mlp-seed<s> saves only the last)
     if fam.seed != cfg.seed and "seed_snapshots" in recorded:
-        before = _family_named(fam.name, recorded)
+        before = _family_named(fam.name, recorded, state_dir)
         if before is not None and before.snapshots != fam.snapshots:
             change = f"seed_snapshots: {recorded['seed_snapshots']!r} -> {list(cfg.seed_snapshots)!r}"
             detail = f"{detail}, {change}" if detail else change
@@ -259,10 +259,14 @@ def _check_recorded(cfg: PolicyConfig, state_dir: Path, fam: Family) -> None:
                               "train them again with `harness policies train --restart`")
 
 
-def _family_named(name: str, recorded_config: dict) -> Family | None:
-    """The family ``name`` as a recorded [policies] config defined it."""
-    cfg = PolicyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in recorded_config.items()
-                          if k in {f.name for f in dataclasses.fields(PolicyConfig)}})
+def _family_named(name: str, recorded_config: dict, state_dir: Path) -> Family | None:
+    """The family ``name`` as a recorded [policies] config (``state_dir``'s) defined it."""
+    try:
+        cfg = PolicyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in recorded_config.items()
+                              if k in {f.name for f in dataclasses.fields(PolicyConfig)}})
+    except (TypeError, ValueError, ConfigError) as e:
+        raise CheckpointError(f"{state_dir}/train_config.json: not a [policies] config this harness reads ({e}); "
+                              "train the policies again with `harness policies train --restart`") from None
     return next((f for f in families(cfg) if f.name == name), None)
 
 
