@@ -338,7 +338,8 @@ def test_a_judge_that_learns_from_policies_trains_them_first_when_there_are_none
     monkeypatch.setattr(training, "train_policies", lambda profile, rd, **kw: calls.append((profile.name, rd.root)))
     profile = dataclasses.replace(smoke_profile, name="smoke-no-policies",
                                   judge=dataclasses.replace(smoke_profile.judge, policy_episodes=1))
-    assert classifier._policy_dirs(profile, reader, False, said.append) == []  # (the stub trained nothing)
+    with pytest.raises(CheckpointError, match=r"the learned policies \['bc-cnn@20'.* are missing after their training"):
+        classifier._policy_dirs(profile, reader, False, said.append)  # the stub trained nothing
     assert calls == [("smoke-no-policies", reader.root)]  # every unfinished family is trained (resumed) first
     assert classifier._policy_dirs(smoke_profile, reader, False, said.append) == [] and len(calls) == 1
 

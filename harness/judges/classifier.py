@@ -320,7 +320,12 @@ def _policy_dirs(profile: Profile, reader: DatasetReader, show_progress: bool = 
     root = policy_root(profile.name, reader.recipe_hash)
     train_policies(profile, reader, show_progress=show_progress, say=say)
     # the family the [policies] table defines, not every folder under the root (a dropped run's stay there)
-    return [root / p for p in family_policy_ids(profile.policies, root)]
+    dirs = [root / p for p in family_policy_ids(profile.policies, root)]
+    missing = [d.name for d in dirs if not d.is_dir()]
+    if missing:
+        raise CheckpointError(f"{root}: the learned policies {missing} of the [policies] family are missing after "
+                              "their training; the judge learns from the whole family (`harness policies train`)")
+    return dirs
 
 
 def check_policy_family(profile: Profile, reader: DatasetReader, out: Path) -> None:
