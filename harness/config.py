@@ -100,8 +100,8 @@ class EvalConfig:
     # the sensitivity suite's one-chunk windows (test windows where the ground truth moves); has a default so
     # a profile written before the suite existed still reads
     sensitivity_windows: int = 64
-    # the judge-imagined suite's episodes: the first this many of every task in each split (0: all); a cap that
-    # keeps every task, where ``max_episodes`` (first by id) would keep the first few tasks
+    # the judge-imagined suite's episodes: this many of every task in each split, successful and failed in turn (0:
+    # all); a cap that keeps every task, where ``max_episodes`` (first by id) would keep the first few tasks
     judge_episodes_per_task: int = 0
 
     def __post_init__(self) -> None:

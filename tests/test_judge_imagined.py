@@ -107,14 +107,20 @@ def test_judge_imagined_report_table(judged_run):
     assert "| oracle" in md and "| copy-last" in md and "Rogan" in md
 
 
-def test_the_per_task_cap_keeps_every_task():
-    """``[eval] judge_episodes_per_task``: the first k episodes by id of every task, where a cap on the sorted
-    list would keep the first tasks only."""
+def test_the_per_task_cap_keeps_every_task_and_both_outcomes():
+    """``[eval] judge_episodes_per_task``: k episodes of every task, successful and failed in turn (by id), where a
+    cap on the sorted list would keep the first tasks only and the first k of a task could all be successes."""
     import types
 
     from harness.suites.judge_imagined import per_task
 
-    refs = [types.SimpleNamespace(task=t, episode_id=f"{t}/seed-{i:04d}") for t in ("reach", "push") for i in (3, 1, 2)]
-    assert [r.episode_id for r in per_task(refs, 2)] == ["push/seed-0001", "push/seed-0002", "reach/seed-0001",
-                                                          "reach/seed-0002"]
+    refs = [types.SimpleNamespace(task=t, episode_id=f"{t}/seed-{i:04d}", success=i <= 3)
+            for t in ("reach", "push") for i in (3, 1, 2, 5, 4)]
+    assert [r.episode_id for r in per_task(refs, 2)] == ["push/seed-0001", "push/seed-0004", "reach/seed-0001",
+                                                          "reach/seed-0004"]
+    assert [r.episode_id for r in per_task(refs, 4)][:4] == ["push/seed-0001", "push/seed-0002", "push/seed-0004",
+                                                              "push/seed-0005"]
+    only_successes = [r for r in refs if r.success]
+    assert [r.episode_id for r in per_task(only_successes, 2)] == ["push/seed-0001", "push/seed-0002",
+                                                                   "reach/seed-0001", "reach/seed-0002"]
     assert per_task(refs, 0) is refs

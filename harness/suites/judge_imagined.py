@@ -6,7 +6,8 @@ model's imagined frames are another distribution: blurred, shifted, with ghosts.
 dataset's episodes open loop from the real o_0 on their ground-truth chunks, and the judge reads the final
 imagined third-person frame of each; the truth of each rollout is the simulator's flag at its last imagined step.
 
-At most ``[eval] judge_episodes_per_task`` episodes of every task in each split (the first by id; 0: all).
+At most ``[eval] judge_episodes_per_task`` episodes of every task in each split (successful and failed ones
+in turn, each by id; 0: all).
 
 - **train** split: where the judge is calibrated for the model: Platt scaling of its probability,
   ``sigmoid(a · logit(p) + b)`` fitted by maximum likelihood (so the prior is the data's), and its sensitivity and
@@ -62,15 +63,24 @@ class JudgeImaginedSuite(Suite):
 
 
 def per_task(refs: list, k: int) -> list:
-    """The first ``k`` episodes (by id) of every task of ``refs``, all when ``k`` is 0."""
+    """``k`` episodes of every task of ``refs``, all when ``k`` is 0: taken by id from its successful and its failed
+    episodes in turn (the rest from one kind when the other runs out), so that a capped split still has both
+    outcomes, which the calibration and the specificity need; the first k by id would be the expert episodes
+    alone in a split that lists them first."""
     if k == 0:
         return refs
-    kept: dict[str, int] = {}
-    out = []
+    by_task: dict[str, tuple[list, list]] = {}
     for ref in sorted(refs, key=lambda r: r.episode_id):
-        if kept.get(ref.task, 0) < k:
-            kept[ref.task] = kept.get(ref.task, 0) + 1
-            out.append(ref)
+        by_task.setdefault(ref.task, ([], []))[0 if ref.success else 1].append(ref)
+    out = []
+    for task in sorted(by_task):
+        succeeded, failed = by_task[task]
+        taken = []
+        while len(taken) < k and (succeeded or failed):
+            for kind in (succeeded, failed):
+                if kind and len(taken) < k:
+                    taken.append(kind.pop(0))
+        out += sorted(taken, key=lambda r: r.episode_id)
     return out
 
 
