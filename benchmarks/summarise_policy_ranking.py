@@ -83,14 +83,15 @@ def per_policy_rows(results: dict) -> list[str]:
     policies = list(results["policies"])
     rows = ["| policy | training run | real | " + " | ".join(models) + " |", "|---|---|---:|" + "---:|" * len(models)]
     first = next(iter(models.values()))["metrics"]
+    # a model whose own estimator is the common judge shows one rate, the others both
+    shows_both = {name: not _same_estimator(model["metrics"], policies) for name, model in models.items()}
     for pid, ident in results["policies"].items():
         cells = []
-        for model in models.values():
+        for name, model in models.items():
             m = model["metrics"]
             own = (m.get(f"imagined_success_{pid}") or {}).get("value")
             judged = (m.get(f"imagined_success_{pid}{COMMON}") or {}).get("value")
-            both = judged is not None and not _same_estimator(m, policies)
-            cells.append(_fmt(own, 2) + (f" / {_fmt(judged, 2)}" if both else ""))
+            cells.append(_fmt(own, 2) + (f" / {_fmt(judged, 2)}" if judged is not None and shows_both[name] else ""))
         real = (first.get(f"real_success_{pid}") or {}).get("value")
         rows.append(f"| {pid} | {ident.get('training_run', '—')} | {_fmt(real, 2)} | " + " | ".join(cells) + " |")
     return rows
