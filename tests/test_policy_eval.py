@@ -77,6 +77,35 @@ def test_finished_training_is_reused_and_other_settings_refused(trained, smoke_p
         train_policies(other, reader, show_progress=False, say=lambda *_: None)
 
 
+def test_families_trained_in_processes_are_the_ones_trained_one_after_another(trained, smoke_profile, tmp_path):
+    """``[policies] workers = 2``: the families train at once, each in a spawned process, and save bitwise the
+    weights of the serial training (a family's updates depend on its seed and data alone)."""
+    import dataclasses
+
+    from safetensors.numpy import load_file
+
+    from harness.policies.learned import WEIGHTS, trained_policy_ids
+    from harness.policies.training import train_policies
+
+    reader, root, ids, summary = trained
+    two = dataclasses.replace(smoke_profile, policies=dataclasses.replace(smoke_profile.policies, workers=2))
+    said = []
+    parallel = train_policies(two, reader, show_progress=False, say=said.append, root=tmp_path)
+    assert any("on 2 processes" in s for s in said), said
+    assert list(parallel) == list(summary) and trained_policy_ids(tmp_path) == ids
+    for pid in ids:
+        a, b = load_file(root / pid / f"{WEIGHTS}.safetensors"), load_file(tmp_path / pid / f"{WEIGHTS}.safetensors")
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{pid}: {k}")
+    # finished here, they are reused whatever the worker count (it is not part of what a policy is)
+    said.clear()
+    train_policies(smoke_profile, reader, show_progress=False, say=said.append, root=tmp_path)
+    assert len(said) == len(summary) and all("already trained" in s for s in said)
+    with pytest.raises(ConfigError, match="policies config: workers must be an integer >= 1, got 0"):
+        dataclasses.replace(smoke_profile.policies, workers=0)
+
+
 def _run(suite, tmp_path, profile, dataset, **kw):
     from harness.policy_eval.runner import run_policy_suite
 

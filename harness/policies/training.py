@@ -200,16 +200,14 @@ def check_views(cfg: PolicyConfig, reader: DatasetReader) -> None:
 def train_policies(profile: Profile, reader: DatasetReader, chunk: int | None = None, restart: bool = False,
                    show_progress: bool = True, say=print, root: Path | None = None) -> dict:
     """Train every family of ``profile.policies`` that is not finished yet (resuming unfinished ones); returns
-    ``{family: summary}``. Policies land in ``root`` (default ``policy_root(profile, dataset recipe hash)``)."""
-    from harness.judges.classifier import torch_threads
-
+    ``{family: summary}``. Policies land in ``root`` (default ``policy_root(profile, dataset recipe hash)``);
+    ``[policies] workers`` > 1 trains that many families at once, each in its own process."""
     cfg = profile.policies
     check_views(cfg, reader)
     chunk = profile.eval.chunk if chunk is None else chunk
     root = policy_root(profile.name, reader.recipe_hash) if root is None else Path(root)
     vocabulary = sorted(set(_instructions(reader)))
-    pool = None  # the demonstrations, loaded when a family needs training
-    out = {}
+    out, pending = {}, []
     for fam in families(cfg):
         state_dir = root / TRAIN_DIR / fam.name
         if restart and state_dir.exists():
@@ -221,13 +219,71 @@ def train_policies(profile: Profile, reader: DatasetReader, chunk: int | None = 
             out[fam.name] = json.loads((state_dir / SUMMARY).read_text())
             say(f"policies: {fam.name} already trained ({', '.join(out[fam.name]['policies'])})")
             continue
-        if pool is None:
-            pool = dataset_demonstrations(reader, tuple(cfg.views)) + extra_demonstrations(cfg, reader, root, say)
-        demos = to_samples(subset(pool, fam.data_fraction), tuple(cfg.views), chunk, vocabulary)
-        with torch_threads(cfg.threads):
-            out[fam.name] = _train_family(fam, cfg, reader, demos, chunk, vocabulary, root, state_dir,
-                                          show_progress, say)
+        pending.append(fam)
+    if not pending:
+        return out
+    # the extra demonstrations are recorded here once (a simulator's work), before any family trains from them
+    extra = extra_demonstrations(cfg, reader, root, say)
+    workers = min(cfg.workers, len(pending))
+    if workers > 1:
+        del extra  # every process reads its own copy (the cached recording, the dataset's shards)
+        out.update(_train_in_processes(pending, profile, reader.root, chunk, vocabulary, root, workers, say))
+    else:
+        pool = dataset_demonstrations(reader, tuple(cfg.views)) + extra
+        for fam in pending:
+            out[fam.name] = _train_one(fam, cfg, reader, pool, chunk, vocabulary, root, show_progress, say)
+    return {fam.name: out[fam.name] for fam in families(cfg)}
+
+
+def _train_one(fam: Family, cfg: PolicyConfig, reader: DatasetReader, pool: list[Demonstration], chunk: int,
+               vocabulary: list[str], root: Path, show_progress: bool, say) -> dict:
+    from harness.judges.classifier import torch_threads
+
+    demos = to_samples(subset(pool, fam.data_fraction), tuple(cfg.views), chunk, vocabulary)
+    with torch_threads(cfg.threads):
+        return _train_family(fam, cfg, reader, demos, chunk, vocabulary, root, root / TRAIN_DIR / fam.name,
+                             show_progress, say)
+
+
+def _train_in_processes(pending: list[Family], profile: Profile, dataset: Path, chunk: int, vocabulary: list[str],
+                        root: Path, workers: int, say) -> dict:
+    """The families on ``workers`` processes, in the configured order (the long runs come first), each with
+    ``threads`` torch threads: a family's updates depend on its seed and data alone, so its policies are the ones
+    one process would train with as many threads (``tests/test_policy_eval.py`` checks it bitwise). A family that
+    fails stops nothing the others compute; its error is raised once they are done."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    say(f"policies: training {', '.join(f.name for f in pending)} on {workers} processes "
+        f"({profile.policies.threads} thread(s) each)")
+    out, errors = {}, []
+    # spawned, not forked: a fork of a process whose torch has started its thread pools can hang
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+        futures = {f.name: ex.submit(_train_family_process, f.name, profile, str(dataset), chunk, vocabulary,
+                                     str(root)) for f in pending}
+        for name, fut in futures.items():
+            try:
+                out[name] = fut.result()
+            except Exception as e:  # noqa: BLE001 - the others' results are kept; the first error is raised
+                errors.append((name, e))
+            else:
+                s = out[name]
+                say(f"policies: {name} trained ({', '.join(s['policies'])}; {s['train_seconds']:.0f} s)")
+    if errors:
+        name, e = errors[0]
+        raise type(e)(f"policies: training {name} failed: {e}") from e
     return out
+
+
+def _train_family_process(name: str, profile: Profile, dataset: str, chunk: int, vocabulary: list[str],
+                          root: str) -> dict:
+    """One family in a process of its own (``_train_in_processes``); its lines go to this process's stdout."""
+    cfg = profile.policies
+    fam = next(f for f in families(cfg) if f.name == name)
+    reader = DatasetReader(dataset, verify=False)  # the parent opened (and verified) it
+    pool = dataset_demonstrations(reader, tuple(cfg.views)) + extra_demonstrations(cfg, reader, Path(root), print)
+    return _train_one(fam, cfg, reader, pool, chunk, vocabulary, Path(root), False,
+                      lambda msg: print(msg, flush=True))
 
 
 def _instructions(reader: DatasetReader) -> list[str]:
@@ -246,7 +302,7 @@ def _check_recorded(cfg: PolicyConfig, state_dir: Path, fam: Family) -> None:
         return
     recorded = json.loads(path.read_text())
     detail = config_changes(json.loads(json.dumps(cfg.to_json())), recorded,
-                            EVALUATION_KEYS | FAMILY_LIST_KEYS | {"seconds", "threads"})
+                            EVALUATION_KEYS | FAMILY_LIST_KEYS | {"seconds", "threads", "workers"})
     # a seed family's snapshots come from seed_snapshots (the others' predate the key): it is refused when its own
     # snapshots change, not when the list gains a count it does not save (alexnet-mlp-seed<s> saves only the last)
     if fam.seed != cfg.seed and "seed_snapshots" in recorded:
