@@ -106,6 +106,29 @@ def test_families_trained_in_processes_are_the_ones_trained_one_after_another(tr
         dataclasses.replace(smoke_profile.policies, workers=0)
 
 
+def test_extra_demonstrations_recorded_on_processes_are_those_recorded_in_one(suite_dataset, smoke_profile,
+                                                                              tmp_path):
+    import dataclasses
+
+    from harness.data.reader import DatasetReader
+    from harness.policies.training import extra_demonstrations
+
+    reader = DatasetReader(suite_dataset)
+    recorded = {}
+    for workers in (1, 2):
+        cfg = dataclasses.replace(smoke_profile.policies, extra_demonstrations_per_task=1, workers=workers)
+        said = []
+        recorded[workers] = extra_demonstrations(cfg, reader, tmp_path / str(workers), said.append)
+        assert len(said) == 1 and ("on 2 processes" in said[0]) == (workers == 2), said
+    one, two = recorded[1], recorded[2]
+    assert [d.task for d in one] == sorted({r.task for r in reader.episodes()}) == [d.task for d in two]
+    for a, b in zip(one, two):
+        assert a.instruction == b.instruction
+        np.testing.assert_array_equal(a.actions, b.actions)
+        for v in smoke_profile.policies.views:
+            np.testing.assert_array_equal(a.frames[v], b.frames[v])
+
+
 def _run(suite, tmp_path, profile, dataset, **kw):
     from harness.policy_eval.runner import run_policy_suite
 

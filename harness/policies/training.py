@@ -116,48 +116,69 @@ def dataset_demonstrations(reader: DatasetReader, views: tuple[str, ...]) -> lis
 
 def extra_demonstrations(cfg: PolicyConfig, reader: DatasetReader, root: Path, say) -> list[Demonstration]:
     """``extra_demonstrations_per_task`` successful expert episodes a task on fresh seeds, recorded once and
-    cached beside the policies (``<root>/.train/demonstrations-<digest>.npz``; only the policy views)."""
+    cached beside the policies (``<root>/.train/demonstrations-<digest>.npz``; only the policy views). With
+    ``workers`` > 1 the tasks are recorded on that many processes (an episode depends on its task and seed alone,
+    so the file is the same)."""
     import hashlib
-
-    from harness.data.episode import record_episode
-    from harness.envs import make_env
 
     n = cfg.extra_demonstrations_per_task
     if n == 0:
         return []
     env_name, tasks = reader.config["env"], sorted({r.task for r in reader.episodes()})
-    key = json.dumps([env_name, tasks, list(cfg.views), reader.resolution, n, cfg.demonstration_seed,
-                      reader.config.get("success_hold", 10)])
+    hold = int(reader.config.get("success_hold", 10))
+    key = json.dumps([env_name, tasks, list(cfg.views), reader.resolution, n, cfg.demonstration_seed, hold])
     path = root / TRAIN_DIR / f"demonstrations-{hashlib.sha256(key.encode()).hexdigest()[:12]}.npz"
     if not path.is_file():
         t0 = time.time()
-        env = make_env(env_name, resolution=reader.resolution, views=tuple(cfg.views))
+        args = (env_name, reader.resolution, tuple(cfg.views), n, cfg.demonstration_seed, hold)
+        workers = min(cfg.workers, len(tasks))
+        if workers > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+                per_task = list(ex.map(_record_demonstrations, [[t] for t in tasks], *[[a] * len(tasks) for a in args]))
+        else:
+            per_task = [_record_demonstrations(tasks, *args)]
         arrays, meta = {}, []
-        try:
-            for task in tasks:
-                spec, kept, seed = env.task_spec(task), 0, cfg.demonstration_seed
-                while kept < n and seed < cfg.demonstration_seed + 4 * n:  # the expert fails now and then
-                    rec = record_episode(env, env.expert_policy(), task, seed, tuple(cfg.views), spec.max_steps,
-                                         int(reader.config.get("success_hold", 10)))
-                    seed += 1
-                    if not rec.success:
-                        continue
-                    i = len(meta)
-                    arrays[f"{i}/actions"] = rec.actions
-                    arrays.update({f"{i}/{v}": rec.frames[v] for v in cfg.views})
-                    meta.append([task, rec.instruction])
-                    kept += 1
-        finally:
-            env.close()
+        for recorded in per_task:
+            for task, instruction, actions, frames in recorded:
+                i = len(meta)
+                arrays[f"{i}/actions"] = actions
+                arrays.update({f"{i}/{v}": frames[v] for v in cfg.views})
+                meta.append([task, instruction])
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(".tmp.npz")
         np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **{k.replace("/", "__"): v for k, v in arrays.items()})
         tmp.replace(path)
-        say(f"policies: recorded {len(meta)} extra expert demonstrations in {time.time() - t0:.0f} s ({path})")
+        say(f"policies: recorded {len(meta)} extra expert demonstrations in {time.time() - t0:.0f} s"
+            f"{f' on {workers} processes' if workers > 1 else ''} ({path})")
     with np.load(path) as z:
         meta = json.loads(str(z["meta"]))
         return [Demonstration(task, instruction, {v: z[f"{i}__{v}"] for v in cfg.views}, z[f"{i}__actions"])
                 for i, (task, instruction) in enumerate(meta)]
+
+
+def _record_demonstrations(tasks: list[str], env_name: str, resolution: int, views: tuple[str, ...], n: int,
+                           first_seed: int, hold: int) -> list[tuple[str, str, np.ndarray, dict]]:
+    """The scripted expert's first ``n`` successful episodes of each task from seed ``first_seed`` on (it fails
+    now and then; at most 4n seeds are tried): ``(task, instruction, actions, {view: frames})`` in task order."""
+    from harness.data.episode import record_episode
+    from harness.envs import make_env
+
+    env, out = make_env(env_name, resolution=resolution, views=views), []
+    try:
+        for task in tasks:
+            spec, kept, seed = env.task_spec(task), 0, first_seed
+            while kept < n and seed < first_seed + 4 * n:
+                rec = record_episode(env, env.expert_policy(), task, seed, views, spec.max_steps, hold)
+                seed += 1
+                if rec.success:
+                    out.append((task, rec.instruction, rec.actions, {v: rec.frames[v] for v in views}))
+                    kept += 1
+    finally:
+        env.close()
+    return out
 
 
 def subset(demos: list[Demonstration], fraction: float) -> list[Demonstration]:
