@@ -1,10 +1,11 @@
 """Wall time of training the profile's learned policy family with ``[policies] workers = N``, and whether the
-policies equal those already trained in the cache (the serial training's, bitwise).
+policies equal, bitwise, those already trained in the cache (the reference: its worker count is recorded beside,
+1 where its training predates the key).
 
 The family trains into a temporary folder, with the cached recording of the extra demonstrations copied in when
-there is one (so the time is the six trainings, not the simulator's recording); each family's own
-``train_seconds`` is kept beside the wall time, and beside the ``train_seconds`` the cached (reference) training
-recorded. Writes ``benchmarks/results/policy_training_<profile>.json``.
+there is one (``recorded_demonstrations`` says whether the time includes recording them); each family's own
+``train_seconds`` is kept beside the wall time, and beside the ``train_seconds`` the reference training recorded
+(summed over its calls when it was resumed). Writes ``benchmarks/results/policy_training_<profile>.json``.
 
     .venv/bin/python benchmarks/bench_policy_training.py --profile quick --workers 2
 """
@@ -46,7 +47,8 @@ def main() -> None:
     reference = policy_root(prof.name, reader.recipe_hash)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        for rec in reference.glob(f"{TRAIN_DIR}/demonstrations-*.npz"):
+        copied = list(reference.glob(f"{TRAIN_DIR}/demonstrations-*.npz"))
+        for rec in copied:
             (root / TRAIN_DIR).mkdir(parents=True, exist_ok=True)
             shutil.copy(rec, root / TRAIN_DIR / rec.name)
         load_before, t0 = os.getloadavg()[0], time.perf_counter()
@@ -56,18 +58,25 @@ def main() -> None:
         for fam in families(prof.policies):
             ref_summary = reference / TRAIN_DIR / fam.name / SUMMARY
             ref = json.loads(ref_summary.read_text()) if ref_summary.is_file() else None
-            equal = None
-            if ref is not None and ref["policies"] == summary[fam.name]["policies"]:
-                equal = all(_same(load_file(reference / p / f"{WEIGHTS}.safetensors"),
-                                  load_file(root / p / f"{WEIGHTS}.safetensors"))
-                            for p in summary[fam.name]["policies"])
+            equal = None  # no reference
+            if ref is not None:
+                equal = ref["policies"] == summary[fam.name]["policies"] and all(
+                    _same(load_file(reference / p / f"{WEIGHTS}.safetensors"),
+                          load_file(root / p / f"{WEIGHTS}.safetensors")) for p in summary[fam.name]["policies"])
+            config = reference / TRAIN_DIR / fam.name / "train_config.json"
             rows[fam.name] = {"policies": summary[fam.name]["policies"],
+                              "updates": summary[fam.name]["updates"],
+                              "stopped_by": summary[fam.name]["stopped_by"],
                               "train_seconds": summary[fam.name]["train_seconds"],
+                              "reference_updates": ref["updates"] if ref else None,
+                              "reference_stopped_by": ref["stopped_by"] if ref else None,
                               "reference_train_seconds": ref["train_seconds"] if ref else None,
+                              "reference_workers": (json.loads(config.read_text()).get("workers", 1)
+                                                    if config.is_file() else None),
                               "bitwise_equal_to_reference": equal}
     doc = {"benchmark": "learned policy family training, wall time with [policies] workers",
            "profile": prof.name, "workers": args.workers, "threads_each": prof.policies.threads,
-           "wall_seconds": round(wall, 1),
+           "wall_seconds": round(wall, 1), "recorded_demonstrations": not copied,
            "sum_of_family_seconds": round(sum(r["train_seconds"] for r in rows.values()), 1),
            "reference_sum_of_family_seconds": (round(sum(r["reference_train_seconds"] for r in rows.values()), 1)
                                                if all(r["reference_train_seconds"] for r in rows.values()) else None),

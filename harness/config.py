@@ -224,8 +224,9 @@ class PolicyConfig:
     seconds: float = 600.0  # wall-clock cap of each training (the last snapshot is saved when it binds)
     seed: int = 0
     threads: int = 1  # torch CPU threads while a policy trains or acts (0: torch's default)
-    # training runs (families) trained at once, each in its own process with ``threads`` threads: the same
-    # policies as one after another, in about 1 / workers of the time on as many idle cores
+    # training runs (families) trained at once, each in its own process with ``threads`` threads: bitwise the
+    # policies of one after another (unless the ``seconds`` cap binds), in about 1 / workers of the time on as
+    # many idle cores
     workers: int = 1
     # evaluation: the first ``episodes_per_task`` test seeds of every task of the dataset, each run for the task's
     # horizon capped at ``max_steps`` (in whole chunks), real and imagined alike
@@ -266,7 +267,7 @@ class PolicyConfig:
             (self.extra_demonstrations_per_task >= 0, "extra_demonstrations_per_task", ">= 0"),
             (self.demonstration_seed >= 0, "demonstration_seed", ">= 0"),
             (self.threads >= 0, "threads", ">= 0 (0: torch's default)"),
-            (isinstance(self.workers, int) and self.workers >= 1, "workers", "an integer >= 1"),
+            (type(self.workers) is int and self.workers >= 1, "workers", "an integer >= 1"),
             (self.episodes_per_task >= 1, "episodes_per_task", ">= 1"),
             (self.max_steps >= 1, "max_steps", ">= 1"),
             (self.sessions_per_job >= 1, "sessions_per_job", ">= 1"),

@@ -106,6 +106,43 @@ def test_families_trained_in_processes_are_the_ones_trained_one_after_another(tr
         dataclasses.replace(smoke_profile.policies, workers=0)
 
 
+def test_a_family_that_fails_in_its_process_is_named_and_the_others_are_kept(trained, smoke_profile, tmp_path):
+    """A family whose resumable state is unreadable fails in its own process; the others train and stay, and the
+    error names it. Its recorded values are checked before anything trains (a changed key is said at once), and a
+    family another process is training is refused by name."""
+    import dataclasses
+    import fcntl
+
+    from harness.errors import CheckpointError
+    from harness.policies.learned import WEIGHTS
+    from harness.policies.training import COMPLETE, LOCK, TRAIN_DIR, train_policies
+
+    reader, root, ids, summary = trained
+    two = dataclasses.replace(smoke_profile, policies=dataclasses.replace(smoke_profile.policies, workers=2))
+    broken = tmp_path / TRAIN_DIR / "bc-cnn-small"
+    broken.mkdir(parents=True)
+    (broken / "train_config.json").write_text(json.dumps(two.policies.to_json()))
+    (broken / f"{WEIGHTS}.json").write_text(json.dumps({"step": 40, "seconds": 1.0}))
+    (broken / f"{WEIGHTS}.safetensors").write_bytes(b"not a safetensors file")
+    (broken / f"{WEIGHTS}.optim.safetensors").write_bytes(b"not one either")
+    others = sorted(set(summary) - {"bc-cnn-small"})
+    with pytest.raises(CheckpointError, match=rf"bc-cnn-small: CheckpointError: .*trained and kept: "
+                                              rf"{', '.join(others)}"):
+        train_policies(two, reader, show_progress=False, say=lambda *_: None, root=tmp_path)
+    assert all((tmp_path / TRAIN_DIR / f / COMPLETE).is_file() for f in others)
+    assert not (broken / COMPLETE).is_file()
+    # a changed value of the unfinished family is refused before any training
+    (broken / "train_config.json").write_text(json.dumps({**two.policies.to_json(), "hidden": 7}))
+    with pytest.raises(CheckpointError, match="hidden"):
+        train_policies(two, reader, show_progress=False, say=lambda *_: None, root=tmp_path)
+    # a family whose folder another process holds is refused by name
+    with open(broken / LOCK, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        (broken / "train_config.json").write_text(json.dumps(two.policies.to_json()))
+        with pytest.raises(CheckpointError, match="another process is training the policy family bc-cnn-small"):
+            train_policies(smoke_profile, reader, show_progress=False, say=lambda *_: None, root=tmp_path)
+
+
 def test_extra_demonstrations_recorded_on_processes_are_those_recorded_in_one(suite_dataset, smoke_profile,
                                                                               tmp_path):
     import dataclasses

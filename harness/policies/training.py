@@ -45,6 +45,7 @@ EVALUATION_KEYS = frozenset({"episodes_per_task", "max_steps", "sessions_per_job
 TRAIN_DIR = ".train"
 COMPLETE = "complete.json"
 SUMMARY = "summary.json"
+LOCK = ".lock"  # held by the process that trains a family (``_train_one``)
 
 
 #: [policies] keys that only add families: a family already trained stays valid when they change (but a seed family
@@ -114,49 +115,63 @@ def dataset_demonstrations(reader: DatasetReader, views: tuple[str, ...]) -> lis
     return out
 
 
-def extra_demonstrations(cfg: PolicyConfig, reader: DatasetReader, root: Path, say) -> list[Demonstration]:
-    """``extra_demonstrations_per_task`` successful expert episodes a task on fresh seeds, recorded once and
-    cached beside the policies (``<root>/.train/demonstrations-<digest>.npz``; only the policy views). With
-    ``workers`` > 1 the tasks are recorded on that many processes (an episode depends on its task and seed alone,
-    so the file is the same)."""
-    import hashlib
-
-    n = cfg.extra_demonstrations_per_task
-    if n == 0:
+def extra_demonstrations(cfg: PolicyConfig, reader: DatasetReader, root: Path, say=print) -> list[Demonstration]:
+    """``extra_demonstrations_per_task`` successful expert episodes a task on fresh seeds (recorded first where
+    they are not yet: ``record_extra_demonstrations``), in task order."""
+    path = record_extra_demonstrations(cfg, reader, root, say)
+    if path is None:
         return []
-    env_name, tasks = reader.config["env"], sorted({r.task for r in reader.episodes()})
-    hold = int(reader.config.get("success_hold", 10))
-    key = json.dumps([env_name, tasks, list(cfg.views), reader.resolution, n, cfg.demonstration_seed, hold])
-    path = root / TRAIN_DIR / f"demonstrations-{hashlib.sha256(key.encode()).hexdigest()[:12]}.npz"
-    if not path.is_file():
-        t0 = time.time()
-        args = (env_name, reader.resolution, tuple(cfg.views), n, cfg.demonstration_seed, hold)
-        workers = min(cfg.workers, len(tasks))
-        if workers > 1:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
-
-            with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
-                per_task = list(ex.map(_record_demonstrations, [[t] for t in tasks], *[[a] * len(tasks) for a in args]))
-        else:
-            per_task = [_record_demonstrations(tasks, *args)]
-        arrays, meta = {}, []
-        for recorded in per_task:
-            for task, instruction, actions, frames in recorded:
-                i = len(meta)
-                arrays[f"{i}/actions"] = actions
-                arrays.update({f"{i}/{v}": frames[v] for v in cfg.views})
-                meta.append([task, instruction])
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **{k.replace("/", "__"): v for k, v in arrays.items()})
-        tmp.replace(path)
-        say(f"policies: recorded {len(meta)} extra expert demonstrations in {time.time() - t0:.0f} s"
-            f"{f' on {workers} processes' if workers > 1 else ''} ({path})")
     with np.load(path) as z:
         meta = json.loads(str(z["meta"]))
         return [Demonstration(task, instruction, {v: z[f"{i}__{v}"] for v in cfg.views}, z[f"{i}__actions"])
                 for i, (task, instruction) in enumerate(meta)]
+
+
+def record_extra_demonstrations(cfg: PolicyConfig, reader: DatasetReader, root: Path, say) -> Path | None:
+    """The cached recording of the extra demonstrations (``<root>/.train/demonstrations-<digest>.npz``; only the
+    policy views), recorded once; None when the profile asks for none. With ``workers`` > 1 the tasks are
+    recorded on that many processes (an episode depends on its task and seed alone, so the file is the same)."""
+    import hashlib
+
+    n = cfg.extra_demonstrations_per_task
+    if n == 0:
+        return None
+    env_name, tasks = reader.config["env"], sorted({r.task for r in reader.episodes()})
+    hold = int(reader.config.get("success_hold", 10))
+    key = json.dumps([env_name, tasks, list(cfg.views), reader.resolution, n, cfg.demonstration_seed, hold])
+    path = root / TRAIN_DIR / f"demonstrations-{hashlib.sha256(key.encode()).hexdigest()[:12]}.npz"
+    if path.is_file():
+        return path
+    t0 = time.time()
+    args = (env_name, reader.resolution, tuple(cfg.views), n, cfg.demonstration_seed, hold)
+    workers = min(cfg.workers, len(tasks))
+    if workers > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        groups = [tasks[i::workers] for i in range(workers)]  # one simulator a process
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+            try:
+                recorded = [r for rs in ex.map(_record_demonstrations, groups, *[[a] * workers for a in args])
+                            for r in rs]
+            except BaseException:
+                ex.shutdown(wait=False, cancel_futures=True)
+                raise
+        recorded.sort(key=lambda r: tasks.index(r[0]))  # stable: each task's episodes stay in seed order
+    else:
+        recorded = _record_demonstrations(tasks, *args)
+    arrays, meta = {}, []
+    for i, (task, instruction, actions, frames) in enumerate(recorded):
+        arrays[f"{i}__actions"] = actions
+        arrays.update({f"{i}__{v}": frames[v] for v in cfg.views})
+        meta.append([task, instruction])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, meta=np.array(json.dumps(meta)), **arrays)
+    tmp.replace(path)
+    say(f"policies: recorded {len(meta)} extra expert demonstrations in {time.time() - t0:.0f} s"
+        f"{f' on {workers} processes' if workers > 1 else ''} ({path})")
+    return path
 
 
 def _record_demonstrations(tasks: list[str], env_name: str, resolution: int, views: tuple[str, ...], n: int,
@@ -171,7 +186,11 @@ def _record_demonstrations(tasks: list[str], env_name: str, resolution: int, vie
         for task in tasks:
             spec, kept, seed = env.task_spec(task), 0, first_seed
             while kept < n and seed < first_seed + 4 * n:
-                rec = record_episode(env, env.expert_policy(), task, seed, views, spec.max_steps, hold)
+                try:
+                    rec = record_episode(env, env.expert_policy(), task, seed, views, spec.max_steps, hold)
+                except Exception as e:
+                    e.add_note(f"while recording the expert's demonstration of {task} from seed {seed}")
+                    raise
                 seed += 1
                 if rec.success:
                     out.append((task, rec.instruction, rec.actions, {v: rec.frames[v] for v in views}))
@@ -240,71 +259,134 @@ def train_policies(profile: Profile, reader: DatasetReader, chunk: int | None = 
             out[fam.name] = json.loads((state_dir / SUMMARY).read_text())
             say(f"policies: {fam.name} already trained ({', '.join(out[fam.name]['policies'])})")
             continue
+        _check_recorded(cfg, state_dir, fam)  # a killed training resumes only under its own values: said now
         pending.append(fam)
     if not pending:
         return out
     # the extra demonstrations are recorded here once (a simulator's work), before any family trains from them
-    extra = extra_demonstrations(cfg, reader, root, say)
+    record_extra_demonstrations(cfg, reader, root, say)
     workers = min(cfg.workers, len(pending))
     if workers > 1:
-        del extra  # every process reads its own copy (the cached recording, the dataset's shards)
         out.update(_train_in_processes(pending, profile, reader.root, chunk, vocabulary, root, workers, say))
     else:
-        pool = dataset_demonstrations(reader, tuple(cfg.views)) + extra
+        demonstrations = dataset_demonstrations(reader, tuple(cfg.views))
+        demonstrations += extra_demonstrations(cfg, reader, root, say)
         for fam in pending:
-            out[fam.name] = _train_one(fam, cfg, reader, pool, chunk, vocabulary, root, show_progress, say)
+            out[fam.name] = _train_one(fam, cfg, reader, demonstrations, chunk, vocabulary, root, show_progress,
+                                       say)
     return {fam.name: out[fam.name] for fam in families(cfg)}
 
 
-def _train_one(fam: Family, cfg: PolicyConfig, reader: DatasetReader, pool: list[Demonstration], chunk: int,
-               vocabulary: list[str], root: Path, show_progress: bool, say) -> dict:
+def _train_one(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demonstrations: list[Demonstration],
+               chunk: int, vocabulary: list[str], root: Path, show_progress: bool, say) -> dict:
+    """One family, holding its training folder's lock: a second process that would train the same family into
+    the same folder (another `harness policies train`, the workers of a killed one) is refused by name."""
+    import fcntl
+
     from harness.judges.classifier import torch_threads
 
-    demos = to_samples(subset(pool, fam.data_fraction), tuple(cfg.views), chunk, vocabulary)
-    with torch_threads(cfg.threads):
-        return _train_family(fam, cfg, reader, demos, chunk, vocabulary, root, root / TRAIN_DIR / fam.name,
-                             show_progress, say)
+    state_dir = root / TRAIN_DIR / fam.name
+    state_dir.mkdir(parents=True, exist_ok=True)
+    with open(state_dir / LOCK, "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise CheckpointError(f"{state_dir}: another process is training the policy family {fam.name} "
+                                  "there; wait for it to finish or stop it") from None
+        demos = to_samples(subset(demonstrations, fam.data_fraction), tuple(cfg.views), chunk, vocabulary)
+        with torch_threads(cfg.threads):
+            return _train_family(fam, cfg, reader, demos, chunk, vocabulary, root, state_dir, show_progress, say)
 
 
 def _train_in_processes(pending: list[Family], profile: Profile, dataset: Path, chunk: int, vocabulary: list[str],
                         root: Path, workers: int, say) -> dict:
-    """The families on ``workers`` processes, in the configured order (the long runs come first), each with
-    ``threads`` torch threads: a family's updates depend on its seed and data alone, so its policies are the ones
-    one process would train with as many threads (``tests/test_policy_eval.py`` checks it bitwise). A family that
-    fails stops nothing the others compute; its error is raised once they are done."""
+    """The families on ``workers`` processes, the ones with the most updates first, each with ``threads`` torch
+    threads. A family's updates depend on its seed and data alone, so its policies are bitwise the ones one
+    process would train with as many threads (``tests/test_policy_eval.py``), as long as the ``seconds`` cap
+    does not bind (families side by side are slower than one alone). Each process's lines reach ``say`` as it
+    goes. A family that fails stops none of the others; every failure is raised, by family, once they are done."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
-    say(f"policies: training {', '.join(f.name for f in pending)} on {workers} processes "
+    if any(f.architecture == "alexnet-mlp" for f in pending):
+        import metrics
+
+        metrics.lpips_net()  # the trunk fetched once here, not by each process at once
+    order = sorted(pending, key=lambda f: -max(f.snapshots))  # stable: the configured order among equals
+    say(f"policies: training {', '.join(f.name for f in order)} on {workers} processes "
         f"({profile.policies.threads} thread(s) each)")
-    out, errors = {}, []
     # spawned, not forked: a fork of a process whose torch has started its thread pools can hang
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
-        futures = {f.name: ex.submit(_train_family_process, f.name, profile, str(dataset), chunk, vocabulary,
-                                     str(root)) for f in pending}
-        for name, fut in futures.items():
-            try:
-                out[name] = fut.result()
-            except Exception as e:  # noqa: BLE001 - the others' results are kept; the first error is raised
-                errors.append((name, e))
-            else:
-                s = out[name]
-                say(f"policies: {name} trained ({', '.join(s['policies'])}; {s['train_seconds']:.0f} s)")
+    context = multiprocessing.get_context("spawn")
+    out, errors = {}, {}
+    with context.Manager() as manager, ProcessPoolExecutor(workers, mp_context=context) as ex:
+        lines = manager.Queue()
+        futures = {ex.submit(_train_family_process, f.name, profile, str(dataset), chunk, vocabulary, str(root),
+                             lines): f.name for f in order}
+        try:
+            waiting = set(futures)
+            while waiting:
+                done, waiting = wait(waiting, timeout=2.0, return_when=FIRST_COMPLETED)
+                _relay(lines, say)
+                for fut in done:
+                    name = futures[fut]
+                    try:
+                        out[name] = fut.result()
+                    except BrokenProcessPool as e:
+                        errors[name] = e
+                    except Exception as e:  # noqa: BLE001 - kept by family, raised below with the others
+                        errors[name] = e
+            _relay(lines, say)
+        except BaseException:  # Ctrl-C: the queued families are not started, the running ones stop with it
+            ex.shutdown(wait=False, cancel_futures=True)
+            raise
     if errors:
-        name, e = errors[0]
-        raise type(e)(f"policies: training {name} failed: {e}") from e
+        raise _failures(errors, sorted(out))
     return out
 
 
+def _relay(lines, say) -> None:
+    import queue
+
+    while True:
+        try:
+            say(lines.get_nowait())
+        except queue.Empty:
+            return
+
+
+def _failures(errors: dict[str, BaseException], trained: list[str]) -> Exception:
+    """One error naming every family that failed and why (a process that died fails every family not finished
+    by then: they are named as such), of the failures' own type when they are all the same harness error."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    from harness.errors import HarnessError
+
+    died = [n for n, e in errors.items() if isinstance(e, BrokenProcessPool)]
+    failed = {n: e for n, e in errors.items() if n not in died}
+    parts = [f"{n}: {type(e).__name__}: {e}" for n, e in failed.items()]
+    if died:
+        parts.append(f"a training process died (killed, or out of memory?) before {', '.join(died)} finished")
+    message = (f"policies: training failed ({'; '.join(parts)}); trained and kept: {', '.join(trained) or 'none'} "
+               "(run it again to resume the others)")
+    kinds = {type(e) for e in failed.values()}
+    cls = RuntimeError
+    if len(kinds) == 1 and not died and issubclass(next(iter(kinds)), HarnessError):
+        cls = next(iter(kinds))
+    err = cls(message)
+    err.__cause__ = next(iter(errors.values()))
+    return err
+
+
 def _train_family_process(name: str, profile: Profile, dataset: str, chunk: int, vocabulary: list[str],
-                          root: str) -> dict:
-    """One family in a process of its own (``_train_in_processes``); its lines go to this process's stdout."""
+                          root: str, lines) -> dict:
+    """One family in a process of its own (``_train_in_processes``); what it says goes to the parent's ``say``
+    through ``lines``."""
     cfg = profile.policies
     fam = next(f for f in families(cfg) if f.name == name)
-    reader = DatasetReader(dataset, verify=False)  # the parent opened (and verified) it
-    pool = dataset_demonstrations(reader, tuple(cfg.views)) + extra_demonstrations(cfg, reader, Path(root), print)
-    return _train_one(fam, cfg, reader, pool, chunk, vocabulary, Path(root), False,
-                      lambda msg: print(msg, flush=True))
+    reader = DatasetReader(dataset, verify=False)  # the parent has read it; nothing here checks it again
+    demonstrations = dataset_demonstrations(reader, tuple(cfg.views)) + extra_demonstrations(cfg, reader, Path(root))
+    return _train_one(fam, cfg, reader, demonstrations, chunk, vocabulary, Path(root), False, lines.put)
 
 
 def _instructions(reader: DatasetReader) -> list[str]:
