@@ -82,7 +82,8 @@ def main() -> None:
                                                if all(r["reference_train_seconds"] for r in rows.values()) else None),
            "reference": str(reference), "families": rows,
            "host": socket.gethostname(), "cpus": os.cpu_count(), "load_average_before": round(load_before, 2),
-           "git": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip(),
+           "git": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                 text=True).stdout.strip(),
            "date": time.strftime("%Y-%m-%d %H:%M:%S")}
     out = Path(args.out or Path(__file__).parent / "results" / f"policy_training_{prof.name}.json")
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -152,8 +152,8 @@ def record_extra_demonstrations(cfg: PolicyConfig, reader: DatasetReader, root: 
         groups = [tasks[i::workers] for i in range(workers)]  # one simulator a process
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
             try:
-                recorded = [r for rs in ex.map(_record_demonstrations, groups, *[[a] * workers for a in args])
-                            for r in rs]
+                futures = [ex.submit(_record_demonstrations, group, *args) for group in groups]
+                recorded = [r for fut in futures for r in fut.result()]
             except BaseException:
                 ex.shutdown(wait=False, cancel_futures=True)
                 raise
@@ -269,12 +269,16 @@ def train_policies(profile: Profile, reader: DatasetReader, chunk: int | None = 
     if workers > 1:
         out.update(_train_in_processes(pending, profile, reader.root, chunk, vocabulary, root, workers, say))
     else:
-        demonstrations = dataset_demonstrations(reader, tuple(cfg.views))
-        demonstrations += extra_demonstrations(cfg, reader, root, say)
+        demonstrations = _all_demonstrations(cfg, reader, root, say)
         for fam in pending:
             out[fam.name] = _train_one(fam, cfg, reader, demonstrations, chunk, vocabulary, root, show_progress,
                                        say)
     return {fam.name: out[fam.name] for fam in families(cfg)}
+
+
+def _all_demonstrations(cfg: PolicyConfig, reader: DatasetReader, root: Path, say) -> list[Demonstration]:
+    """What every family learns from (before its ``data_fraction``): the train split's, then the extra ones."""
+    return dataset_demonstrations(reader, tuple(cfg.views)) + extra_demonstrations(cfg, reader, root, say)
 
 
 def _train_one(fam: Family, cfg: PolicyConfig, reader: DatasetReader, demonstrations: list[Demonstration],
@@ -307,7 +311,6 @@ def _train_in_processes(pending: list[Family], profile: Profile, dataset: Path, 
     goes. A family that fails stops none of the others; every failure is raised, by family, once they are done."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
 
     if any(f.architecture == "alexnet-mlp" for f in pending):
         import metrics
@@ -332,9 +335,7 @@ def _train_in_processes(pending: list[Family], profile: Profile, dataset: Path, 
                     name = futures[fut]
                     try:
                         out[name] = fut.result()
-                    except BrokenProcessPool as e:
-                        errors[name] = e
-                    except Exception as e:  # noqa: BLE001 - kept by family, raised below with the others
+                    except Exception as e:  # noqa: BLE001 - by family (a dead process too), raised below
                         errors[name] = e
             _relay(lines, say)
         except BaseException:  # Ctrl-C: the queued families are not started, the running ones stop with it
@@ -385,7 +386,7 @@ def _train_family_process(name: str, profile: Profile, dataset: str, chunk: int,
     cfg = profile.policies
     fam = next(f for f in families(cfg) if f.name == name)
     reader = DatasetReader(dataset, verify=False)  # the parent has read it; nothing here checks it again
-    demonstrations = dataset_demonstrations(reader, tuple(cfg.views)) + extra_demonstrations(cfg, reader, Path(root))
+    demonstrations = _all_demonstrations(cfg, reader, Path(root), lines.put)
     return _train_one(fam, cfg, reader, demonstrations, chunk, vocabulary, Path(root), False, lines.put)
 
 
