@@ -4,8 +4,8 @@ run's own aggregation: for a run that was stopped, or one whose real arm lives i
     .venv/bin/python benchmarks/rank_from_records.py RUN_DIR --real OTHER_RUN_DIR --json OUT.json
 
 Real success per policy is the oracle's imagined success in ``--real`` (the oracle is exact: equal to the
-simulator's by construction, ``docs/protocols.md#an-exact-oracle``). A row counts only when every policy has all
-of its episodes. The statistics are ``metrics.ranking``'s, as the suite computes them.
+simulator's by construction, "An exact oracle" in ``docs/protocols.md#policy-evaluation``). A row counts only
+when every policy has all of its episodes. The statistics are ``metrics.ranking``'s, as the suite computes them.
 """
 
 from __future__ import annotations
