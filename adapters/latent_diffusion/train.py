@@ -1,8 +1,8 @@
 """Training a latent video-diffusion baseline on a harness dataset: the shared VAE, latents, then the denoiser.
 
 Every stage resumes: the VAE is the dataset's shared one (trained by the first baseline, ``shared_vae.py``),
-the latents of every training/validation frame are computed once, beside the shared VAE (``latent_cache.npz``,
-the same for every baseline of the dataset; rebuilt when missing or incomplete),
+the latents of every training/validation frame are computed once per VAE weights (``latent_cache.npz`` in
+``shared_vae.latents_dir``, the same for every baseline holding that VAE; rebuilt when missing or incomplete),
 and the denoiser continues from its last checkpoint.
 
 A window (training and validation alike): an episode, Δ ~ U{chunk_min..chunk_max}, t ~ U{0..T−Δ}; frames
@@ -36,7 +36,7 @@ import torch
 
 from adapters.latent_diffusion.config import LATER_KEYS, RESUMABLE_KEYS, Design, LatentVideoConfig
 from adapters.latent_diffusion.model import DENOISER, DENOISER_EMA, MODEL_JSON, LatentVideoModel, PoseModel, words
-from adapters.latent_diffusion.shared_vae import VAE_DIR, ensure_vae, shared_vae_dir
+from adapters.latent_diffusion.shared_vae import VAE_DIR, ensure_vae, latents_dir
 from adapters.latent_diffusion.vae import ConvVAE
 from harness.checkpoints import exists, load_checkpoint, save_checkpoint, write_json
 from harness.compute import device_generator
@@ -284,7 +284,6 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
         raise ConfigError(f"{name}: dataset {dataset_dir} has no train episodes; generate more episodes a task")
     val_refs = reader.episodes(split="val") or reader.episodes(split="test")
     summary: dict = {"vae": ensure_vae(reader, cfg.vae_config(), profile, out, show_progress, log, device)}
-    shared = shared_vae_dir(profile, reader.recipe_hash, cfg.vae_config())
     vae = ConvVAE.load(out / VAE_DIR, device=device)
 
     episodes = {r.episode_id: reader.load_episode(r, views=()) for r in train_refs + val_refs}
@@ -315,7 +314,7 @@ def train(name: str, cfg: LatentVideoConfig, design: Design, dataset_dir: Path, 
     write_json(out / MODEL_JSON, model.meta())
     t0 = time.time()
     cache = LatentCache(model, reader, train_refs + [r for r in val_refs if r not in train_refs],
-                        shared / LATENT_CACHE, log)
+                        latents_dir(profile, reader.recipe_hash, out / VAE_DIR) / LATENT_CACHE, log)
     summary["encode_seconds"] = round(time.time() - t0, 1)
     if cfg.predict == "change":  # measured once; a resume keeps the recorded one
         model.change_scale = float(recorded_change_scale or change_scale(cache, train_refs, cfg.chunk_min,
