@@ -242,46 +242,53 @@ def test_training_resumes_from_its_last_checkpoint(trained, smoke_profile, tmp_p
 
 def test_a_checkpoint_that_brought_its_own_vae_trains_on_that_vaes_latents(trained, smoke_profile, tmp_path,
                                                                            monkeypatch):
-    """A shipped checkpoint brings a VAE that another machine trained, and this machine has no shared VAE: a
-    baseline trained from that VAE (another recipe of worldeval, say) encodes its latents with it, into a cache
-    named by its weights, and never reads the latents of another VAE of the same dataset."""
+    """A shipped checkpoint brings a VAE that another machine trained. A baseline trained from that VAE (another
+    recipe of worldeval, say) encodes its latents with it, into a cache named by its weights: on a machine with
+    no shared VAE (it crashed there for want of the shared VAE's folder), and on one whose shared VAE of the same
+    dataset already has latents (it must not read those)."""
     import shutil
 
-    from adapters.latent_diffusion.shared_vae import latents_dir
-    from adapters.latent_diffusion.train import LATENT_CACHE, train
-    ctx, _ = trained["worldeval"]
-    monkeypatch.setenv("HARNESS_CACHE", str(tmp_path / "fresh_cache"))  # no shared VAE, no latents here
-    ckpt = tmp_path / "own_vae"
-    ckpt.mkdir()
-    shutil.copytree(ctx.checkpoint_dir / "vae", ckpt / "vae")
-    # perturb the brought VAE's weights, so its latents differ from the shared VAE's of the same dataset
     from safetensors import safe_open
     from safetensors.torch import save_file
 
-    weights = ckpt / "vae" / "vae.safetensors"
-    with safe_open(str(weights), "pt") as f:
-        tensors, header = {k: f.get_tensor(k) for k in f.keys()}, f.metadata()
-    first = sorted(k for k in tensors if tensors[k].is_floating_point())[0]
-    tensors[first] = tensors[first] + 0.05
-    save_file(tensors, str(weights), metadata=header)
-    said = []
-    cfg = dataclasses.replace(smoke_profile.model_config("worldeval"), predict="change")
-    summary = train("worldeval", cfg, ADAPTERS.get("worldeval").design, ctx.dataset_dir, ckpt, smoke_profile.name,
-                    show_progress=False, log=said.append)
-    assert summary["denoiser_steps"] == 30
-    assert not any("training the baselines' shared VAE" in m for m in said)
+    from adapters.latent_diffusion.shared_vae import latents_dir
+    from adapters.latent_diffusion.train import LATENT_CACHE, train
+
+    ctx, _ = trained["worldeval"]  # trained with the shared VAE of this test session's cache
     reader = DatasetReader(ctx.dataset_dir)
-    cache = latents_dir(smoke_profile.name, reader.recipe_hash, ckpt / "vae") / LATENT_CACHE
-    assert cache.exists()
-    shared = latents_dir(smoke_profile.name, reader.recipe_hash, ctx.checkpoint_dir / "vae")
-    assert shared != cache.parent  # other weights, another cache
     ref = reader.episodes(split="train")[0]
-    ep = reader.load_episode(ref, views=reader.views)
-    with np.load(cache) as z:
-        cached = z[f"{ref.episode_id}|z"].astype(np.float32)
-    model = ADAPTERS.get("worldeval").load(dataclasses.replace(ctx, checkpoint_dir=ckpt)).model
-    own = model.encode_frames(ep.frames).cpu().numpy()
-    assert np.allclose(cached, own, atol=2e-2), np.abs(cached - own).max()
+    frames = reader.load_episode(ref, views=reader.views).frames
+    shared_latents = ADAPTERS.get("worldeval").load(ctx).model.encode_frames(frames).cpu().numpy()
+
+    def brought_checkpoint(where):
+        """A checkpoint folder holding only a VAE, perturbed so that its latents are not the shared VAE's."""
+        where.mkdir()
+        shutil.copytree(ctx.checkpoint_dir / "vae", where / "vae")
+        weights = where / "vae" / "vae.safetensors"
+        with safe_open(str(weights), "pt") as f:
+            tensors, header = {k: f.get_tensor(k) for k in f.keys()}, f.metadata()
+        tensors = {k: t * 1.1 if t.is_floating_point() else t for k, t in tensors.items()}
+        save_file(tensors, str(weights), metadata=header)
+        return where
+
+    cfg = dataclasses.replace(smoke_profile.model_config("worldeval"), predict="change")
+    for case in ("fresh cache", "cache with the shared VAE's latents"):
+        with monkeypatch.context() as m:
+            if case == "fresh cache":
+                m.setenv("HARNESS_CACHE", str(tmp_path / "fresh_cache"))
+            ckpt = brought_checkpoint(tmp_path / case.replace(" ", "_"))
+            said = []
+            summary = train("worldeval", cfg, ADAPTERS.get("worldeval").design, ctx.dataset_dir, ckpt,
+                            smoke_profile.name, show_progress=False, log=said.append)
+            assert summary["denoiser_steps"] == 30, case
+            assert not any("training the baselines' shared VAE" in line for line in said), case
+            cache = latents_dir(smoke_profile.name, reader.recipe_hash, ckpt / "vae") / LATENT_CACHE
+            with np.load(cache) as z:
+                cached = z[f"{ref.episode_id}|z"].astype(np.float32)
+            own = ADAPTERS.get("worldeval").load(dataclasses.replace(ctx, checkpoint_dir=ckpt)).model
+            own_latents = own.encode_frames(frames).cpu().numpy()
+            assert not np.allclose(own_latents, shared_latents, atol=2e-2), "the perturbation changed nothing"
+            assert np.allclose(cached, own_latents, atol=2e-2), (case, np.abs(cached - own_latents).max())
 
 
 def _full_window_sample(model, context, has_context, actions, steps_mask, text, gen, scale, pose=None):
