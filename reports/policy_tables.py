@@ -184,6 +184,31 @@ def undefined_r_notes(result: RunResult, keys: list[str], estimator: str | None 
     return out
 
 
+#: a row whose imagined successes number fewer than this many a policy is said to rest on few events: its r
+#: and permutation p move a lot with one episode more or less (a row of 12 policies with 11 successes in 360
+#: episodes read r = .66, p = .006 while the common judge called none of them successful)
+FEW_SUCCESSES_PER_POLICY = 1
+
+
+def few_successes_notes(result: RunResult, keys: list[str], estimator: str | None = None) -> list[str]:
+    """Rows whose defined r rests on fewer imagined successes than ``FEW_SUCCESSES_PER_POLICY`` a policy."""
+    out = []
+    policies = policy_ids(result)
+    for k in keys:
+        mr = result.models[k]
+        r = find_metric(mr, "pearson_r", {"over": "policies", "estimator": estimator})
+        rates = [m for p in policies if (m := imagined_rate(mr, p, estimator)) is not None]
+        if r is None or math.isnan(r.value) or not rates:
+            continue
+        successes = round(sum(m.value * m.n for m in rates))
+        episodes = sum(m.n for m in rates)
+        if successes < FEW_SUCCESSES_PER_POLICY * len(rates):
+            out.append(f"Pearson r of {model_label(mr)} rests on {successes} imagined successes in {episodes} "
+                       f"episodes (fewer than {FEW_SUCCESSES_PER_POLICY} a policy): one episode more or less moves "
+                       "it, and its permutation p, a lot.")
+    return out
+
+
 BASELINE_NOTES = {
     "oracle": "the simulator itself as the world model: the policy acts on simulator frames and the simulator's "
               "success flag decides (the ceiling: imagined equals real up to the simulator's nondeterminism)",
@@ -219,6 +244,7 @@ def policy_notes(result: RunResult, keys: list[str], bold: str | None, estimator
     if (scratch := from_scratch_note(result, keys)) is not None:
         notes.append(scratch)
     notes += undefined_r_notes(result, keys, estimator)
+    notes += few_successes_notes(result, keys, estimator)
     if bad := real_rates_disagree(result):
         notes.append("Real success differs between the models' entries for " + ", ".join(bad) + "; the first "
                      "model's (baselines first) is shown (the real rates should come from one simulator store).")

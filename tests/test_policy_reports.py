@@ -271,6 +271,27 @@ def test_ranking_table_shows_the_statistics_of_few_policies(runs):
     assert any("ties never count: SIMPLER's paper equation" in n for n in t.footnotes)
 
 
+def test_a_ranking_built_on_fewer_successes_than_policies_is_said_so(runs):
+    """A row whose imagined successes number fewer than one a policy gets a note with the count (its r is
+    defined but rests on a handful of episodes); rows with more, and rows whose r is undefined, get none."""
+    import dataclasses
+
+    result = runs["policy-eval"][1]
+    # two imagined successes in 16 episodes, on the two best policies: r is defined and positive
+    lucky = {("bc-cnn@2400", 0), ("bc-cnn@600", 0)}
+    records = [dict(record("toy", p, i, s), imagined_success=(p, i) in lucky)
+               for p, ss in REAL.items() for i, s in enumerate(ss)]
+    sparse = dataclasses.replace(result.models["toy"], display_name="sparse",
+                                 metrics=ranking_metrics(records, RESAMPLES, 0))
+    result = dataclasses.replace(result, models={**result.models, "sparse": sparse})
+    assert find_metric(sparse, "pearson_r", {"over": "policies", "estimator": None}).value > 0
+    notes = pt.few_successes_notes(result, list(result.models))
+    assert notes == ["Pearson r of sparse rests on 2 imagined successes in 16 episodes (fewer than 1 a policy): "
+                     "one episode more or less moves it, and its permutation p, a lot."]
+    t = table(tables_for(result), "policy_ranking")
+    assert notes[0] in t.footnotes
+
+
 def test_p_value_cells_render_small_values_as_a_bound():
     from reports.render import _value_text
     from reports.table import Cell
