@@ -1,11 +1,17 @@
-"""Ranking statistics of a policy-eval run's finished rows from its episode records, before (or without) the
-run's own aggregation: for a run that was stopped, or one whose real arm lives in another run directory.
+"""A policy-eval run's statistics recomputed from its episode records, with the suite's own functions: for a run
+that was stopped before its aggregation, a run directory that gained rows over several calls (its results.json
+holds only the last call's models), or statistics added after the run.
 
-    .venv/bin/python benchmarks/rank_from_records.py RUN_DIR --real OTHER_RUN_DIR --json OUT.json
+    .venv/bin/python benchmarks/rank_from_records.py RUN_DIR [RUN_DIR ...] --json OUT.json [--models A,B]
 
-Real success per policy is the oracle's imagined success in ``--real`` (the oracle is exact: equal to the
-simulator's by construction, "An exact oracle" in ``docs/protocols.md#policy-evaluation``). A row counts only
-when every policy has all of its episodes. The statistics are ``metrics.ranking``'s, as the suite computes them.
+Every row whose records cover every policy's episodes gets ``harness.suites.policy_eval.ranking_metrics`` (real
+success is each record's ``success``, the simulator's run of that policy; r with its intervals, permutation p,
+leave-one-run-out range, ρ, τ, MMRV under both conventions, under the model's own estimate and the common judge).
+A row whose own verdict is the simulator's flag of its rollout (the oracle and the reference rows built on it:
+``Capabilities.verdict_is_simulated`` in results.json; for a row results.json does not list, the one verdict
+only such rows record, ``own success output``) also gets ``judge_on_simulated_closed_loop``: the common judge
+against each closed-loop rollout's truth, with the final progress of its false positives. Rows not finished are
+listed with their episode count. Bootstrap resamples and seed are the run's (results.json), else 1000 and 0.
 """
 
 from __future__ import annotations
@@ -15,46 +21,71 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-import numpy as np
+from harness.policy_eval.runner import MODEL_VERDICT_JUDGE
+from harness.suites.policy_eval import common_judge_labels, judge_on_simulated_closed_loop, ranking_metrics
 
-from metrics.ranking import fisher_z_interval, kendall_tau, mmrv, pearson_r, permutation_p, spearman_rho
 
-
-def _rates(run_dir: Path, key: str) -> dict[str, dict[str, list[bool]]]:
-    rows: dict = defaultdict(lambda: defaultdict(list))
+def latest_records(run_dir: Path) -> dict[str, list[dict]]:
+    """model -> its records, the last written of each (policy, episode) (a recomputed job appends no duplicate,
+    but an older file might hold one); a torn last line is skipped."""
+    rows: dict[str, dict[str, dict]] = defaultdict(dict)
     for line in (run_dir / "episodes.jsonl").read_text().splitlines():
-        r = json.loads(line)
+        try:
+            r = json.loads(line)
+        except json.JSONDecodeError:
+            continue
         if r.get("model"):
-            rows[r["model"]][r["policy"]].append(bool(r.get(key)))
-    return rows
+            rows[r["model"]][r["key"]] = r
+    return {m: list(v.values()) for m, v in rows.items()}
+
+
+def verdict_is_simulated(model: str, records: list[dict], listed: dict) -> bool:
+    caps = listed.get(model, {}).get("capabilities")
+    if caps is not None:
+        return bool(caps.get("success") and caps.get("privileged"))
+    return all(r.get("success_judge") == MODEL_VERDICT_JUDGE for r in records)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("run_dir", type=Path)
-    ap.add_argument("--real", type=Path, required=True, help="a run directory with the oracle's row")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run_dirs", type=Path, nargs="+")
     ap.add_argument("--json", type=Path, required=True)
+    ap.add_argument("--models", default="", help="only these rows (default: every row in the records)")
     args = ap.parse_args()
-    oracle = _rates(args.real, "imagined_success")["oracle"]
-    policies = sorted(oracle)
-    per_policy = {len(v) for v in oracle.values()}
-    real = np.array([np.mean(oracle[p]) for p in policies])
-    out = {"run": str(args.run_dir), "real_from": str(args.real), "policies": policies,
-           "real": dict(zip(policies, real.round(4).tolist())), "rows": {}}
-    for model, by_policy in _rates(args.run_dir, "imagined_success").items():
-        if sorted(by_policy) != policies or {len(v) for v in by_policy.values()} != per_policy:
-            out["rows"][model] = {"finished": False, "episodes": sum(len(v) for v in by_policy.values())}
-            continue
-        imagined = np.array([np.mean(by_policy[p]) for p in policies])
-        r = pearson_r(real, imagined)
-        p, exact = permutation_p(real, imagined)
-        out["rows"][model] = {"finished": True, "pearson_r": r, "fisher_z": list(fisher_z_interval(r, len(policies))),
-                              "permutation_p": p, "permutation_exact": exact,
-                              "spearman_rho": spearman_rho(real, imagined), "kendall_tau": kendall_tau(real, imagined),
-                              "mmrv_ties_count": mmrv(real, imagined),
-                              "mmrv_ties_never": mmrv(real, imagined, convention="sign"),
-                              "imagined": dict(zip(policies, imagined.round(4).tolist()))}
-        print(f"{model:<24} r {r:.3f} {[round(x, 2) for x in out['rows'][model]['fisher_z']]} p {p:.3f}")
+    only = {m for m in args.models.split(",") if m}
+    from harness.runner import git_hash
+
+    out: dict = {"script": "benchmarks/rank_from_records.py", "git_hash": git_hash(), "runs": {}}
+    for run_dir in args.run_dirs:
+        results = json.loads((run_dir / "results.json").read_text()) if (run_dir / "results.json").is_file() else {}
+        resamples = int(results.get("config", {}).get("bootstrap_resamples", 1000))
+        seed = int(results.get("seed", 0))
+        listed = results.get("models", {})
+        by_model = latest_records(run_dir)
+        keys = {r["key"] for recs in by_model.values() for r in recs if r["model"] == "oracle"} or \
+            max(({r["key"] for r in recs} for recs in by_model.values()), key=len)
+        run = {"bootstrap_resamples": resamples, "seed": seed, "episodes": len(keys), "rows": {}}
+        for model, records in sorted(by_model.items()):
+            if only and model not in only:
+                continue
+            if {r["key"] for r in records} != keys:
+                run["rows"][model] = {"finished": False, "episodes": len(records)}
+                continue
+            metrics = ranking_metrics(records, resamples, seed)
+            simulated = verdict_is_simulated(model, records, listed)
+            if simulated and (labels := common_judge_labels(records)) is not None:
+                metrics.update(judge_on_simulated_closed_loop(records, labels, resamples, seed))
+            run["rows"][model] = {"finished": True, "verdict_is_simulated": simulated,
+                                  "metrics": {k: m.to_json() for k, m in metrics.items()}}
+            line = f"{run_dir.name:<40} {model:<26} r {metrics['pearson_r'].value:+.3f} " \
+                   f"p {metrics['permutation_p'].value:.3f}"
+            if "judge_accuracy" in metrics:
+                fp = metrics["final_progress_false_positive"]
+                line += (f"  judge on its closed-loop frames: accuracy {metrics['judge_accuracy'].value:.3f} "
+                         f"recall {metrics['judge_recall'].value:.3f} false positives {fp.n} "
+                         f"(final progress {fp.value:.2f} vs {metrics['final_progress_true_negative'].value:.2f})")
+            print(line)
+        out["runs"][str(run_dir)] = run
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1) + "\n")
     print("->", args.json)

@@ -24,12 +24,15 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     "kendall_tau": True,
     "mmrv_sign": False,
     "permutation_p": False,
-    # the common success judge measured on a model's imagined frames (policy-replay: the truth of each rollout is
-    # the simulator's verdict on the same actions)
+    # the common success judge measured on a model's imagined frames, against each rollout's truth (policy-replay:
+    # the simulator's verdict on the same actions; policy-eval: a simulator-dynamics row's own flag)
     "judge_accuracy": True,
     "judge_precision": True,
     "judge_recall": True,
     "judge_specificity": True,
+    # the simulator's final progress of the rollouts in one cell of the judge's confusion matrix (its false
+    # positives near 1: near-misses): descriptive, the arrow says nothing
+    "final_progress_by_verdict": True,
     # a success rate by some estimate (the judge-imagined suite: the simulator's, the judge's, corrected): higher is
     # not better, but the column's arrow has to say something; the tables compare each with the simulator's
     "success_rate": True,

@@ -22,7 +22,7 @@ from typing import Callable
 from harness.judges import PROGRESS_TOKEN_JUDGE
 from harness.policy_eval.runner import MODEL_VERDICT_JUDGE
 from harness.results import MetricValue, ModelResult, RunResult
-from harness.suites.policy_eval import COMMON_JUDGE, policy_sort_key
+from harness.suites.policy_eval import COMMON_JUDGE, FINAL_PROGRESS_BY_VERDICT, policy_sort_key
 from reports.table import Cell, LabelColumn, Row, RowGroup, Table, ValueColumn
 from reports.tables import (BASELINE_ROLES, JUDGE, METHOD, find_metric, from_scratch_note, judge_description,
                             ordered_keys, provenance, reference_blocks)
@@ -416,7 +416,8 @@ def common_judge_ranking_table(result: RunResult, name: str) -> Table | None:
              f"Every model's imagined rollouts judged alike: the success judge ({judge}) on the final imagined "
              "third-person frame decides imagined success for every row, whatever the model's own estimate (its own "
              "success output or progress token, in the table above), so the rows can be compared with each other. "
-             "The judge's accuracy on each model's imagined frames is in the policy-replay suite's table.",
+             "The judge's accuracy on each model's imagined frames is in the policy-replay suite's table, and on the "
+             "closed-loop frames of the rows with the simulator's dynamics in policy_judge_closed_loop below.",
              *sampled_p_notes(result, keys)]
     return make_policy_table(result, name, f"Policy ranking, every model judged by the one success judge ({judge})",
                              [METHOD, JUDGE], [c[0] for c in columns],
@@ -519,9 +520,54 @@ def policy_eval_tables(result: RunResult) -> list[Table]:
               success_table(result)]
     if (judged := common_judge_ranking_table(result, "policy_ranking_common_judge")) is not None:
         tables.insert(1, judged)
+    if (simulated := simulated_judge_table(result)) is not None:
+        tables.append(simulated)
     if progress_token_keys(result):
         tables.append(real_vs_auto_table(result))
     return tables
+
+
+def judge_columns(result: RunResult, labels: dict) -> list[Column]:
+    """The common judge against each imagined rollout's truth: accuracy, precision, recall, specificity; then the
+    simulator's mean final progress of its false positives and of its true negatives (near-misses or not)."""
+    group = "The common judge on imagined frames"
+    columns: list[Column] = [(ValueColumn(key, f"{header} ({arrow_of(result, key, True)})", group), key, labels,
+                              stat_cell)
+                             for key, header in (("judge_accuracy", "Accuracy"), ("judge_precision", "Precision"),
+                                                 ("judge_recall", "Recall"), ("judge_specificity", "Specificity"))]
+    columns += [(ValueColumn(f"final_progress_{cell}", header, "Final progress (simulator) of the true failures it "
+                             "calls"), FINAL_PROGRESS_BY_VERDICT, {**labels, "judged": judged}, stat_cell)
+                for cell, judged, header in (("false_positive", "success", "success (false positives)"),
+                                             ("true_negative", "failure", "failure (true negatives)"))]
+    return columns
+
+
+JUDGE_COLUMNS_NOTE = ("Accuracy over all rollouts, precision over those it calls successful, recall (sensitivity) "
+                      "over the true successes, specificity over the true failures, with bootstrap 95% intervals and "
+                      "n = the rollouts each averages. Final progress: the simulator's progress label at the last "
+                      "step, averaged over the true failures the judge calls successful (its false positives) and "
+                      "over those it calls failed; false positives near 1 are near-misses, the look of a success "
+                      "that the task's predicate does not grant, and they come most from the policies that are "
+                      "nearly good, so they can raise r while being wrong.")
+
+
+def simulated_judge_table(result: RunResult) -> Table | None:
+    """policy-eval: the common judge measured on the closed-loop frames of the rows whose dynamics are the
+    simulator's (None when no row has such entries)."""
+    judge = common_judge_name(result)
+    keys = [k for k in ordered_keys(result)
+            if find_metric(result.models[k], "judge_accuracy", {"truth": "simulator"}) is not None]
+    if judge is None or not keys:
+        return None
+    columns = judge_columns(result, {"estimator": COMMON_JUDGE, "truth": "simulator"})
+    notes = [f"The common judge ({judge}) in the closed loop itself, where the truth of each imagined rollout is "
+             "known: these rows' dynamics are the simulator's (the oracle; the reference rows that show the policy "
+             "the simulator's frames through a model's representation), so each rollout's own simulator flag is "
+             "its truth and the judge reads the very frames it is scored on. " + JUDGE_COLUMNS_NOTE]
+    return make_policy_table(result, "policy_judge_closed_loop", "The common judge on closed-loop frames whose "
+                             "truth is known (not in the paper)", [METHOD, JUDGE], [c[0] for c in columns],
+                             model_groups(result, keys, columns, judge_label=lambda mr: judge), notes, keys, None,
+                             estimator=COMMON_JUDGE)
 
 
 def policy_replay_tables(result: RunResult) -> list[Table]:
@@ -533,13 +579,7 @@ def policy_replay_tables(result: RunResult) -> list[Table]:
                  {"real": r, "imagined": i}, count_cell) for r, i in CONFUSION]
     columns += ranking_columns(result)
     judge = common_judge_name(result)
-    judge_labels = {"estimator": COMMON_JUDGE}
-    columns += [(ValueColumn(key, f"{header} ({arrow_of(result, metric, True)})", "The common judge on imagined frames"),
-                 metric, judge_labels, stat_cell)
-                for key, metric, header in (("judge_accuracy", "judge_accuracy", "Accuracy"),
-                                            ("judge_precision", "judge_precision", "Precision"),
-                                            ("judge_recall", "judge_recall", "Recall"),
-                                            ("judge_specificity", "judge_specificity", "Specificity"))]
+    columns += judge_columns(result, {"estimator": COMMON_JUDGE})
     notes = ["Not in the paper: a diagnostic of this harness. The actions each policy took in the simulator are fed "
              "to the model open loop from the same o_0; its imagined success is compared with the real one episode "
              "by episode. Accuracy: share of episodes where they agree (bootstrap 95% interval over episodes). "
@@ -549,10 +589,8 @@ def policy_replay_tables(result: RunResult) -> list[Table]:
              "replayed, so they are ranked here too (a run of their own each).",
              f"The common judge on imagined frames: the success judge ({judge or 'none in this run'}) on each "
              "model's final imagined frame, against the truth of each rollout (the simulator's verdict on the same "
-             "actions): accuracy over all rollouts, precision over those it calls successful, recall (sensitivity) "
-             "over the real successes, specificity over the real failures, with bootstrap 95% intervals and n = "
-             "the rollouts each averages. Its accuracy on real frames (the oracle's row) is the ceiling; a model "
-             "whose row falls far below it is ranked mostly by the judge's errors on its frames."]
+             "actions). " + JUDGE_COLUMNS_NOTE + " Its accuracy on real frames (the oracle's row) is the ceiling; "
+             "a model whose row falls far below it is ranked mostly by the judge's errors on its frames."]
     notes += sampled_p_notes(result, keys)
     main = make_policy_table(result, "policy_replay", "Replay agreement: imagined vs real success per episode "
                              "(not in the paper)", [METHOD, JUDGE], [c[0] for c in columns],

@@ -209,6 +209,19 @@ def test_closed_loop_oracle_equals_the_simulator(trained, smoke_profile, suite_d
         assert om[f"real_success_{pid}"].value == om[f"imagined_success_{pid}"].value
     assert np.isnan(res.models["copy-last"].metrics["pearson_r"].value)  # constant imagined rates: undefined
     assert res.models["oracle"].progress_judge == "own success output"
+    # the oracle's dynamics are the simulator's, so the common judge is measured on its closed-loop frames against
+    # each rollout's own flag; copy-last's rollouts have no known truth, so it gets no such entries
+    judged = [(r["imagined_success"], r["common_judge_success"], r["progress"][-1]) for r in oracle]
+    assert om["judge_accuracy"].labels["truth"] == "simulator"
+    assert om["judge_accuracy"].value == pytest.approx(np.mean([a == b for a, b, _ in judged]))
+    assert om["judge_accuracy"].n == len(oracle)
+    true_failures = [(said, final) for truth, said, final in judged if not truth]
+    fp = om["final_progress_false_positive"]
+    assert fp.n == sum(said for said, _ in true_failures)
+    if fp.n:
+        assert fp.value == pytest.approx(np.mean([final for said, final in true_failures if said]))
+    assert om["final_progress_true_negative"].n == sum(not said for said, _ in true_failures)
+    assert not any(k.startswith(("judge_", "final_progress_")) for k in res.models["copy-last"].metrics)
     assert set(res.policies) == set(ids)
     # every imagined rollout's actions and final frame are kept in the run directory; the oracle's equal the
     # simulator's bitwise (the exact oracle: batch-invariant policies)

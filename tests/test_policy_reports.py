@@ -292,6 +292,49 @@ def test_a_ranking_built_on_fewer_successes_than_policies_is_said_so(runs):
     assert notes[0] in t.footnotes
 
 
+def test_the_judge_on_simulated_closed_loop_frames_is_tabulated_with_its_near_misses(runs):
+    """A row whose dynamics are the simulator's (its own verdict is each rollout's truth) gets the common judge's
+    accuracy on its closed-loop frames and the final progress of its false positives; the table lists only such
+    rows."""
+    import dataclasses
+
+    from harness.suites.policy_eval import judge_on_simulated_closed_loop
+
+    result = runs["policy-eval"][1]
+    # the reference row: the policies act worse on its frames (the shift), so its own flags differ from real;
+    # the judge calls the near-misses (final progress .8) successful and one real failure as well
+    shifted = {("bc-cnn@2400", 0): (False, 0.8), ("bc-cnn@2400", 1): (False, 0.8), ("bc-cnn@600", 0): (False, 0.4)}
+    records = []
+    for p, ss in REAL.items():
+        for i, s in enumerate(ss):
+            flag, final = shifted.get((p, i), (bool(s), 1.0 if s else 0.2))
+            said = flag or final >= 0.8 or (p, i) == ("bc-cnn@150", 1)
+            records.append(dict(record("oracle", p, i, s), imagined_success=flag, progress=[0.0, final / 2, final],
+                                common_judge_success=said, common_judge_probability=0.9 if said else 0.1))
+    got = judge_on_simulated_closed_loop(records, {"estimator": "common-judge", "judge": CLASSIFIER}, RESAMPLES, 0)
+    truth = [r["imagined_success"] for r in records]
+    said = [r["common_judge_success"] for r in records]
+    assert got["judge_accuracy"].value == pytest.approx(np.mean(np.equal(truth, said)))
+    assert got["judge_accuracy"].labels["truth"] == "simulator"
+    fp = got["final_progress_false_positive"]
+    assert (fp.n, fp.value) == (3, pytest.approx((0.8 + 0.8 + 0.2) / 3))
+    tn = got["final_progress_true_negative"]
+    assert tn.n == sum(1 for t, s_ in zip(truth, said) if not t and not s_)
+    assert tn.value == pytest.approx(np.mean([r["progress"][-1] for r, t, s_ in zip(records, truth, said)
+                                              if not t and not s_]))
+    assert pt.simulated_judge_table(result) is None  # no row of the fixture has such entries
+    ref = dataclasses.replace(result.models["oracle"], display_name="tokenized oracle",
+                              metrics={**result.models["oracle"].metrics, **got})
+    result = dataclasses.replace(result, models={**result.models, "tokenized-oracle": ref})
+    t = table(tables_for(result), "policy_judge_closed_loop")
+    assert [r.key for g in t.groups for r in g.rows] == ["tokenized-oracle"]
+    row = row_of(t, "tokenized oracle")
+    assert cell(t, row, "judge_accuracy").value == pytest.approx(got["judge_accuracy"].value)
+    assert cell(t, row, "final_progress_false_positive").value == pytest.approx(fp.value)
+    assert cell(t, row, "final_progress_true_negative").n == tn.n
+    assert any("near-misses" in n for n in t.footnotes)
+
+
 def test_p_value_cells_render_small_values_as_a_bound():
     from reports.render import _value_text
     from reports.table import Cell
@@ -373,7 +416,7 @@ def test_replay_table_confusion_counts_and_accuracy(runs):
     assert [c.key for c in t.value_columns] == [
         "accuracy", "real_success_imagined_success", "real_success_imagined_failure", "real_failure_imagined_success",
         "real_failure_imagined_failure", *RANKING_KEYS, "judge_accuracy", "judge_precision", "judge_recall",
-        "judge_specificity"]
+        "judge_specificity", "final_progress_false_positive", "final_progress_true_negative"]
     for key in MODELS["policy-replay"]:
         row = next(r for g in t.groups for r in g.rows if r.key == key)
         assert row.labels[1] == JUDGES[key]

@@ -31,7 +31,7 @@ from harness.config import Profile, load_profile
 from harness.data.reader import DatasetReader
 from harness.errors import ConfigError
 from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD
-from harness.suites.policy_eval import policy_run
+from harness.suites.policy_eval import common_judge_labels, judge_on_simulated_closed_loop, policy_run
 from harness.paths import default_cache, default_run_dir
 from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, EvalEpisode, Job, cut_jobs, evaluation_episodes
 from harness.policy_eval.executors import Executor, make_executor
@@ -370,6 +370,9 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
         caps = pm.model.capabilities()
         how = MODEL_VERDICT_JUDGE if caps.success else PROGRESS_TOKEN_JUDGE if caps.progress else judge.name
         metrics_ = suite_obj.aggregate(ctx, recs, True)
+        if suite_obj.mode == "closed-loop" and caps.verdict_is_simulated and (
+                labels := common_judge_labels(recs)) is not None:
+            metrics_.update(judge_on_simulated_closed_loop(recs, labels, prof.eval.bootstrap_resamples, prof.eval.seed))
         _add_timing(metrics_, recs, real, policy_sources)
         result.models[pm.key] = ModelResult(display_name=pm.model.display_name, adapter=pm.model.name,
                                             variant=pm.model.variant, levers=pm.model.levers(),

@@ -164,19 +164,48 @@ def replay_metrics(records: list[dict], resamples: int, seed: int) -> dict[str, 
     return out
 
 
-def judge_on_imagined_frames(records: list[dict], labels: dict, resamples: int, seed: int
-                             ) -> dict[str, MetricValue]:
-    """The common judge measured on this model's imagined final frames against the truth of each rollout (in
-    replay the rollout took the simulator run's actions, so its truth is the real verdict): accuracy, precision
-    (real success among the rollouts it calls successful), recall or sensitivity (called successful among the real
-    successes) and specificity (called failed among the real failures), each with a bootstrap interval over the
-    rollouts it averages. The judge's accuracy on real frames says nothing about imagined ones; these numbers do."""
+def judge_on_imagined_frames(records: list[dict], labels: dict, resamples: int, seed: int, truth: str = "success",
+                             truth_progress: str = "real_progress") -> dict[str, MetricValue]:
+    """The common judge measured on this model's imagined final frames against the truth of each rollout:
+    accuracy, precision (true successes among the rollouts it calls successful), recall or sensitivity (called
+    successful among the true successes) and specificity (called failed among the true failures), each with a
+    bootstrap interval over the rollouts it averages. The judge's accuracy on real frames says nothing about
+    imagined ones; these numbers do.
+
+    ``truth``: the record field that holds each rollout's true outcome. In replay the rollout took the simulator
+    run's actions, so its truth is the real verdict (``success``); in the closed loop it is known only where the
+    dynamics are the simulator's (``imagined_success`` of a reference row, :func:`judge_on_simulated_closed_loop`).
+    Where the records carry the simulator's progress (``truth_progress``), the mean final progress of the rollouts
+    the judge calls successful wrongly and of those it calls failed rightly says whether its false positives are
+    near-misses (close to 1) or blind errors (as low as its true negatives)."""
     from metrics.judging import confusion_masks
 
-    real = [bool(r["success"]) for r in records]
+    real = [bool(r[truth]) for r in records]
     said = [bool(r["common_judge_success"]) for r in records]
-    return {f"judge_{name}": mean_metric(f"judge_{name}", hit[among].astype(float), labels, resamples, seed)
-            for name, (hit, among) in confusion_masks(real, said).items()}
+    out = {f"judge_{name}": mean_metric(f"judge_{name}", hit[among].astype(float), labels, resamples, seed)
+           for name, (hit, among) in confusion_masks(real, said).items()}
+    if records and all(r.get(truth_progress) for r in records):
+        final = np.array([float(r[truth_progress][-1]) for r in records])
+        real_a, said_a = np.array(real), np.array(said)
+        for cell, judged, among in (("false_positive", "success", ~real_a & said_a),
+                                    ("true_negative", "failure", ~real_a & ~said_a)):
+            out[f"final_progress_{cell}"] = mean_metric(FINAL_PROGRESS_BY_VERDICT, final[among],
+                                                        {**labels, "real": "failure", "judged": judged}, resamples, seed)
+    return out
+
+
+#: the metric of :func:`judge_on_imagined_frames`'s near-miss diagnostic (descriptive; metrics.directions says so)
+FINAL_PROGRESS_BY_VERDICT = "final_progress_by_verdict"
+
+
+def judge_on_simulated_closed_loop(records: list[dict], labels: dict, resamples: int, seed: int
+                                   ) -> dict[str, MetricValue]:
+    """The common judge on the closed-loop frames of a row whose dynamics are the simulator's (the oracle, the
+    reference rows that see its frames through a model's representation): each imagined rollout's own verdict
+    (``imagined_success``, the simulator's flag of that very rollout) is its truth, so the judge is measured in
+    the closed loop itself, on the frames it judges there, not only in replay."""
+    return judge_on_imagined_frames(records, {**labels, "truth": "simulator"}, resamples, seed,
+                                    truth="imagined_success", truth_progress="progress")
 
 
 class PolicyEvalSuite(ClosedLoopSuite):
