@@ -61,6 +61,7 @@ class CodedOracle(WorldModel, abstract=True):
     def capabilities(self) -> Capabilities:
         # success: the simulator's flag, as the oracle's; in a closed loop only what the policy sees differs
         return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True, success=True,
+                            verdict_is_simulated=True,
                             resolutions=(self.resolution,))
 
     def start(self, batch: RolloutStart) -> None:

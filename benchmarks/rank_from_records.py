@@ -8,8 +8,8 @@ Every row whose records cover every policy's episodes gets ``harness.suites.poli
 success is each record's ``success``, the simulator's run of that policy; r with its intervals, permutation p,
 leave-one-run-out range, ρ, τ, MMRV under both conventions, under the model's own estimate and the common judge).
 A row whose own verdict is the simulator's flag of its rollout (the oracle and the reference rows built on it:
-``Capabilities.verdict_is_simulated`` in results.json; for a row results.json does not list, the one verdict
-only such rows record, ``own success output``) also gets ``judge_on_simulated_closed_loop``: the common judge
+``Capabilities.verdict_is_simulated``, as results.json records it; for a row results.json does not list, the
+verdict only such rows record, ``own success output``) also gets ``judge_on_simulated_closed_loop``: the common judge
 against each closed-loop rollout's truth, with the final progress of its false positives. Rows not finished are
 listed with their episode count. Bootstrap resamples and seed are the run's (results.json), else 1000 and 0.
 """
@@ -40,9 +40,12 @@ def latest_records(run_dir: Path) -> dict[str, list[dict]]:
 
 
 def verdict_is_simulated(model: str, records: list[dict], listed: dict) -> bool:
+    """Whether the row's own verdict is the simulator's flag of its rollouts: its capabilities in results.json
+    (older files, without the field: privileged and with a verdict, which only the oracle's rows were); for a row
+    results.json does not list, the verdict its records name, which only such rows record."""
     caps = listed.get(model, {}).get("capabilities")
     if caps is not None:
-        return bool(caps.get("success") and caps.get("privileged"))
+        return bool(caps.get("verdict_is_simulated", caps.get("success") and caps.get("privileged")))
     return all(r.get("success_judge") == MODEL_VERDICT_JUDGE for r in records)
 
 
@@ -62,8 +65,10 @@ def main() -> None:
         seed = int(results.get("seed", 0))
         listed = results.get("models", {})
         by_model = latest_records(run_dir)
-        keys = {r["key"] for recs in by_model.values() for r in recs if r["model"] == "oracle"} or \
-            max(({r["key"] for r in recs} for recs in by_model.values()), key=len)
+        # every (policy, episode) some row has: a row that lacks any of them is not finished
+        keys = {r["key"] for recs in by_model.values() for r in recs}
+        if not keys:
+            raise SystemExit(f"{run_dir / 'episodes.jsonl'}: no model's records; nothing to rank")
         run = {"bootstrap_resamples": resamples, "seed": seed, "episodes": len(keys), "rows": {}}
         for model, records in sorted(by_model.items()):
             if only and model not in only:

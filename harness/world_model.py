@@ -58,16 +58,12 @@ class Capabilities:
     # returns its own success verdict with each frame (``Prediction.success``; the oracle: the simulator's flag),
     # which then decides its imagined success instead of the progress token or the success judge
     success: bool = False
+    # that verdict is the simulator's flag of the very rollout it returned (the oracle and the reference rows built
+    # on it): such a rollout's truth is known, so the common judge is measured on its frames in the closed loop too
+    verdict_is_simulated: bool = False
     # whether it starts from weights pretrained elsewhere (a video or vision-language prior); False: trained from
     # scratch on the dataset (the report says so beside its rows); None: the adapter does not say
     pretrained: bool | None = None
-
-    @property
-    def verdict_is_simulated(self) -> bool:
-        """Whether its own success verdict is the simulator's flag of the very rollout it returned: privileged and
-        with a verdict (the oracle and the reference rows built on it). Such a rollout's truth is known, so the
-        common judge is measured on its frames in the closed loop too."""
-        return self.success and self.privileged
 
     def problems(self, views, chunk: int, resolution: int, need_progress: bool = False,
                  need_no_memory: bool = False) -> list[str]:

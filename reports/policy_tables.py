@@ -416,8 +416,9 @@ def common_judge_ranking_table(result: RunResult, name: str) -> Table | None:
              f"Every model's imagined rollouts judged alike: the success judge ({judge}) on the final imagined "
              "third-person frame decides imagined success for every row, whatever the model's own estimate (its own "
              "success output or progress token, in the table above), so the rows can be compared with each other. "
-             "The judge's accuracy on each model's imagined frames is in the policy-replay suite's table, and on the "
-             "closed-loop frames of the rows with the simulator's dynamics in policy_judge_closed_loop below.",
+             "The judge's accuracy on each model's imagined frames is in the policy-replay suite's table"
+             + (", and on the closed-loop frames of the rows with the simulator's dynamics in "
+                "policy_judge_closed_loop below." if simulated_judge_keys(result) else "."),
              *sampled_p_notes(result, keys)]
     return make_policy_table(result, name, f"Policy ranking, every model judged by the one success judge ({judge})",
                              [METHOD, JUDGE], [c[0] for c in columns],
@@ -536,7 +537,7 @@ def judge_columns(result: RunResult, labels: dict) -> list[Column]:
                              for key, header in (("judge_accuracy", "Accuracy"), ("judge_precision", "Precision"),
                                                  ("judge_recall", "Recall"), ("judge_specificity", "Specificity"))]
     columns += [(ValueColumn(f"final_progress_{cell}", header, "Final progress (simulator) of the true failures it "
-                             "calls"), FINAL_PROGRESS_BY_VERDICT, {**labels, "judged": judged}, stat_cell)
+                             "calls"), FINAL_PROGRESS_BY_VERDICT, {**labels, "judged": judged}, interval_cell)
                 for cell, judged, header in (("false_positive", "success", "success (false positives)"),
                                              ("true_negative", "failure", "failure (true negatives)"))]
     return columns
@@ -547,16 +548,21 @@ JUDGE_COLUMNS_NOTE = ("Accuracy over all rollouts, precision over those it calls
                       "n = the rollouts each averages. Final progress: the simulator's progress label at the last "
                       "step, averaged over the true failures the judge calls successful (its false positives) and "
                       "over those it calls failed; false positives near 1 are near-misses, the look of a success "
-                      "that the task's predicate does not grant, and they come most from the policies that are "
-                      "nearly good, so they can raise r while being wrong.")
+                      "that the task's predicate does not grant. Where the better policies produce more of them, "
+                      "a judged r can rise while the judge is wrong.")
+
+
+def simulated_judge_keys(result: RunResult) -> list[str]:
+    """The rows with the common judge scored against their own simulator flag (closed loop, truth known)."""
+    return [k for k in ordered_keys(result)
+            if find_metric(result.models[k], "judge_accuracy", {"truth": "simulator"}) is not None]
 
 
 def simulated_judge_table(result: RunResult) -> Table | None:
     """policy-eval: the common judge measured on the closed-loop frames of the rows whose dynamics are the
     simulator's (None when no row has such entries)."""
     judge = common_judge_name(result)
-    keys = [k for k in ordered_keys(result)
-            if find_metric(result.models[k], "judge_accuracy", {"truth": "simulator"}) is not None]
+    keys = simulated_judge_keys(result)
     if judge is None or not keys:
         return None
     columns = judge_columns(result, {"estimator": COMMON_JUDGE, "truth": "simulator"})
@@ -579,7 +585,8 @@ def policy_replay_tables(result: RunResult) -> list[Table]:
                  {"real": r, "imagined": i}, count_cell) for r, i in CONFUSION]
     columns += ranking_columns(result)
     judge = common_judge_name(result)
-    columns += judge_columns(result, {"estimator": COMMON_JUDGE})
+    # the entries against the real verdict only (no truth label), not a closed-loop row's
+    columns += judge_columns(result, {"estimator": COMMON_JUDGE, "truth": None})
     notes = ["Not in the paper: a diagnostic of this harness. The actions each policy took in the simulator are fed "
              "to the model open loop from the same o_0; its imagined success is compared with the real one episode "
              "by episode. Accuracy: share of episodes where they agree (bootstrap 95% interval over episodes). "

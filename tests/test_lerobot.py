@@ -1,4 +1,4 @@
-"""LeRobot datasets in and out (harness/data/lerobot.py): importing v3.0 and v2.1 layouts written here with
+"""LeRobot datasets in and out (harness/data/lerobot/): importing v3.0 and v2.1 layouts written here with
 pyarrow and PyAV (no lerobot package, no hub, no network), exporting a harness dataset and importing it back, and
 the errors that name bad input."""
 

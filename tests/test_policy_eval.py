@@ -8,6 +8,7 @@ of every ranking); copy-last never moves, so the judge sees the first frame only
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -218,8 +219,8 @@ def test_closed_loop_oracle_equals_the_simulator(trained, smoke_profile, suite_d
     true_failures = [(said, final) for truth, said, final in judged if not truth]
     fp = om["final_progress_false_positive"]
     assert fp.n == sum(said for said, _ in true_failures)
-    if fp.n:
-        assert fp.value == pytest.approx(np.mean([final for said, final in true_failures if said]))
+    said_finals = [final for said, final in true_failures if said]
+    assert (fp.value == pytest.approx(np.mean(said_finals))) if said_finals else math.isnan(fp.value)
     assert om["final_progress_true_negative"].n == sum(not said for said, _ in true_failures)
     assert not any(k.startswith(("judge_", "final_progress_")) for k in res.models["copy-last"].metrics)
     assert set(res.policies) == set(ids)

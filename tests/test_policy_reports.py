@@ -65,13 +65,15 @@ def judged(model: str, policy: str, i: int, real: int) -> bool:
     return True
 
 
-def record(model: str, policy: str, i: int, real: int) -> dict:
+def record(model: str, policy: str, i: int, real: int, suite_of_records: str = "policy-eval") -> dict:
     ep = EPISODES[i]
     im = imagined(model, policy, i, real)
     r = {"model": model, "policy": policy, "key": f"{policy}|{ep}", "episode": ep, "task": ep.split("/")[0],
          "seed": int(ep[-4:]), "instruction": "do it", "n_chunks": 3, "success": bool(real),
          "imagined_success": im, "seconds": 0.5}
     real_progress = REAL_SUCCESS_CURVE if real else REAL_FAILURE_CURVE
+    if suite_of_records == "policy-replay":  # every replayed record carries the simulator run's progress
+        r["real_progress"] = list(real_progress)
     if model == "oracle":
         r.update(success_judge=MODEL_VERDICT_JUDGE, progress=list(real_progress))
     elif model.startswith("dworldeval"):
@@ -97,7 +99,7 @@ MODELS = {"policy-eval": ["oracle", "copy-last", "dworldeval", "toy"],
 def make_run(run_dir: Path, suite: str) -> RunResult:
     """results.json + episodes.jsonl of a synthetic run of ``suite``."""
     real = REPLAY_REAL if suite == "policy-replay" else REAL
-    records = [record(m, p, i, s) for m in MODELS[suite] for p, ss in real.items() for i, s in enumerate(ss)]
+    records = [record(m, p, i, s, suite) for m in MODELS[suite] for p, ss in real.items() for i, s in enumerate(ss)]
     models = {}
     for key in MODELS[suite]:
         mine = [r for r in records if r["model"] == key]
@@ -588,3 +590,10 @@ def test_replay_table_measures_the_common_judge_on_imagined_frames(runs):
         assert cell(t, row, "judge_specificity").value == pytest.approx(
             sum(1 for real, said in got if not real and not said) / (16 - real_yes))
     assert cell(t, row_of(t, "oracle"), "judge_accuracy").value == pytest.approx(15 / 16)
+    # the judge's one false positive on the oracle's frames is a real failure whose run ended at progress .2; the
+    # progress columns are descriptive, never bolded
+    fp = cell(t, row_of(t, "oracle"), "final_progress_false_positive")
+    assert (fp.n, fp.value, fp.higher_is_better) == (1, pytest.approx(REAL_FAILURE_CURVE[-1]), None)
+    copy_last = cell(t, row_of(t, "copy-last"), "final_progress_true_negative")  # calls nothing successful
+    assert copy_last.n == sum(1 for ss in REPLAY_REAL.values() for s in ss if not s)
+    assert copy_last.value == pytest.approx(REAL_FAILURE_CURVE[-1])

@@ -38,7 +38,8 @@ class OracleAdapter(WorldModel):
         self._views: tuple[str, ...] = ()
 
     def capabilities(self) -> Capabilities:
-        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True, success=True)
+        return Capabilities(views=None, progress=True, memory=True, language=True, privileged=True, success=True,
+                            verdict_is_simulated=True)
 
     def start(self, batch: RolloutStart) -> None:
         if len(batch.context) != batch.batch_size:

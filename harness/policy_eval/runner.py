@@ -370,7 +370,7 @@ def run_policy_suite(suite: str, models: list[str] | None = None, policies: list
         caps = pm.model.capabilities()
         how = MODEL_VERDICT_JUDGE if caps.success else PROGRESS_TOKEN_JUDGE if caps.progress else judge.name
         metrics_ = suite_obj.aggregate(ctx, recs, True)
-        if suite_obj.mode == "closed-loop" and caps.verdict_is_simulated and (
+        if suite_obj.runs_reference_rows and caps.verdict_is_simulated and (
                 labels := common_judge_labels(recs)) is not None:
             metrics_.update(judge_on_simulated_closed_loop(recs, labels, prof.eval.bootstrap_resamples, prof.eval.seed))
         _add_timing(metrics_, recs, real, policy_sources)
