@@ -80,8 +80,11 @@ def main() -> None:
             simulated = verdict_is_simulated(model, records, listed)
             if simulated and (labels := common_judge_labels(records)) is not None:
                 metrics.update(judge_on_simulated_closed_loop(records, labels, resamples, seed))
+            # the per-policy rates as plain numbers (their intervals are the suite's to report), the rest in full
+            rates = {k: m for k, m in metrics.items() if k.startswith(("real_success_", "imagined_success_"))}
             run["rows"][model] = {"finished": True, "verdict_is_simulated": simulated,
-                                  "metrics": {k: m.to_json() for k, m in metrics.items()}}
+                                  "rates": {k: m.value for k, m in rates.items()},
+                                  "metrics": {k: m.to_json() for k, m in metrics.items() if k not in rates}}
             line = f"{run_dir.name:<40} {model:<26} r {metrics['pearson_r'].value:+.3f} " \
                    f"p {metrics['permutation_p'].value:.3f}"
             if "judge_accuracy" in metrics:

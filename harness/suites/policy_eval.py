@@ -189,8 +189,9 @@ def judge_on_imagined_frames(records: list[dict], labels: dict, resamples: int, 
         real_a, said_a = np.array(real), np.array(said)
         for cell, judged, among in (("false_positive", "success", ~real_a & said_a),
                                     ("true_negative", "failure", ~real_a & ~said_a)):
-            out[f"final_progress_{cell}"] = mean_metric(FINAL_PROGRESS_BY_VERDICT, final[among],
-                                                        {**labels, "true_outcome": "failure", "judged": judged}, resamples, seed)
+            out[f"final_progress_{cell}"] = mean_metric(
+                FINAL_PROGRESS_BY_VERDICT, final[among], {**labels, "true_outcome": "failure", "judged": judged},
+                resamples, seed)
     return out
 
 
