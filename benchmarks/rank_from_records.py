@@ -23,20 +23,16 @@ from pathlib import Path
 
 from harness.policy_eval.runner import MODEL_VERDICT_JUDGE
 from harness.suites.policy_eval import common_judge_labels, judge_on_simulated_closed_loop, ranking_metrics
+from reports.policy_figures import read_records
 
 
-def latest_records(run_dir: Path) -> dict[str, list[dict]]:
-    """model -> its records, the last written of each (policy, episode) (a recomputed job appends no duplicate,
-    but an older file might hold one); a torn last line is skipped."""
-    rows: dict[str, dict[str, dict]] = defaultdict(dict)
-    for line in (run_dir / "episodes.jsonl").read_text().splitlines():
-        try:
-            r = json.loads(line)
-        except json.JSONDecodeError:
-            continue
+def records_by_model(run_dir: Path) -> dict[str, list[dict]]:
+    """model -> its records, as the report reads them (the last written of each; a torn last line left out)."""
+    rows: dict[str, list[dict]] = defaultdict(list)
+    for r in read_records(run_dir):
         if r.get("model"):
-            rows[r["model"]][r["key"]] = r
-    return {m: list(v.values()) for m, v in rows.items()}
+            rows[r["model"]].append(r)
+    return rows
 
 
 def verdict_is_simulated(model: str, records: list[dict], listed: dict) -> bool:
@@ -64,7 +60,7 @@ def main() -> None:
         resamples = int(results.get("config", {}).get("bootstrap_resamples", 1000))
         seed = int(results.get("seed", 0))
         listed = results.get("models", {})
-        by_model = latest_records(run_dir)
+        by_model = records_by_model(run_dir)
         # every (policy, episode) some row has: a row that lacks any of them is not finished
         keys = {r["key"] for recs in by_model.values() for r in recs}
         if not keys:
