@@ -25,15 +25,19 @@ SUITES = ("controllability", "consistency", "shuffle", "fidelity", "sensitivity"
 
 
 def records(run: Path) -> list[str]:
-    return sorted(json.dumps(json.loads(line), sort_keys=True)
+    """The run's records without the fields that say how it ran (the seconds a rollout took)."""
+    from harness.results import EXECUTION_FIELDS
+
+    return sorted(json.dumps({k: v for k, v in json.loads(line).items() if k not in EXECUTION_FIELDS}, sort_keys=True)
                   for line in (run / "episodes.jsonl").read_text().splitlines())
 
 
 def metrics(run: Path) -> dict:
-    from harness.results import RunResult
+    from harness.results import EXECUTION_METRICS, RunResult
 
     res = RunResult.load(run)
-    return {key: {k: v.to_json() for k, v in m.metrics.items()} for key, m in res.models.items()}
+    return {key: {k: v.to_json() for k, v in m.metrics.items() if k not in EXECUTION_METRICS}
+            for key, m in res.models.items()}
 
 
 def main() -> int:

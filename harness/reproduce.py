@@ -134,6 +134,7 @@ def reproduce(profile: str | Profile = "quick", envs: list[str] | None = None, o
                 run_suite(step.suite, **common)
             build_report(run_dir)
             entry["status"] = "done"
+            entry["row_seconds"] = row_seconds(run_dir)
         except Exception as e:  # noqa: BLE001 -- one step's failure is recorded; the others still run
             ok = False
             entry["status"] = "failed"
@@ -207,6 +208,35 @@ def _alive(entry: dict) -> bool:
         pass
     recorded = entry.get("pid_started")
     return recorded is None or recorded == _process_start(int(pid))
+
+
+def row_seconds(run_dir: Path) -> dict[str, float]:
+    """What each row of a step's run cost: seconds its rollouts took on the workers, summed (``imagine_seconds``
+    of a world-model suite's results.json; a policy suite's seconds per policy times its policies, and the
+    simulator arm's as ``"simulator"``); a run over platforms sums its platforms. Rows without a time (results
+    written before times were kept) are left out."""
+    import math
+
+    from harness.results import IMAGINE_SECONDS, PLATFORMS, RunResult, platform_runs
+
+    dirs = platform_runs(run_dir) if (run_dir / PLATFORMS).exists() else [run_dir]
+    out: dict[str, float] = {}
+    for d in dirs:
+        if not (d / "results.json").exists():
+            continue
+        for key, model in RunResult.load(d).models.items():
+            found = {"imagine": model.metrics.get(IMAGINE_SECONDS),
+                     "policy": model.metrics.get("imagined_seconds_per_policy"),
+                     "simulator": model.metrics.get("simulator_seconds_per_policy")}
+            for kind, m in found.items():
+                if m is None or math.isnan(m.value):
+                    continue
+                seconds = m.value if kind == "imagine" else m.value * m.n  # a policy suite's: a mean over policies
+                if kind == "simulator":
+                    out["simulator"] = round(seconds, 1)  # the one simulator arm every row shares
+                else:
+                    out[key] = round(out.get(key, 0.0) + seconds, 1)
+    return out
 
 
 def step_work_seconds(entry: dict) -> float:

@@ -66,6 +66,14 @@ PLATFORMS = "platforms.json"  # a run over several platforms: {"suite": ..., "pl
 REFERENCE_ADAPTERS = ("oracle", "copy-last", "tokenized-oracle", "vae-oracle")
 
 
+#: a world-model suite's metric of what each row's rollouts cost in the run (seconds on the workers, summed)
+IMAGINE_SECONDS = "imagine_seconds"
+#: what says how a run ran rather than what it measured: the records' fields and the metrics that sum them. They
+#: differ between two runs of the same numbers (a resumed run, another executor), and comparisons leave them out.
+EXECUTION_FIELDS = ("seconds", "worker")
+EXECUTION_METRICS = (IMAGINE_SECONDS, "imagined_seconds_per_policy", "simulator_seconds_per_policy")
+
+
 class ResultsError(HarnessError):
     """A results.json that does not follow the schema."""
 
@@ -76,6 +84,17 @@ def _num(x: float | None) -> float:
 
 def _json_num(x: float) -> float | None:
     return None if x is None or (isinstance(x, float) and math.isnan(x)) else float(x)
+
+
+def platform_runs(run_dir: str | Path) -> list[Path]:
+    """The per-platform run directories of a run over several platforms (``platforms.json``), in its order."""
+    run_dir = Path(run_dir)
+    try:
+        doc = json.loads((run_dir / PLATFORMS).read_text())
+        names = [str(n) for n in doc["platforms"]]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ResultsError(f"{run_dir / PLATFORMS}: expected {{\"suite\": ..., \"platforms\": [env, ...]}} ({e})") from None
+    return [run_dir / n for n in names]
 
 
 @dataclass

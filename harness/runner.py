@@ -23,6 +23,7 @@ import os
 import platform
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,7 +38,7 @@ from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD, SuccessJudge
 from harness.models import ADAPTERS
 from harness.paths import checkpoint_dir, default_dataset_dir, default_run_dir
 from harness.reference_checkpoints import content_check, is_shipped, use_shipped
-from harness.results import PLATFORMS, ModelResult, RunResult
+from harness.results import IMAGINE_SECONDS, PLATFORMS, ModelResult, RunResult
 from harness.policy_eval.episodes import OPEN_LOOP, Job
 from harness.policy_eval.executors import LocalExecutor, make_executor
 from harness.policy_eval.worker import WorkerSpec, model_spec
@@ -45,6 +46,7 @@ from harness.rollout import batches_by_length
 from harness.suites import SUITES, Suite, SuiteContext
 from harness.training import ensure_trained, is_trained
 from harness.suites.base import RolloutOutput
+from harness.suites.scoring import imagine_seconds
 from harness.world_model import CapabilityError, LoadContext, WorldModel
 
 RUN_CONFIG = "run.json"
@@ -454,12 +456,15 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                        skipped_models=skipped)
     from tqdm import tqdm
 
-    def score_and_log(key: str, batch, outputs, episodes) -> None:
+    def score_and_log(key: str, batch, outputs, episodes, seconds_each: float) -> None:
         records = suite_obj.score(ctx, batch, outputs, episodes)
         if key in judged:
             judge_records(judge, batch, records, outputs, episodes, third)
         for req, o, rec in zip(batch, outputs, records):
             rec["model"] = key
+            # what this rollout's imagination cost: its share of its batch's seconds on the worker (a cached one:
+            # reading it back), so results.json can say what each row of a run cost (imagine_seconds)
+            rec["seconds"] = round(seconds_each, 4)
             if req.key in strip_keys:
                 gt = suite_obj.strip_ground_truth(ctx, req, episodes[req.ref.episode_id])
                 _save_strip(run_dir, key, req, o, gt, third, prof.eval.chunk)
@@ -477,7 +482,8 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
             display_name=pm.model.display_name, adapter=pm.model.name, variant=pm.model.variant,
             levers=pm.model.levers(),
             capabilities=caps.to_json(), progress_judge=success_judge,
-            metrics=suite_obj.aggregate(ctx, records, success_judge is not None))
+            metrics={**suite_obj.aggregate(ctx, records, success_judge is not None),
+                     IMAGINE_SECONDS: imagine_seconds(records)})
         result.rollouts = _strip_entries(run_dir, result.models, third, strip_refs)
         result.save(run_dir / RESULTS)
 
@@ -512,12 +518,15 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                     episodes = {r.ref.episode_id: reader.load_episode(r.ref, views=score_views) for r in batch}
                     own = [i for i, r in enumerate(batch) if (pm.key, r.key) not in log.done]
                     if own:
-                        score_and_log(pm.key, [batch[i] for i in own], [outputs[i] for i in own], episodes)
+                        score_and_log(pm.key, [batch[i] for i in own], [outputs[i] for i in own], episodes,
+                                      done.seconds / len(batch))
                     for rider in riders[pm.key]:
                         missing = [i for i, r in enumerate(batch) if (rider.key, r.key) not in log.done]
                         if missing:
-                            score_and_log(rider.key, [batch[i] for i in missing],
-                                          rider.model.derive([outputs[i] for i in missing]), episodes)
+                            t0 = time.perf_counter()  # a rider's cost: deriving its rollouts from the pass's
+                            derived = rider.model.derive([outputs[i] for i in missing])
+                            score_and_log(rider.key, [batch[i] for i in missing], derived, episodes,
+                                          (time.perf_counter() - t0) / len(missing))
                     bar.update(len(batch))
                 bar.close()
             _aggregate(pm)

@@ -52,6 +52,8 @@ HIGHER_IS_BETTER: dict[str, bool] = {
     "replay_accuracy": True,
     "confusion": True,
     "imagined_seconds_per_policy": False,
+    # a world-model suite's row: seconds its rollouts took to imagine in the run, summed (what it cost, not a score)
+    "imagine_seconds": False,
     "simulator_seconds_per_policy": False,
 }
 

@@ -6,11 +6,10 @@ entries in results.json order, so the golden tests can compare the .md / .tex / 
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
-from harness.results import PLATFORMS, RunResult
+from harness.results import PLATFORMS, RunResult, platform_runs
 from reports.errors import ReportError
 from reports.render import to_csv, to_latex, to_markdown
 from reports.table import Table
@@ -113,17 +112,6 @@ def listed_videos(result: RunResult, run_dir: str | Path) -> list[tuple[str, str
                          if p)
         seen[rel] = f"Episode {entry.get('episode_id', '?')}" + (f" ({what})" if what else "")
     return [(rel, f"{caption}: {GROUND_TRUTH} beside {', '.join(models[rel])}") for rel, caption in seen.items()]
-
-
-def platform_runs(run_dir: str | Path) -> list[Path]:
-    """The per-platform run directories of a run over several platforms (``platforms.json``), in its order."""
-    run_dir = Path(run_dir)
-    try:
-        doc = json.loads((run_dir / PLATFORMS).read_text())
-        names = [str(n) for n in doc["platforms"]]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ReportError(f"{run_dir / PLATFORMS}: expected {{\"suite\": ..., \"platforms\": [env, ...]}} ({e})") from None
-    return [run_dir / n for n in names]
 
 
 def build_platforms_report(run_dir: str | Path, out_dir: str | Path | None = None) -> Path:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from harness.reproduce import step_work_seconds
+from harness.reproduce import row_seconds, step_work_seconds
 from harness.results import PLATFORMS
 from reports.build import REPORT_DIR, REPORT_HTML, build_report, platform_runs
 from reports.html import STYLE, _h, _link, trunk_line
@@ -27,6 +27,37 @@ def _step_tables(run_dir: Path):
         return results[0] if results else None, tables_over_platforms(results) if results else []
     result = RunResult.load(run_dir)
     return result, tables_for(result)
+
+
+def _row_cost_table(steps: list[tuple[str, str, Path, dict]]) -> tuple[list[str], list[str]]:
+    """Seconds each row's rollouts took on the workers in each step (``harness.reproduce.row_seconds``): where
+    the reproduction's time went. Empty when no step has such times (results written before they were kept)."""
+    costs = {name: row_seconds(run_dir) for name, _, run_dir, _ in steps
+             if (run_dir / "results.json").exists() or (run_dir / PLATFORMS).exists()}
+    costs = {name: c for name, c in costs.items() if c}
+    if not costs:
+        return [], []
+    names = list(costs)
+    rows = list(dict.fromkeys(k for c in costs.values() for k in c))
+
+    def cell(name: str, row: str) -> str:
+        return f"{costs[name][row] / 60:.1f}" if row in costs[name] else "–"
+
+    caption = ("Minutes each row's rollouts took to imagine, summed over its rollouts: on the workers (with several "
+               "workers the wall time is about this over their number), or, for a row derived from another row's "
+               "rollouts, to derive them; simulator: the policy steps' real runs; –: the row did not run in that "
+               "step, or its results predate these times")
+    html = ["<h2>What each row cost</h2>", f"<p>{_h(caption)}</p>",
+            "<table class=\"report-table\"><thead><tr><th>row</th>"
+            + "".join(f"<th>{_h(n)}</th>" for n in names) + "</tr></thead><tbody>"]
+    md = ["## What each row cost", "", caption, "", "| row | " + " | ".join(names) + " |",
+          "|---|" + "---:|" * len(names)]
+    for row in rows:
+        html.append(f"<tr><td>{_h(row)}</td>" + "".join(f"<td class=\"num\">{cell(n, row)}</td>" for n in names)
+                    + "</tr>")
+        md.append(f"| {row} | " + " | ".join(cell(n, row) for n in names) + " |")
+    html.append("</tbody></table>")
+    return html, md + [""]
 
 
 def build_combined_report(out: Path, steps: list[tuple[str, str, Path, dict]]) -> Path:
@@ -78,6 +109,9 @@ def build_combined_report(out: Path, steps: list[tuple[str, str, Path, dict]]) -
                          f"<figcaption>{_h(png.stem)} ({_link(src)})</figcaption>", "</figure>"]
             md.append(f"![{png.stem}]({src})\n")
     page.append("</tbody></table>")
+    cost_html, cost_md = _row_cost_table(steps)
+    page += cost_html
+    md = md[:2] + cost_md + md[2:]
     page += sections + ["</body>", "</html>"]
     (report_dir / "report.md").write_text("\n".join(md).rstrip("\n") + "\n", encoding="utf-8")
     html_path = report_dir / REPORT_HTML

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from harness.errors import ConfigError
+from harness.results import EXECUTION_METRICS
 
 
 @pytest.fixture(scope="module")
@@ -270,8 +271,8 @@ def test_replay_of_state_based_policies_and_resume(trained, smoke_profile, suite
     recs = _records(run)
     assert len(recs) == len(lines) and recs[:len(kept)] == [json.loads(k) for k in kept]
     assert len({(r["model"], r["key"]) for r in recs}) == len(recs)
-    assert {k: v.value for k, v in again.models["oracle"].metrics.items() if "seconds" not in k} == \
-        {k: v.value for k, v in m.items() if "seconds" not in k}
+    assert {k: v.value for k, v in again.models["oracle"].metrics.items() if k not in EXECUTION_METRICS} == \
+        {k: v.value for k, v in m.items() if k not in EXECUTION_METRICS}
 
 
 def test_closed_loop_refuses_state_based_policies_and_unknown_ids(trained, smoke_profile, suite_dataset, tmp_path):

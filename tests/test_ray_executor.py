@@ -18,11 +18,11 @@ from harness.errors import ConfigError  # noqa: E402
 from harness.policy_eval.episodes import REAL, REPLAY, EvalEpisode, Job, cut_jobs  # noqa: E402
 from harness.policy_eval.executors import LocalExecutor, make_executor  # noqa: E402
 from harness.policy_eval.worker import EvalWorker, JobResult, ModelSpec, WorkerSpec  # noqa: E402
+from harness.results import EXECUTION_FIELDS, EXECUTION_METRICS  # noqa: E402
 from harness.world_model import LoadContext  # noqa: E402
 
 VIEWS = ("corner", "gripperPOV")
 TASKS = ("reach-v3", "drawer-close-v3", "button-press-topdown-v3")
-TIMING = ("seconds", "worker")  # the only fields that may differ between executors
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def replay_jobs(real: list[JobResult], jobs: list[Job], model: str) -> list[Job]
 
 def comparable(result: JobResult) -> dict:
     return {"key": result.key, "kind": result.kind, "policy": result.policy, "model": result.model,
-            "records": [{k: v for k, v in rec.items() if k not in TIMING} for rec in result.records]}
+            "records": [{k: v for k, v in rec.items() if k not in EXECUTION_FIELDS} for rec in result.records]}
 
 
 def assert_same(a: JobResult, b: JobResult) -> None:
@@ -249,13 +249,17 @@ def test_every_open_loop_suite_gives_the_local_results_on_ray(suite, executor, s
     runs = {name: run_suite(suite, out=tmp_path / name, executor=ex, **kw)
             for name, ex in (("local", "local"), ("ray", executor))}
 
-    def records(run):
+    def records(run):  # what the run measured: a rollout's seconds differ between executors
         recs = [json.loads(line) for line in (run / "episodes.jsonl").read_text().splitlines()]
-        return sorted((json.dumps(r, sort_keys=True) for r in recs))
+        assert all(r["seconds"] >= 0 for r in recs)
+        return sorted((json.dumps({k: v for k, v in r.items() if k not in EXECUTION_FIELDS}, sort_keys=True)
+                       for r in recs))
+
+    def measured(m):
+        return {k: v.to_json() for k, v in m.metrics.items() if k not in EXECUTION_METRICS}
 
     assert records(runs["local"]) == records(runs["ray"])
     local, remote = (RunResult.load(runs[n]) for n in ("local", "ray"))
     assert set(local.models) == set(remote.models) and len(local.models) >= 3
     for key, m in local.models.items():
-        assert {k: v.to_json() for k, v in m.metrics.items()} == \
-            {k: v.to_json() for k, v in remote.models[key].metrics.items()}, key
+        assert measured(m) == measured(remote.models[key]), key

@@ -31,8 +31,23 @@ def test_reproduce_runs_steps_records_them_and_builds_one_report(tmp_path):
         assert log["steps"][step]["status"] == "done"
         assert log["steps"][step]["wall_seconds"] > 0
         assert (out / step / "results.json").exists()
+    # what each row cost in each step: the seconds its rollouts took on the workers, kept in results.json and log
+    from harness.results import RunResult
+
+    result = RunResult.load(out / "controllability")
+    records = [json.loads(line) for line in (out / "controllability" / "episodes.jsonl").read_text().splitlines()]
+    for key in ("oracle", "copy-last"):
+        cost = result.models[key].metrics["imagine_seconds"]
+        own = [r["seconds"] for r in records if r["model"] == key]
+        assert cost.n == cost.labels["rollouts"] == len(own) > 0
+        assert cost.value == pytest.approx(sum(own))
+        assert log["steps"]["controllability"]["row_seconds"][key] == pytest.approx(sum(own), abs=0.06)
+    assert log["steps"]["controllability"]["row_seconds"]["oracle"] > 0  # the simulator's steps take time
+    replay_cost = log["steps"]["policy-replay"]["row_seconds"]
+    assert set(replay_cost) == {"oracle", "copy-last", "simulator"} and replay_cost["simulator"] > 0
     page = html.read_text()
     assert "Table 1" in page and "policy-replay" in page and "This step failed" in page
+    assert "What each row cost" in page and "| simulator |" in (html.parent / "report.md").read_text()
     assert "controllability/report/report.html" in page  # each step's full report is linked
     assert (html.parent / "report.md").exists()
 

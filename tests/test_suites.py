@@ -8,7 +8,7 @@ import pytest
 
 from harness.errors import HarnessError
 from harness.models import ADAPTERS
-from harness.results import RunResult
+from harness.results import EXECUTION_METRICS, RunResult
 from harness.runner import EPISODES, EpisodeLog, run_suite
 from harness.world_model import AdapterOutputError, Capabilities, CapabilityError, Prediction, WorldModel
 
@@ -204,6 +204,8 @@ def test_killed_run_resumes_to_the_same_result(suite, registered, suite_dataset,
     a, b = RunResult.load(tmp_path / "full"), RunResult.load(tmp_path / "killed")
     for model in a.models:
         for key, m in a.models[model].metrics.items():
+            if key in EXECUTION_METRICS:  # what the rollouts cost differs between the two runs
+                continue
             n = b.models[model].metrics[key]
             assert (m.value == n.value or (math.isnan(m.value) and math.isnan(n.value))) and m.n == n.n, key
 

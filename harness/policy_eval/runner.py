@@ -33,9 +33,9 @@ from harness.errors import ConfigError
 from harness.judges import PROGRESS_TOKEN_JUDGE, SUCCESS_THRESHOLD
 from harness.suites.policy_eval import common_judge_labels, judge_on_simulated_closed_loop, policy_run
 from harness.paths import default_cache, default_run_dir
-from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, EvalEpisode, Job, cut_jobs, evaluation_episodes
+from harness.policy_eval.episodes import CLOSED_LOOP, REAL, REPLAY, EvalEpisode, cut_jobs, evaluation_episodes
 from harness.policy_eval.executors import Executor, make_executor
-from harness.policy_eval.worker import ModelSpec, WorkerSpec, model_spec  # noqa: F401 (model_spec: re-exported)
+from harness.policy_eval.worker import WorkerSpec, model_spec
 from harness.results import ModelResult, RunResult
 from harness.world_model import NO_MEMORY, AdapterOutputError
 

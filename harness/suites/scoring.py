@@ -6,7 +6,7 @@ import numpy as np
 
 import metrics
 from harness.judges import PROGRESS_TOKEN_JUDGE
-from harness.results import MetricValue
+from harness.results import IMAGINE_SECONDS, MetricValue
 
 #: what ``score_videos`` gives per rollout and view, the metrics of the open-loop suites' aggregates
 VIDEO_METRICS = ("lpips", "delta_lpips", "psnr", "ssim")
@@ -117,3 +117,13 @@ def base_record(req, output) -> dict:
         rec["imagined_success"] = bool(np.isclose(progress[-1], 1.0))
         rec["success_judge"] = PROGRESS_TOKEN_JUDGE
     return rec
+
+
+def imagine_seconds(records: list[dict]) -> MetricValue:
+    """Seconds a row's rollouts took to imagine, summed over its records (each its share of its batch's time on
+    the worker; with several workers the wall time is about this over their number). ``n``: the records that
+    carry a time; ``labels["rollouts"]``: all of them (a run resumed from records written before times were
+    kept has fewer timed ones, and the sum covers those only)."""
+    timed = [float(r["seconds"]) for r in records if "seconds" in r]
+    total = float(sum(timed)) if timed else float("nan")
+    return MetricValue(IMAGINE_SECONDS, total, total, total, len(timed), False, {"rollouts": len(records)})
