@@ -93,7 +93,8 @@ def platform_runs(run_dir: str | Path) -> list[Path]:
         doc = json.loads((run_dir / PLATFORMS).read_text())
         names = [str(n) for n in doc["platforms"]]
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise ResultsError(f"{run_dir / PLATFORMS}: expected {{\"suite\": ..., \"platforms\": [env, ...]}} ({e})") from None
+        raise ResultsError(f"{run_dir / PLATFORMS}: expected {{\"suite\": ..., \"platforms\": [env, ...]}} "
+                           f"({e})") from None
     return [run_dir / n for n in names]
 
 
