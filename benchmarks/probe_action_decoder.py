@@ -119,7 +119,10 @@ def to_unit(x: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(x).permute(0, 3, 1, 2).float() / 127.5 - 1.0
 
 
-def train(reader, view: str, chunk: int, seconds: float, seed: int, say=print) -> tuple[ActionDecoder, dict]:
+def train(reader, view: str, chunk: int, seconds: float, seed: int, updates: int = 0,
+          say=print) -> tuple[ActionDecoder, dict]:
+    """Until ``seconds`` of wall clock, or, with ``updates``, that many updates (the schedule on updates: a
+    replicate that makes the same number of updates as a time-capped run, whatever else the machine runs)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     f0, f1, acts, props = windows(reader, view, chunk, "train")
@@ -147,8 +150,8 @@ def train(reader, view: str, chunk: int, seconds: float, seed: int, say=print) -
             return float(loss_of(v0[idx], v1[idx], vacts[idx], vprops[idx], shuffled))
 
     log, step, t0, batch = [], 0, time.time(), 32
-    while time.time() - t0 < seconds:
-        frac = (time.time() - t0) / seconds
+    while (step < updates) if updates else (time.time() - t0 < seconds):
+        frac = step / updates if updates else (time.time() - t0) / seconds
         for g in opt.param_groups:
             g["lr"] = 1e-3 * (0.5 * (1 + math.cos(math.pi * frac)) if step > 100 else (step + 1) / 100)
         idx = rng.integers(0, len(f0), batch)
@@ -196,9 +199,10 @@ class ProbeAdapter(WorldModel):
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seconds", type=float, default=600.0, help="training wall-clock cap")
+    p.add_argument("--seconds", type=float, default=1200.0, help="training wall-clock cap")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--updates", type=int, default=0, help="train for this many updates instead of --seconds")
     p.add_argument("--policy-eval", action="store_true", help="also rank the profile's policies in closed loop "
                    "through the probe (the common judge on its final frames)")
     a = p.parse_args()
@@ -216,14 +220,17 @@ def main() -> int:
     dataset = default_dataset_dir(data_config_for(prof))
     reader = DatasetReader(dataset)
     chunk, view = prof.eval.chunk, "corner"
-    ckpt = default_cache() / NAME / f"{reader.recipe_hash}-s{a.seconds:g}-seed{a.seed}"
+    budget = f"u{a.updates}" if a.updates else f"s{a.seconds:g}"
+    ckpt = default_cache() / NAME / f"{reader.recipe_hash}-{budget}-seed{a.seed}"
+    # the first run's file keeps its name; every other setting gets one of its own
+    out = OUT if (budget, a.seed) == ("s1200", 0) else OUT.with_name(f"{OUT.stem}_{budget}_seed{a.seed}.json")
     if (ckpt / "model.json").exists():
         meta = json.loads((ckpt / "model.json").read_text())
         net = ActionDecoder(meta["action_dim"], chunk, meta["proprio_dim"])
         net.load_state_dict(load_file(str(ckpt / "model.safetensors")))
     else:
         t0 = time.time()
-        net, meta = train(reader, view, chunk, a.seconds, a.seed)
+        net, meta = train(reader, view, chunk, a.seconds, a.seed, a.updates)
         meta.update(chunk=chunk, action_dim=int(reader.load_episode(reader.episodes(split="train")[0],
                                                                      views=()).actions.shape[-1]),
                     proprio_dim=len(meta["proprio_mean"]), train_seconds=round(time.time() - t0, 1),
@@ -255,8 +262,8 @@ def main() -> int:
                               "metrics": {k: {"value": m.value, "ci": [m.ci_low, m.ci_high], "n": m.n,
                                               "labels": m.labels}
                                           for k, m in res.models[NAME].metrics.items()}}
-    OUT.write_text(json.dumps(doc, indent=1) + "\n")
-    print(f"wrote {OUT}")
+    out.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {out}")
     return 0
 
 
