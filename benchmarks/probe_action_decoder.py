@@ -256,7 +256,7 @@ def main() -> int:
         from harness.policy_eval.runner import run_policy_suite
 
         run = run_policy_suite("policy-eval", models=[NAME], profile=prof, dataset=dataset, show_progress=False,
-                               out=default_cache() / NAME / "policy-eval" / ckpt.name)
+                               out=default_cache() / NAME / "policy-eval" / ckpt.name, overwrite=True)
         res = RunResult.load(run)
         doc["policy_eval"] = {"run_dir": str(run), "judge": res.models[NAME].progress_judge,
                               "metrics": {k: {"value": m.value, "ci": [m.ci_low, m.ci_high], "n": m.n,

@@ -175,7 +175,7 @@ def cmd_run(args) -> int:
         run_dir = run_over_platforms(args.suite, envs, **common)
         if not args.no_report:
             _build_report(run_dir)
-        from reports.build import platform_runs
+        from harness.results import platform_runs
 
         results = [RunResult.load(d) for d in platform_runs(run_dir)]
         print(to_markdown(tables_over_platforms(results)[0]))
@@ -210,9 +210,8 @@ def _say(msg: str) -> None:
 def _build_report(run_dir: str | Path) -> Path:
     """A run directory's report after its run (the runners build none), each report.html said as it is written;
     a run over platforms (``platforms.json``): each platform's own report, then the one over all of them."""
-    from harness.results import PLATFORMS
+    from harness.results import PLATFORMS, platform_runs
     from reports import build_report
-    from reports.build import platform_runs
 
     run_dir = Path(run_dir)
     if not (run_dir / PLATFORMS).exists():

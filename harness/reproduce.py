@@ -213,7 +213,8 @@ def _alive(entry: dict) -> bool:
 def row_seconds(run_dir: Path) -> dict[str, float]:
     """What each row of a step's run cost: seconds its rollouts took on the workers, summed (``imagine_seconds``
     of a world-model suite's results.json; a policy suite's seconds per policy times its policies, and the
-    simulator arm's as ``"simulator"``); a run over platforms sums its platforms. Rows without a time (results
+    simulator arm's as ``"simulator"``: its runs' seconds as recorded when they were first run, since they are
+    cached and shared by the policy steps); a run over platforms sums its platforms. Rows without a time (results
     written before times were kept) are left out."""
     import math
 
@@ -233,10 +234,10 @@ def row_seconds(run_dir: Path) -> dict[str, float]:
                     continue
                 seconds = m.value if kind == "imagine" else m.value * m.n  # a policy suite's: a mean over policies
                 if kind == "simulator":
-                    out["simulator"] = round(seconds, 1)  # the one simulator arm every row shares
+                    out["simulator"] = seconds  # the one simulator arm every row shares
                 else:
-                    out[key] = round(out.get(key, 0.0) + seconds, 1)
-    return out
+                    out[key] = out.get(key, 0.0) + seconds
+    return {k: round(v, 1) for k, v in out.items()}
 
 
 def step_work_seconds(entry: dict) -> float:

@@ -520,13 +520,15 @@ def run_suite(suite: str, models: list[str] | None = None, profile: str | Profil
                     if own:
                         score_and_log(pm.key, [batch[i] for i in own], [outputs[i] for i in own], episodes,
                                       done.seconds / len(batch))
+                    # a batch imagined again only for its riders (a run resumed between the two) is theirs to pay
+                    pass_share = 0.0 if own else done.seconds / len(batch)
                     for rider in riders[pm.key]:
                         missing = [i for i, r in enumerate(batch) if (rider.key, r.key) not in log.done]
                         if missing:
                             t0 = time.perf_counter()  # a rider's cost: deriving its rollouts from the pass's
                             derived = rider.model.derive([outputs[i] for i in missing])
                             score_and_log(rider.key, [batch[i] for i in missing], derived, episodes,
-                                          (time.perf_counter() - t0) / len(missing))
+                                          pass_share + (time.perf_counter() - t0) / len(missing))
                     bar.update(len(batch))
                 bar.close()
             _aggregate(pm)

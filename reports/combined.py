@@ -11,9 +11,9 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from harness.reproduce import row_seconds, step_work_seconds
-from harness.results import PLATFORMS
-from reports.build import REPORT_DIR, REPORT_HTML, build_report, platform_runs
+from harness.reproduce import step_work_seconds
+from harness.results import PLATFORMS, platform_runs
+from reports.build import REPORT_DIR, REPORT_HTML, build_report
 from reports.html import STYLE, _h, _link, trunk_line
 from reports.render import to_html, to_markdown
 
@@ -30,11 +30,9 @@ def _step_tables(run_dir: Path):
 
 
 def _row_cost_table(steps: list[tuple[str, str, Path, dict]]) -> tuple[list[str], list[str]]:
-    """Seconds each row's rollouts took on the workers in each step (``harness.reproduce.row_seconds``): where
-    the reproduction's time went. Empty when no step has such times (results written before they were kept)."""
-    costs = {name: row_seconds(run_dir) for name, _, run_dir, _ in steps
-             if (run_dir / "results.json").exists() or (run_dir / PLATFORMS).exists()}
-    costs = {name: c for name, c in costs.items() if c}
+    """Seconds each row's rollouts took in each finished step (its ``row_seconds`` in reproduce.json): where the
+    reproduction's time went. Empty when no step has them (a log written before they were kept)."""
+    costs = {name: entry["row_seconds"] for name, _, _, entry in steps if entry.get("row_seconds")}
     if not costs:
         return [], []
     names = list(costs)
@@ -45,8 +43,9 @@ def _row_cost_table(steps: list[tuple[str, str, Path, dict]]) -> tuple[list[str]
 
     caption = ("Minutes each row's rollouts took to imagine, summed over its rollouts: on the workers (with several "
                "workers the wall time is about this over their number), or, for a row derived from another row's "
-               "rollouts, to derive them; simulator: the policy steps' real runs; –: the row did not run in that "
-               "step, or its results predate these times")
+               "rollouts, to derive them; simulator: the policies' real runs as recorded when they were first run (they "
+               "are cached and shared by the policy steps, so a later step may not have paid them again); –: the row "
+               "did not run in that step, or the step has not finished")
     html = ["<h2>What each row cost</h2>", f"<p>{_h(caption)}</p>",
             "<table class=\"report-table\"><thead><tr><th>row</th>"
             + "".join(f"<th>{_h(n)}</th>" for n in names) + "</tr></thead><tbody>"]

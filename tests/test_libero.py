@@ -203,7 +203,7 @@ def test_fidelity_runs_over_metaworld_and_libero(models, episodes, tmp_path):
     from harness.results import RunResult
     from harness.runner import run_over_platforms
     from reports import build_report
-    from reports.build import platform_runs
+    from harness.results import platform_runs
     from reports.tables import fidelity_tables_over
 
     smoke = load_profile("smoke")

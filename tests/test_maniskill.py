@@ -118,7 +118,7 @@ def test_smoke_datasets_and_table_4_over_maniskill_and_its_bimanual_dataset(tmp_
     from harness.results import RunResult
     from harness.runner import run_over_platforms
     from reports import build_report, to_markdown
-    from reports.build import platform_runs
+    from harness.results import platform_runs
     from reports.tables import fidelity_tables_over
 
     # episodes cut to 24 steps (6 chunks): the reference rows need no more, and SAPIEN steps slowly on 2 cores
