@@ -16,6 +16,7 @@ from harness.results import PLATFORMS, platform_runs
 from reports.build import REPORT_DIR, REPORT_HTML, build_report
 from reports.html import STYLE, _h, _link, trunk_line
 from reports.render import to_html, to_markdown
+from reports.table import Cell, LabelColumn, Row, RowGroup, Table, ValueColumn
 
 
 def _step_tables(run_dir: Path):
@@ -29,34 +30,24 @@ def _step_tables(run_dir: Path):
     return result, tables_for(result)
 
 
-def _row_cost_table(steps: list[tuple[str, str, Path, dict]]) -> tuple[list[str], list[str]]:
-    """Seconds each row's rollouts took in each finished step (its ``row_seconds`` in reproduce.json): where the
-    reproduction's time went. Empty when no step has them (a log written before they were kept)."""
+def _row_cost_table(steps: list[tuple[str, str, Path, dict]]) -> Table | None:
+    """Minutes each row's rollouts took in each finished step (its ``row_seconds`` in reproduce.json): where the
+    reproduction's time went. None when no step has them (a log written before they were kept)."""
     costs = {name: entry["row_seconds"] for name, _, _, entry in steps if entry.get("row_seconds")}
     if not costs:
-        return [], []
-    names = list(costs)
-    rows = list(dict.fromkeys(k for c in costs.values() for k in c))
-
-    def cell(name: str, row: str) -> str:
-        return f"{costs[name][row] / 60:.1f}" if row in costs[name] else "–"
-
-    caption = ("Minutes each row's rollouts took to imagine, summed over its rollouts: on the workers (with several "
-               "workers the wall time is about this over their number), or, for a row derived from another row's "
-               "rollouts, to derive them; simulator: the policies' real runs as recorded when they were first run (they "
-               "are cached and shared by the policy steps, so a later step may not have paid them again); –: the row "
-               "did not run in that step, or the step has not finished")
-    html = ["<h2>What each row cost</h2>", f"<p>{_h(caption)}</p>",
-            "<table class=\"report-table\"><thead><tr><th>row</th>"
-            + "".join(f"<th>{_h(n)}</th>" for n in names) + "</tr></thead><tbody>"]
-    md = ["## What each row cost", "", caption, "", "| row | " + " | ".join(names) + " |",
-          "|---|" + "---:|" * len(names)]
-    for row in rows:
-        html.append(f"<tr><td>{_h(row)}</td>" + "".join(f"<td class=\"num\">{cell(n, row)}</td>" for n in names)
-                    + "</tr>")
-        md.append(f"| {row} | " + " | ".join(cell(n, row) for n in names) + " |")
-    html.append("</tbody></table>")
-    return html, md + [""]
+        return None
+    rows = [Row(labels=(row,), cells=tuple(Cell(c[row] / 60) if row in c else None for c in costs.values()),
+                contends=False, key=row)
+            for row in dict.fromkeys(k for c in costs.values() for k in c)]
+    return Table(name="row_cost", title="What each row cost (minutes)",
+                 provenance=["Each row's rollouts, the minutes they took to imagine, summed over them: on the "
+                             "workers (with several workers the wall time is about this over their number), or, "
+                             "for a row derived from another row's rollouts, to derive them; simulator: the "
+                             "policies' real runs as recorded when they were first run (they are cached and shared "
+                             "by the policy steps, so a later step may not have paid them again); blank: the row "
+                             "did not run in that step, or the step has not finished"],
+                 label_columns=[LabelColumn("row", "row")],
+                 value_columns=[ValueColumn(name, name) for name in costs], groups=[RowGroup.of(rows)])
 
 
 def build_combined_report(out: Path, steps: list[tuple[str, str, Path, dict]]) -> Path:
@@ -108,9 +99,10 @@ def build_combined_report(out: Path, steps: list[tuple[str, str, Path, dict]]) -
                          f"<figcaption>{_h(png.stem)} ({_link(src)})</figcaption>", "</figure>"]
             md.append(f"![{png.stem}]({src})\n")
     page.append("</tbody></table>")
-    cost_html, cost_md = _row_cost_table(steps)
-    page += cost_html
-    md = md[:2] + cost_md + md[2:]
+    cost = _row_cost_table(steps)
+    if cost is not None:
+        page += [f"<h2>{_h(cost.title)}</h2>", to_html(cost)]
+        md = md[:2] + [to_markdown(cost), ""] + md[2:]
     page += sections + ["</body>", "</html>"]
     (report_dir / "report.md").write_text("\n".join(md).rstrip("\n") + "\n", encoding="utf-8")
     html_path = report_dir / REPORT_HTML
